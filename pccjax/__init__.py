@@ -1,0 +1,23 @@
+"""pccjax: model-based control of constrained PCC soft robots in JAX.
+
+Implements Della Santina, Bicchi and Rus (2019), "Dynamic control of soft robots
+with internal constraints in the presence of obstacles", as pure, jitted, batched
+and differentiable functions.
+"""
+
+from ._robot import Robot as Robot
+from ._robot import make_robot as make_robot
+from ._robot import paper_robot as paper_robot
+from ._kinematics import backbone as backbone
+from ._kinematics import check_points as check_points
+from ._kinematics import forward_kinematics as forward_kinematics
+from ._kinematics import from_curvature as from_curvature
+from ._kinematics import segment_transform as segment_transform
+from ._kinematics import tip_position as tip_position
+from ._kinematics import to_curvature as to_curvature
+from ._actuation import actuation_matrix as actuation_matrix
+from ._actuation import alpha as alpha
+from ._actuation import alpha_inv as alpha_inv
+from ._actuation import chamber_matrix as chamber_matrix
+
+__version__ = "0.1.0"

@@ -1,0 +1,174 @@
+"""Actuation map ``tau = g(q) f = alpha(q) M f`` (paper eq. 3-8, design.md section 5).
+
+Per segment, ``M`` (eq. 4) maps the four chamber forces to the local wrench
+``tau_xyz = (tau_x, tau_y, f_z)`` and ``alpha`` (eq. 5/6) maps that wrench to
+generalized forces. In the curvature chart the map is ``alpha_k = (dq/dk)^T alpha``
+in closed form (entire in ``(kx, ky)``):
+
+    alpha_k = [[-kx ky A,      1 - ky^2 A, L kx A],
+               [-(1 - kx^2 A), kx ky A,    L ky A],
+               [0,             0,          S     ]]
+
+with ``S = sin(theta)/theta``, ``A = (theta - sin theta)/theta^3``; its determinant is
+``S^2``, so it is invertible everywhere except at ``theta = pi, 2 pi, ...``.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+from jax.scipy.linalg import block_diag
+
+from ._kinematics import _check_chart, _check_config
+from ._robot import Robot
+from ._special import sinc3_sq, sinc_sq
+
+
+def chamber_matrix(delta):
+    """The paper's chamber matrix M (eq. 4).
+
+    Args:
+      delta: scalar chamber distance Delta from the segment axis [m].
+
+    Returns:
+      (3, 4) ``[[0, 0, D, -D], [-D, D, 0, 0], [1, 1, 1, 1]]``.
+    """
+    d = jnp.asarray(delta)
+    z, o = jnp.zeros_like(d), jnp.ones_like(d)
+    return jnp.stack(
+        [jnp.stack([z, z, d, -d]), jnp.stack([-d, d, z, z]), jnp.stack([o, o, o, o])]
+    )
+
+
+def _segment_config(q_i, chart):
+    _check_chart(chart)
+    q_i = jnp.asarray(q_i)
+    if q_i.shape != (3,):
+        raise ValueError(f"q_i: expected shape (3,), got {q_i.shape}")
+    return q_i
+
+
+def _alpha_paper(q_i, rest_length):
+    phi, th, dl = q_i[0], q_i[1], q_i[2]
+    L = rest_length + dl
+    u = th * th
+    S, A = sinc_sq(u), sinc3_sq(u)
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    z = jnp.zeros_like(th)
+    sth = th * S
+    return jnp.stack(
+        [
+            jnp.stack([-c * sth, -s * sth, z]),
+            jnp.stack([-s, c, L * th * A]),
+            jnp.stack([z, z, S]),
+        ]
+    )
+
+
+def _alpha_curvature(k_i, rest_length):
+    kx, ky, dl = k_i[0], k_i[1], k_i[2]
+    L = rest_length + dl
+    u = kx * kx + ky * ky
+    S, A = sinc_sq(u), sinc3_sq(u)
+    z = jnp.zeros_like(kx)
+    return jnp.stack(
+        [
+            jnp.stack([-kx * ky * A, 1 - ky * ky * A, L * kx * A]),
+            jnp.stack([-(1 - kx * kx * A), kx * ky * A, L * ky * A]),
+            jnp.stack([z, z, S]),
+        ]
+    )
+
+
+def alpha(q_i, rest_length, *, chart: str = "paper"):
+    """The kinematic map ``alpha_i`` from ``tau_xyz`` to generalized forces.
+
+    Args:
+      q_i: (3,) ``(phi, theta, dL)`` (eq. 5, with the limit eq. 6 at theta = 0),
+        or ``(kx, ky, dL)`` with ``chart="curvature"`` (returns ``alpha_k``).
+      rest_length: scalar L0 [m].
+
+    Returns:
+      (3, 3) ``alpha`` with ``tau_i = alpha @ tau_xyz``.
+    """
+    q_i = _segment_config(q_i, chart)
+    fn = _alpha_paper if chart == "paper" else _alpha_curvature
+    return fn(q_i, jnp.asarray(rest_length, dtype=q_i.dtype))
+
+
+def _alpha_inv_paper(q_i, rest_length):
+    phi, th, dl = q_i[0], q_i[1], q_i[2]
+    L = rest_length + dl
+    zero = th == 0
+    S, A = sinc_sq(th * th), sinc3_sq(th * th)
+    th_safe = jnp.where(zero, 1.0, th)
+    S_safe = jnp.where(zero, 1.0, S)
+    inv_sth = 1.0 / (th_safe * S_safe)
+    e13 = L * th * A / S_safe  # L (th - sin th) / (th sin th)
+    c, s = jnp.cos(phi), jnp.sin(phi)
+    z, o = jnp.zeros_like(th), jnp.ones_like(th)
+    return jnp.stack(
+        [
+            jnp.stack([jnp.where(zero, z, -c * inv_sth), -s, jnp.where(zero, z, s * e13)]),
+            jnp.stack([jnp.where(zero, z, -s * inv_sth), c, jnp.where(zero, z, -c * e13)]),
+            jnp.stack([z, z, jnp.where(zero, o, 1.0 / S_safe)]),
+        ]
+    )
+
+
+def _alpha_inv_curvature(k_i, rest_length):
+    kx, ky, dl = k_i[0], k_i[1], k_i[2]
+    L = rest_length + dl
+    u = kx * kx + ky * ky
+    S, A = sinc_sq(u), sinc3_sq(u)
+    r = 1.0 / S
+    z = jnp.zeros_like(kx)
+    return jnp.stack(
+        [
+            jnp.stack([kx * ky * A * r, -(1 - ky * ky * A) * r, L * A * ky * r]),
+            jnp.stack([(1 - kx * kx * A) * r, -kx * ky * A * r, -L * A * kx * r]),
+            jnp.stack([z, z, r]),
+        ]
+    )
+
+
+def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
+    """Inverse of ``alpha_i``: ``tau_xyz = alpha_inv @ tau_i``.
+
+    With ``chart="paper"`` this is the paper's generalized inverse (eq. 7): the
+    inverse for theta != 0 and ``[[0, -s_phi, 0], [0, c_phi, 0], [0, 0, 1]]`` at
+    theta == 0 exactly, so ``alpha @ alpha_inv = diag(0, 1, 1)`` there (eq. 8). It is
+    discontinuous at theta = 0: it drops the finite limit of ``tau_phi / sin(theta)``
+    (design.md section 5). With ``chart="curvature"`` it is the true inverse of
+    ``alpha_k``, smooth everywhere except where ``sin(theta) = 0`` with theta != 0.
+
+    Both are unbounded (entries of order ``1/sin(theta)``) near theta = pi, 2 pi.
+
+    Args:
+      q_i: (3,) segment configuration in ``chart``.
+      rest_length: scalar L0 [m].
+
+    Returns:
+      (3, 3).
+    """
+    q_i = _segment_config(q_i, chart)
+    fn = _alpha_inv_paper if chart == "paper" else _alpha_inv_curvature
+    return fn(q_i, jnp.asarray(rest_length, dtype=q_i.dtype))
+
+
+def actuation_matrix(robot: Robot, q, *, chart: str = "paper"):
+    """The actuation matrix ``g(q)`` (block diagonal, blocks ``alpha_i M_i``).
+
+    Args:
+      robot: the robot.
+      q: (3n,) configuration in ``chart``.
+
+    Returns:
+      (3n, 4n) with ``tau = g(q) f`` (generalized forces in ``chart``).
+    """
+    q_seg = _check_config(robot, q, chart).reshape(-1, 3)
+    fn = _alpha_paper if chart == "paper" else _alpha_curvature
+    blocks = [
+        fn(q_seg[i], robot.rest_length[i]) @ chamber_matrix(robot.delta[i])
+        for i in range(robot.n_segments)
+    ]
+    return block_diag(*blocks)

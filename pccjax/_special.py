@@ -1,0 +1,68 @@
+"""Entire functions of u = theta^2 that PCC kinematics divides by theta.
+
+Each function is evaluated by its Maclaurin series for u < 1 and by the closed form
+(written without cancellation) for u >= 1, chosen with the double-``where`` trick so
+that values and all derivatives are finite and accurate to round-off at and near
+theta = 0. The series is truncated where the next term is below 1e-17 at u = 1.
+Since the argument is u = theta^2 (or kx^2 + ky^2), no square root is
+differentiated at 0.
+
+  S(u) = sin(theta) / theta
+  C(u) = (1 - cos(theta)) / theta^2
+  A(u) = (theta - sin(theta)) / theta^3
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax.numpy as jnp
+
+_U_SWITCH = 1.0
+_N_TERMS = 9
+
+
+def _series(u, first_factorial_index):
+    # sum_k (-1)^k u^k / (2k + first)!  by Horner's rule
+    coeffs = [(-1) ** k / math.factorial(2 * k + first_factorial_index) for k in range(_N_TERMS)]
+    acc = jnp.full_like(u, coeffs[-1])
+    for c in reversed(coeffs[:-1]):
+        acc = acc * u + c
+    return acc
+
+
+def _switch(u, series_fn, closed_fn):
+    small = u < _U_SWITCH
+    u_safe = jnp.where(small, _U_SWITCH, u)
+    return jnp.where(small, series_fn(jnp.where(small, u, 0.0)), closed_fn(u_safe))
+
+
+def sinc_sq(u):
+    """S(u) = sin(theta)/theta with u = theta^2. Shape as u."""
+
+    def closed(v):
+        t = jnp.sqrt(v)
+        return jnp.sin(t) / t
+
+    return _switch(u, lambda v: _series(v, 1), closed)
+
+
+def cosc_sq(u):
+    """C(u) = (1 - cos(theta))/theta^2 with u = theta^2. Shape as u."""
+
+    def closed(v):
+        t = jnp.sqrt(v)
+        h = jnp.sin(0.5 * t)
+        return 2.0 * h * h / v
+
+    return _switch(u, lambda v: _series(v, 2), closed)
+
+
+def sinc3_sq(u):
+    """A(u) = (theta - sin(theta))/theta^3 with u = theta^2. Shape as u."""
+
+    def closed(v):
+        t = jnp.sqrt(v)
+        return (t - jnp.sin(t)) / (v * t)
+
+    return _switch(u, lambda v: _series(v, 3), closed)
