@@ -15,6 +15,9 @@ with ``S = sin(theta)/theta``, ``A = (theta - sin theta)/theta^3``; its determin
 
 from __future__ import annotations
 
+import functools
+
+import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import block_diag
 
@@ -79,6 +82,7 @@ def _alpha_curvature(k_i, rest_length):
     )
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def alpha(q_i, rest_length, *, chart: str = "paper"):
     """The kinematic map ``alpha_i`` from ``tau_xyz`` to generalized forces.
 
@@ -131,6 +135,7 @@ def _alpha_inv_curvature(k_i, rest_length):
     )
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
     """Inverse of ``alpha_i``: ``tau_xyz = alpha_inv @ tau_i``.
 
@@ -155,6 +160,7 @@ def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
     return fn(q_i, jnp.asarray(rest_length, dtype=q_i.dtype))
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def actuation_matrix(robot: Robot, q, *, chart: str = "paper"):
     """The actuation matrix ``g(q)`` (block diagonal, blocks ``alpha_i M_i``).
 

@@ -12,6 +12,8 @@ Functions that take a configuration accept ``chart="paper"`` (default) or
 
 from __future__ import annotations
 
+import functools
+
 import jax
 import jax.numpy as jnp
 
@@ -121,6 +123,7 @@ def _homogeneous(R, t):
     return jnp.concatenate([top, bottom], axis=-2)
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def segment_transform(q_i, rest_length, s=1.0, *, chart: str = "paper"):
     """The paper's ``T_{i-1}^i`` (Sec. II-A) at arc fraction ``s``.
 
@@ -159,10 +162,11 @@ def _points_on_segments(robot: Robot, k, s):
     pts = []
     for i in range(robot.n_segments):
         _, t = _segment_rt(k[i], robot.rest_length[i], s)
-        pts.append(os[i] + t @ Rs[i].T)
+        pts.append(os[i][None, :] + t @ Rs[i].T)
     return jnp.stack(pts)
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def forward_kinematics(robot: Robot, q, *, chart: str = "paper"):
     """Frames S_0 ... S_n in the base frame.
 
@@ -178,6 +182,7 @@ def forward_kinematics(robot: Robot, q, *, chart: str = "paper"):
     return _homogeneous(jnp.stack(Rs), jnp.stack(os))
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def tip_position(robot: Robot, q, *, chart: str = "paper"):
     """The tip position h(q) [m].
 
@@ -198,6 +203,7 @@ def tip_position(robot: Robot, q, *, chart: str = "paper"):
     return o
 
 
+@functools.partial(jax.jit, static_argnames=("chart",))
 def check_points(robot: Robot, q, *, chart: str = "paper"):
     """The paper's check points h_c: middle and end of every segment, base to tip.
 
@@ -212,6 +218,7 @@ def check_points(robot: Robot, q, *, chart: str = "paper"):
     return _points_on_segments(robot, k, s).reshape(-1, 3)
 
 
+@functools.partial(jax.jit, static_argnames=("chart", "num"))
 def backbone(robot: Robot, q, num: int = 20, *, chart: str = "paper"):
     """Points along the backbone for drawing.
 

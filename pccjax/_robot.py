@@ -77,7 +77,7 @@ class Robot:
     q_lower: jax.Array
     q_upper: jax.Array
     actuation: str = "vacuum"
-    quad_order: int = 5
+    quad_order: int = 8
 
     def __post_init__(self):
         if self.actuation not in ACTUATIONS:
@@ -185,7 +185,7 @@ def make_robot(
     q_lower: Any = None,
     q_upper: Any = None,
     actuation: str = "vacuum",
-    quad_order: int = 5,
+    quad_order: int = 8,
 ) -> Robot:
     """Builds a :class:`Robot`, broadcasting scalars to every segment.
 

@@ -32,9 +32,14 @@ def _series(u, first_factorial_index):
 
 
 def _switch(u, series_fn, closed_fn):
+    # The inner guards overlap the outer test on purpose: XLA may compute u with and
+    # without FMA in different copies of the comparison, so at u within an ulp of the
+    # switch the copies can disagree. Each branch is therefore fed its true argument
+    # on a neighbourhood of the switch, and only the outer test picks a branch.
     small = u < _U_SWITCH
-    u_safe = jnp.where(small, _U_SWITCH, u)
-    return jnp.where(small, series_fn(jnp.where(small, u, 0.0)), closed_fn(u_safe))
+    series_u = jnp.where(u < 2.0 * _U_SWITCH, u, 0.0)
+    closed_u = jnp.where(u > 0.5 * _U_SWITCH, u, _U_SWITCH)
+    return jnp.where(small, series_fn(series_u), closed_fn(closed_u))
 
 
 def sinc_sq(u):

@@ -1,0 +1,299 @@
+"""Dynamics (eq. 1) against independent references: finite differences,
+Christoffel symbols of B, the Euler-Lagrange equations of the energies."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pccjax as p
+from pccjax._kinematics import _points_on_segments
+
+ROBOTS = {
+    "paper": p.paper_robot(bend_damping=0.05, axial_damping=0.3),
+    "four": p.make_robot(
+        4,
+        rest_length=[0.5, 0.8, 0.3, 0.6],
+        mass=[0.3, 0.2, 0.5, 0.1],
+        bend_stiffness=[0.2, 0.1, 0.3, 0.05],
+        axial_stiffness=[50.0, 80.0, 120.0, 60.0],
+        bend_damping=[0.01, 0.02, 0.0, 0.05],
+        axial_damping=[0.1, 0.0, 0.2, 0.3],
+        segment_lower=(0.0, 0.0, -0.2),
+        quad_order=7,
+    ),
+}
+
+
+def random_states(robot, count, seed, zero_segment=None):
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(np.asarray(robot.q_lower), np.asarray(robot.q_upper), (count, robot.q_lower.shape[0]))
+    q[:, 1::3] = rng.uniform(0.1, 2.5, (count, robot.n_segments))  # away from theta = pi
+    if zero_segment is not None:
+        q[:, 3 * zero_segment + 1] = 0.0
+    qd = rng.normal(size=q.shape)
+    qdd = rng.normal(size=q.shape)
+    return jnp.asarray(q), jnp.asarray(qd), jnp.asarray(qdd)
+
+
+def gravity_potential(robot, q, chart="paper"):
+    kinetic, potential = p.energy(robot, q, jnp.zeros_like(q), chart=chart)
+    qs = q.reshape(-1, 3)
+    th2 = qs[:, 1] ** 2 if chart == "paper" else qs[:, 0] ** 2 + qs[:, 1] ** 2
+    elastic = 0.5 * jnp.sum(robot.bend_stiffness * th2 + robot.axial_stiffness * qs[:, 2] ** 2)
+    return potential - elastic
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("chart", ["paper", "curvature"])
+def test_gravity_is_gradient_of_potential_by_finite_differences(name, chart):
+    robot = ROBOTS[name]
+    q, _, _ = random_states(robot, 5, 0)
+    if chart == "curvature":
+        q = jax.vmap(p.to_curvature)(q)
+    h = 1e-6
+    U = jax.jit(jax.vmap(lambda x: gravity_potential(robot, x, chart)))
+    eye = jnp.eye(q.shape[1])
+    for x in q:
+        G = p.gravity_vector(robot, x, chart=chart)
+        fd = (U(x[None, :] + h * eye) - U(x[None, :] - h * eye)) / (2 * h)
+        # central differences: truncation ~h^2 |U'''| and round-off ~eps |U| / h, both < 1e-8
+        np.testing.assert_allclose(G, fd, rtol=0, atol=1e-8 * (1 + np.abs(fd).max()))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mass_matrix_symmetric_psd_and_pd_off_straight(name):
+    robot = ROBOTS[name]
+    q, _, _ = random_states(robot, 50, 1)
+    B = jax.vmap(lambda x: p.mass_matrix(robot, x))(q)
+    np.testing.assert_allclose(B, jnp.swapaxes(B, 1, 2), atol=1e-14)
+    eig = np.linalg.eigvalsh(B)
+    assert (eig > 1e-8).all(), eig.min()  # positive definite for theta_i != 0
+    # at theta = 0 in the paper chart: positive semi-definite with a zero phi row/column
+    q0 = q.at[:, 1].set(0.0)
+    B0 = jax.vmap(lambda x: p.mass_matrix(robot, x))(q0)
+    eig0 = np.linalg.eigvalsh(B0)
+    assert (eig0 > -1e-14).all()
+    np.testing.assert_array_equal(B0[:, 0, :], 0.0)
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_mass_matrix_pd_everywhere_in_curvature_chart(name):
+    robot = ROBOTS[name]
+    q, _, _ = random_states(robot, 20, 2)
+    k = jax.vmap(p.to_curvature)(q)
+    k = jnp.concatenate([k, k.at[:, 0:2].set(0.0), jnp.zeros_like(k[:1]).at[:, 2::3].set(-0.1)])
+    eig = np.linalg.eigvalsh(jax.vmap(lambda x: p.mass_matrix(robot, x, chart="curvature"))(k))
+    assert (eig > 1e-6).all(), eig.min()
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("chart", ["paper", "curvature"])
+def test_coriolis_christoffel_and_skew_symmetry(name, chart):
+    robot = ROBOTS[name]
+    q, qd, _ = random_states(robot, 5, 3)
+    if chart == "curvature":
+        q = jax.vmap(p.to_curvature)(q)
+    Bfn = lambda x: p.mass_matrix(robot, x, chart=chart)
+
+    @jax.jit
+    def reference(x, v):
+        dB = jax.jacfwd(Bfn)(x)  # dB[i, j, k] = dB_ij / dq_k
+        Cref = 0.5 * (
+            jnp.einsum("ijk,k->ij", dB, v)
+            + jnp.einsum("ikj,k->ij", dB, v)
+            - jnp.einsum("jki,k->ij", dB, v)
+        )
+        return Cref, jax.jvp(Bfn, (x,), (v,))[1]
+
+    coriolis = jax.jit(lambda x, v: p.coriolis_matrix(robot, x, v, chart=chart))
+    for x, v in zip(q, qd):
+        C = coriolis(x, v)
+        Cref, Bdot = reference(x, v)
+        np.testing.assert_allclose(C, Cref, rtol=0, atol=1e-10 * np.abs(Cref).max())
+        N = Bdot - 2 * C
+        np.testing.assert_allclose(N + N.T, 0.0, atol=1e-10)
+
+
+def lagrangian_residual(robot, q, qd, qdd, tau, chart):
+    """d/dt dL/dqd - dL/dq + D qd - tau, with L = T - U from `energy` (independent of B, C, G)."""
+
+    def lag(x, xd):
+        kinetic, potential = p.energy(robot, x, xd, chart=chart)
+        return kinetic - potential
+
+    dl_dqd = lambda x, xd: jax.grad(lag, 1)(x, xd)
+    ddt = jax.jvp(dl_dqd, (q, qd), (qd, qdd))[1]
+    return ddt - jax.grad(lag, 0)(q, qd) + p.damping_matrix(robot, q, chart=chart) @ qd - tau
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+@pytest.mark.parametrize("chart", ["paper", "curvature"])
+def test_forward_dynamics_satisfies_euler_lagrange(name, chart):
+    robot = ROBOTS[name]
+    q, qd, tau = random_states(robot, 20, 4)
+    if chart == "curvature":
+        q = jax.vmap(p.to_curvature)(q)
+    qdd = jax.jit(jax.vmap(lambda a, b, c: p.forward_dynamics(robot, a, b, c, chart=chart)))(q, qd, tau)
+    res = jax.jit(jax.vmap(lambda a, b, c, d: lagrangian_residual(robot, a, b, c, d, chart)))(q, qd, qdd, tau)
+    assert np.abs(res).max() < 1e-9, np.abs(res).max()
+
+
+def test_forward_dynamics_curvature_chart_through_straight_configuration():
+    robot = ROBOTS["paper"]
+    k = jnp.zeros(9).at[2::3].set(-0.1)
+    qd = jnp.linspace(-1.0, 1.0, 9)
+    tau = jnp.linspace(0.5, -0.5, 9)
+    qdd = p.forward_dynamics(robot, k, qd, tau, chart="curvature")
+    res = lagrangian_residual(robot, k, qd, qdd, tau, "curvature")
+    assert np.abs(res).max() < 1e-9
+    jac = jax.jacfwd(lambda x: p.forward_dynamics(robot, x, qd, tau, chart="curvature"))(k)
+    assert np.isfinite(jac).all()
+
+
+def test_forward_dynamics_paper_chart_at_theta_zero_is_finite_least_norm():
+    robot = ROBOTS["paper"]
+    q, qd, tau = random_states(robot, 3, 5, zero_segment=1)
+    fd = jax.jit(lambda *a: p.forward_dynamics(robot, *a))
+    residual = jax.jit(lambda *a: lagrangian_residual(robot, *a, "paper"))
+    jac = jax.jit(jax.jacfwd(lambda *a: p.forward_dynamics(robot, *a), argnums=(0, 1, 2)))
+    for x, v, t in zip(q, qd, tau):
+        qdd = fd(x, v, t)
+        assert np.isfinite(qdd).all()
+        assert qdd[3] == 0.0  # phi_2 has no inertia at theta_2 = 0
+        res = np.delete(np.asarray(residual(x, v, qdd, t)), 3)  # phi_2's equation reads 0 = tau_phi2: dropped
+        assert np.abs(res).max() < 1e-9
+        assert all(np.isfinite(g).all() for g in jac(x, v, t))
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_charts_are_consistent(name):
+    """B_q = E^T B_k E, G_q = E^T G_k, C_q qd = E^T (B_k Edot qd + C_k k_dot) with E = dk/dq."""
+    robot = ROBOTS[name]
+    q, qd, _ = random_states(robot, 5, 6)
+    for x, v in zip(q, qd):
+        E = jax.jacfwd(p.to_curvature)(x)
+        k = p.to_curvature(x)
+        np.testing.assert_allclose(
+            p.mass_matrix(robot, x), E.T @ p.mass_matrix(robot, k, chart="curvature") @ E, atol=1e-12
+        )
+        np.testing.assert_allclose(
+            p.gravity_vector(robot, x), E.T @ p.gravity_vector(robot, k, chart="curvature"), atol=1e-12
+        )
+        T_q, U_q = p.energy(robot, x, v)
+        T_k, U_k = p.energy(robot, k, E @ v, chart="curvature")
+        np.testing.assert_allclose([T_q, U_q], [T_k, U_k], rtol=1e-13)
+        D_k = p.damping_matrix(robot, k, chart="curvature")
+        np.testing.assert_allclose(p.damping_matrix(robot, x), E.T @ D_k @ E, atol=1e-13)
+
+
+def test_kinetic_energy_is_quadratic_form_of_mass_matrix():
+    robot = ROBOTS["four"]
+    q, qd, _ = random_states(robot, 5, 7)
+    for x, v in zip(q, qd):
+        T, _ = p.energy(robot, x, v)
+        np.testing.assert_allclose(T, 0.5 * v @ p.mass_matrix(robot, x) @ v, rtol=1e-13)
+
+
+def test_elastic_and_damping_matrices():
+    robot = ROBOTS["paper"]
+    q = jnp.array([0.3, 1.2, -0.1, 0.0, 0.5, -0.2, 2.0, 0.0, 0.0])
+    K = p.stiffness_matrix(robot)
+    np.testing.assert_allclose(np.diag(K), np.tile([0.0, 0.1, 100.0], 3))
+    np.testing.assert_allclose(np.diag(p.stiffness_matrix(robot, chart="curvature")), np.tile([0.1, 0.1, 100.0], 3))
+    D = p.damping_matrix(robot, q)
+    np.testing.assert_allclose(np.diag(D), [0.05 * 1.44, 0.05, 0.3, 0.05 * 0.25, 0.05, 0.3, 0.0, 0.05, 0.3])
+    # elastic potential: K q is its gradient
+    _, U = p.energy(robot, q, jnp.zeros(9))
+    grad_elastic = jax.grad(lambda x: p.energy(robot, x, jnp.zeros(9))[1])(q) - p.gravity_vector(robot, q)
+    np.testing.assert_allclose(grad_elastic, K @ q, atol=1e-12)
+
+
+def test_quadrature_converges():
+    """The default 5-node rule integrates the kinetic energy to about 1e-9 relative
+    for the paper's robot across its limits (the integrand is smooth in s)."""
+    robot = ROBOTS["paper"]
+    fine = robot.replace(quad_order=24)
+    q, _, _ = random_states(robot, 20, 8)
+    q = q.at[:, 1::3].set(jnp.asarray(np.random.default_rng(9).uniform(0, 2 * np.pi, (20, 3))))
+    B5 = jax.vmap(lambda x: p.mass_matrix(robot, x))(q)
+    B24 = jax.vmap(lambda x: p.mass_matrix(fine, x))(q)
+    err = np.abs(B5 - B24).max(axis=(1, 2)) / np.abs(B24).max(axis=(1, 2))
+    assert err.max() < 1e-6, err.max()
+
+
+def test_gravity_exact_centroid_matches_dense_quadrature():
+    """The exact arc centroid equals a 32-node quadrature of the backbone."""
+    robot = ROBOTS["four"]
+    q, _, _ = random_states(robot, 10, 10)
+    x, w = np.polynomial.legendre.leggauss(32)
+    s, w = 0.5 * (x + 1), 0.5 * w
+    for qq in q:
+        U = gravity_potential(robot, qq)
+        P = _points_on_segments(robot, p.to_curvature(qq).reshape(-1, 3), jnp.asarray(s))
+        U_ref = -np.sum(np.asarray(robot.mass)[:, None] * w[None, :] * (np.asarray(P) @ np.asarray(robot.gravity)))
+        np.testing.assert_allclose(U, U_ref, rtol=1e-13)
+
+
+@pytest.mark.parametrize("chart", ["paper", "curvature"])
+def test_values_and_gradients_finite_at_theta_zero(chart):
+    robot = ROBOTS["paper"]
+    q = jnp.zeros(9).at[2::3].set(-0.2)
+    qd = jnp.linspace(-1, 1, 9)
+    fns = {
+        "mass": lambda x: p.mass_matrix(robot, x, chart=chart),
+        "coriolis": lambda x: p.coriolis_matrix(robot, x, qd, chart=chart),
+        "gravity": lambda x: p.gravity_vector(robot, x, chart=chart),
+        "damping": lambda x: p.damping_matrix(robot, x, chart=chart),
+        "energy": lambda x: jnp.stack(p.energy(robot, x, qd, chart=chart)),
+        "fd": lambda x: p.forward_dynamics(robot, x, qd, qd, chart=chart),
+    }
+    for name, f in fns.items():
+        value, jf, jr = jax.jit(lambda x: (f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x)))(q)
+        assert np.isfinite(value).all(), name
+        assert np.isfinite(jf).all(), name
+        assert np.isfinite(jr).all(), name
+
+
+def test_gravity_jacobians_agree_at_and_near_theta_zero():
+    robot = ROBOTS["paper"]
+    base = jnp.array([0.4, 0.0, -0.1, 1.0, 0.7, -0.2, 2.0, 0.3, 0.0])
+    h = 1e-6
+    f = lambda y: p.gravity_vector(robot, y)
+    jacs = jax.jit(lambda x: (jax.jacfwd(f)(x), jax.jacrev(f)(x)))
+    fb = jax.jit(jax.vmap(f))
+    for th in (0.0, 1e-8, 1e-4):
+        x = base.at[1].set(th)
+        jf, jr = jacs(x)
+        fd = ((fb(x[None, :] + h * jnp.eye(9)) - fb(x[None, :] - h * jnp.eye(9))) / (2 * h)).T
+        np.testing.assert_allclose(jf, jr, atol=1e-12)
+        np.testing.assert_allclose(jf, fd, atol=1e-7)
+
+
+def test_gradients_with_respect_to_parameters():
+    robot = ROBOTS["paper"]
+    q, qd, tau = random_states(robot, 1, 11)
+    q, qd, tau = q[0], qd[0], tau[0]
+
+    def loss(r):
+        return jnp.sum(p.forward_dynamics(r, q, qd, tau) ** 2)
+
+    g = jax.jit(jax.grad(loss))(robot)
+    loss = jax.jit(loss)
+    h = 1e-6
+    for field in ("mass", "bend_stiffness", "axial_damping", "rest_length"):
+        val = getattr(robot, field)
+        fd = (loss(robot.replace(**{field: val.at[0].add(h)})) - loss(robot.replace(**{field: val.at[0].add(-h)}))) / (2 * h)
+        np.testing.assert_allclose(getattr(g, field)[0], fd, rtol=1e-6)
+
+
+def test_float32_dynamics():
+    robot32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ROBOTS["paper"])
+    q, qd, tau = random_states(ROBOTS["paper"], 4, 12)
+    f64 = jax.vmap(lambda a, b, c: p.forward_dynamics(ROBOTS["paper"], a, b, c, chart="curvature"))
+    f32 = jax.vmap(lambda a, b, c: p.forward_dynamics(robot32, a, b, c, chart="curvature"))
+    k = jax.vmap(p.to_curvature)(q)
+    out = f32(k.astype(jnp.float32), qd.astype(jnp.float32), tau.astype(jnp.float32))
+    assert out.dtype == jnp.float32
+    ref = f64(k, qd, tau)
+    np.testing.assert_allclose(out, ref, rtol=2e-3, atol=2e-3 * np.abs(ref).max())

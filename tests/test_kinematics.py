@@ -1,0 +1,585 @@
+"""PCC kinematics (paper Sec. II-A, design.md sections 2-3).
+
+Checks segment_transform against the paper's closed form and against geometry
+(orthonormal rotation, z-axis tangent to the arc, constant speed along the arc, half
+and full circles), the chaining of frames, check points and backbone, the removable
+singularity at theta = 0 (values by Taylor expansion; first and second derivatives by
+jacfwd, jacrev, hessian, central finite differences and ``check_grads``), the curvature
+chart, theta = pi and 2 pi, float32, jit / vmap and input validation.
+
+Everything is float64 (tests/conftest.py) with the tolerances stated in place. The
+batched computations are compiled once each (``fast_jit``, cached helpers) to keep the
+file fast on two cores.
+"""
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import functools  # noqa: E402
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+from jax.test_util import check_grads  # noqa: E402
+
+import pccjax  # noqa: E402
+
+TWO_PI = 2 * np.pi
+PAPER = pccjax.paper_robot()
+ROBOT4 = pccjax.make_robot(4, rest_length=[0.7, 1.3, 0.9, 1.6])
+ROBOTS = {"paper": PAPER, "four": ROBOT4}
+# The derivative tests use two segments (the singular handling is per segment, the
+# chain rule through a bent/straight neighbour is exercised) to halve compile times.
+ROBOT2 = pccjax.make_robot(2, rest_length=[0.8, 1.2])
+CHARTS = ("paper", "curvature")
+FD_STEP = 1e-6  # central differences: truncation ~1e-12, round-off ~1e-10
+FD_TOL = 1e-8
+
+# XLA's backend (LLVM) optimizations triple the compile time of these large graphs and
+# are irrelevant to float64 results; the tests compile without them.
+fast_jit = functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
+
+
+# ---------------------------------------------------------------------------------------
+# Helpers
+# ---------------------------------------------------------------------------------------
+
+
+def random_q(rng, n, size, theta_lo=0.0, theta_hi=TWO_PI):
+    """(size, 3n) paper-chart configurations, phi in [0, 2 pi), dL in [-0.5, 0]."""
+    phi = rng.uniform(0.0, TWO_PI, (size, n))
+    theta = rng.uniform(theta_lo, theta_hi, (size, n))
+    dl = rng.uniform(-0.5, 0.0, (size, n))
+    return np.stack([phi, theta, dl], axis=-1).reshape(size, 3 * n)
+
+
+def paper_segment_transform(q_i, rest_length, s=1.0):
+    """The paper's T_{i-1}^i (Sec. II-A) in NumPy, with theta -> s theta, L -> s L.
+
+    Only for theta away from 0 (the closed form divides by theta).
+    """
+    phi, theta, dl = q_i
+    th, ell = s * theta, s * (rest_length + dl)
+    cp, sp, ct, st = np.cos(phi), np.sin(phi), np.cos(th), np.sin(th)
+    R = np.array(
+        [
+            [cp**2 * (ct - 1) + 1, sp * cp * (ct - 1), -cp * st],
+            [sp * cp * (ct - 1), cp**2 * (1 - ct) + ct, -sp * st],
+            [cp * st, sp * st, ct],
+        ]
+    )
+    t = ell / th * np.array([cp * (ct - 1), sp * (ct - 1), st])
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = R, t
+    return T
+
+
+def chained(robot, q, chart="paper"):
+    """Frames, check points and backbone built only from segment_transform.
+
+    Returns (n+1, 4, 4) frames, (2n, 3) check points, (n*7, 3) backbone (num = 7).
+    """
+    n = robot.n_segments
+    qs = q.reshape(n, 3)
+    frames = [jnp.eye(4, dtype=q.dtype)]
+    cps, bb = [], []
+    svals = jnp.linspace(0.0, 1.0, 7, dtype=q.dtype)
+    for i in range(n):
+        L0 = robot.rest_length[i]
+        T = frames[-1]
+        for s in (0.5, 1.0):
+            cps.append((T @ pccjax.segment_transform(qs[i], L0, s, chart=chart))[:3, 3])
+        seg = jax.vmap(lambda s: pccjax.segment_transform(qs[i], L0, s, chart=chart))(svals)
+        bb.append(jnp.einsum("ij,mjk->mik", T, seg)[:, :3, 3])
+        frames.append(T @ pccjax.segment_transform(qs[i], L0, 1.0, chart=chart))
+    return jnp.stack(frames), jnp.stack(cps), jnp.concatenate(bb)
+
+
+def all_outputs(robot, q, chart):
+    """tip (3,), check points (2n*3,) and frames ((n+1)*16,) concatenated."""
+    return jnp.concatenate(
+        [
+            pccjax.tip_position(robot, q, chart=chart),
+            pccjax.check_points(robot, q, chart=chart).reshape(-1),
+            pccjax.forward_kinematics(robot, q, chart=chart).reshape(-1),
+        ]
+    )
+
+
+def central_fd(f, x, h=FD_STEP):
+    """Central-difference Jacobian of f at x: (*f.shape, x.size)."""
+    eye = jnp.eye(x.shape[0], dtype=x.dtype)
+    cols = jax.vmap(lambda e: (f(x + h * e) - f(x - h * e)) / (2 * h))(eye)
+    return jnp.moveaxis(cols, 0, -1)
+
+
+PHIS = np.array([0.3, 4.5])
+DLS = np.array([-0.1, -0.3])
+
+
+def _path(theta, other=None):
+    """(6,) paper-chart q for ROBOT2: phi = PHIS, dL = DLS, both theta_i = theta, or
+    theta_1 = theta and theta_2 = other."""
+    theta = jnp.asarray(theta, dtype=jnp.float64)
+    th = jnp.stack([theta, theta if other is None else jnp.asarray(other, jnp.float64)])
+    return jnp.stack([jnp.asarray(PHIS), th, jnp.asarray(DLS)], axis=-1).reshape(-1)
+
+
+# ---------------------------------------------------------------------------------------
+# segment_transform: paper formula and geometry
+# ---------------------------------------------------------------------------------------
+
+
+def test_segment_transform_matches_paper_closed_form():
+    """Paper chart and curvature chart (at to_curvature(q_i)) equal the paper's
+    T_{i-1}^i with theta -> s theta, L -> s L, to 1e-12 (theta in [0.01, 2 pi])."""
+    rng = np.random.default_rng(11)
+    q = random_q(rng, 1, 64, theta_lo=0.01)
+    L0 = rng.uniform(0.5, 1.5, 64)
+    s = rng.uniform(0.05, 1.0, 64)
+    s[:2] = [0.3, 1.0]
+    expect = np.stack([paper_segment_transform(*a) for a in zip(q, L0, s)])
+
+    @fast_jit
+    @jax.vmap
+    def seg(qi, l, si):
+        return (
+            pccjax.segment_transform(qi, l, si),
+            pccjax.segment_transform(pccjax.to_curvature(qi), l, si, chart="curvature"),
+            pccjax.segment_transform(qi, l),  # default s = 1
+        )
+
+    T_q, T_k, T_end = seg(q, L0, s)
+    np.testing.assert_allclose(T_q, expect, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(T_k, expect, rtol=0, atol=1e-12)
+    expect_end = np.stack([paper_segment_transform(a, b) for a, b in zip(q, L0)])
+    np.testing.assert_allclose(T_end, expect_end, rtol=0, atol=1e-12)
+
+
+@functools.lru_cache(maxsize=None)
+def _segment_geometry(chart):
+    """40 segment configurations (theta = 0, 1e-8, 1e-4, pi, random), each at
+    s in (0, 0.3, 1, random): T (40, 4, 4, 4) and dt/ds (40, 4, 3) by jax.jacfwd."""
+    rng = np.random.default_rng(12)
+    q = random_q(rng, 1, 40)
+    q[:4, 1] = [0.0, 1e-8, 1e-4, np.pi]
+    L0 = rng.uniform(0.5, 1.5, 40)
+    s = np.stack([np.zeros(40), np.full(40, 0.3), np.ones(40), rng.uniform(0, 1, 40)], axis=1)
+    x = q if chart == "paper" else np.asarray(pccjax.to_curvature(q))
+
+    def one(xi, l, si):
+        T = pccjax.segment_transform(xi, l, si, chart=chart)
+        dt = jax.jacfwd(lambda u: pccjax.segment_transform(xi, l, u, chart=chart)[:3, 3])(si)
+        return T, dt
+
+    T, dt = fast_jit(jax.vmap(jax.vmap(one, in_axes=(None, None, 0))))(x, L0, s)
+    return q, L0, np.asarray(T), np.asarray(dt)
+
+
+@pytest.mark.parametrize("chart", CHARTS)
+def test_segment_rotation_orthonormal(chart):
+    """R^T R = I and det R = 1 (1e-12) at s in {0, 0.3, 1, random}; s = 0 is the identity."""
+    _, _, T, _ = _segment_geometry(chart)
+    assert T.shape == (40, 4, 4, 4)
+    R = T[..., :3, :3]
+    np.testing.assert_allclose(
+        np.einsum("...ji,...jk->...ik", R, R), np.broadcast_to(np.eye(3), R.shape), atol=1e-12
+    )
+    np.testing.assert_allclose(np.linalg.det(R), 1.0, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(T[..., 3, :], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (40, 4, 4)))
+    np.testing.assert_allclose(T[:, 0], np.broadcast_to(np.eye(4), (40, 4, 4)), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("chart", CHARTS)
+def test_segment_z_axis_is_arc_tangent(chart):
+    """Third column of R(s) = dt/ds / |dt/ds| (jax.jacfwd wrt s), and |dt/ds| = L0 + dL
+    (the arc is parametrized proportionally to its length), to 1e-12."""
+    q, L0, T, dt = _segment_geometry(chart)
+    speed = np.linalg.norm(dt, axis=-1)
+    np.testing.assert_allclose(dt / speed[..., None], T[..., :3, 2], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(speed, np.broadcast_to((L0 + q[:, 2])[:, None], (40, 4)), rtol=1e-12)
+
+
+def test_segment_half_and_full_circle():
+    """theta = pi: the tip is 2 L / pi away against the bending direction (cos phi,
+    sin phi), with the z-axis reversed. theta = 2 pi: a full circle, T = I (1e-12)."""
+    phis = np.array([0.0, 0.7, 4.0])
+    q_half = np.stack([phis, np.full(3, np.pi), np.full(3, -0.2)], -1)
+    q_full = np.stack([phis, np.full(3, TWO_PI), np.full(3, -0.2)], -1)
+    seg = fast_jit(jax.vmap(lambda x: pccjax.segment_transform(x, 1.2)))
+    T = seg(q_half)
+    L = 1.2 - 0.2
+    expect = 2 * L / np.pi * np.stack([-np.cos(phis), -np.sin(phis), 0 * phis], -1)
+    np.testing.assert_allclose(T[:, :3, 3], expect, atol=1e-12)
+    np.testing.assert_allclose(T[:, :3, 2], np.broadcast_to([0.0, 0.0, -1.0], (3, 3)), atol=1e-12)
+    np.testing.assert_allclose(seg(q_full), np.broadcast_to(np.eye(4), (3, 4, 4)), atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------
+# Chaining: forward_kinematics, tip_position, check_points, backbone
+# ---------------------------------------------------------------------------------------
+
+
+@functools.lru_cache(maxsize=None)
+def _chain_outputs(name):
+    """For 8 configurations (straight, tiny / pi bends, q = 0, random): the library's
+    frames, tip, check points and backbone (num = 7) in both charts (the curvature chart
+    at to_curvature(q)), each followed by the same built by chaining segment_transform
+    in the paper chart (itself checked against the paper's closed form above)."""
+    robot = ROBOTS[name]
+    n = robot.n_segments
+    rng = np.random.default_rng(21)
+    q = random_q(rng, n, 8)
+    q[0, 1::3] = 0.0  # straight, with phi != 0
+    q[1, 1::3] = [1e-8, 0.0, 2.0, np.pi][:n]
+    q[2] = 0.0  # q = 0
+
+    def run(x, chart):
+        return (
+            pccjax.forward_kinematics(robot, x, chart=chart),
+            pccjax.tip_position(robot, x, chart=chart),
+            pccjax.check_points(robot, x, chart=chart),
+            pccjax.backbone(robot, x, 7, chart=chart),
+        )
+
+    @fast_jit
+    @jax.vmap
+    def both(x):
+        return run(x, "paper"), run(pccjax.to_curvature(x), "curvature"), chained(robot, x)
+
+    out_q, out_k, ref = map(lambda o: tuple(map(np.asarray, o)), both(q))
+    return robot, q, {"paper": out_q + ref, "curvature": out_k + ref}
+
+
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+@pytest.mark.parametrize("chart", CHARTS)
+def test_chain_of_segment_transforms(name, chart):
+    """forward_kinematics = product of segment_transform (1e-12); tip_position = last
+    frame's origin; check_points = [mid_1, end_1, ...] from segment_transform at s = 0.5
+    and 1; backbone (n*num, 3) runs from 0 to the tip along segment_transform(s)."""
+    robot, _, out = _chain_outputs(name)
+    n = robot.n_segments
+    fk, tip, cp, bb, fk_ref, cp_ref, bb_ref = out[chart]
+    assert fk.shape == (8, n + 1, 4, 4) and tip.shape == (8, 3)
+    assert cp.shape == (8, 2 * n, 3) and bb.shape == (8, 7 * n, 3)
+    np.testing.assert_allclose(fk, fk_ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(fk[:, 0], np.broadcast_to(np.eye(4), (8, 4, 4)))
+    np.testing.assert_allclose(tip, fk[:, -1, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cp, cp_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(cp[:, 1::2], fk[:, 1:, :3, 3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(bb, bb_ref, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(bb[:, 0], 0.0)
+    np.testing.assert_allclose(bb[:, -1], tip, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+def test_curvature_chart_kinematics_equal_paper_chart(name):
+    """Every kinematic output in the curvature chart at to_curvature(q) equals the
+    paper chart's at q (1e-12), including the straight pose."""
+    _, _, out = _chain_outputs(name)
+    for a, b in zip(out["paper"], out["curvature"]):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("name", sorted(ROBOTS))
+@pytest.mark.parametrize("chart", CHARTS)
+def test_zero_configuration_is_straight_up(name, chart):
+    """q = 0: the tip is at (0, 0, sum L0); every frame has the identity rotation and its
+    origin at (0, 0, cumsum L0)."""
+    robot, q, out = _chain_outputs(name)
+    assert not q[2].any()
+    fk, tip = out[chart][0][2], out[chart][1][2]
+    L0 = np.asarray(robot.rest_length)
+    np.testing.assert_allclose(tip, [0.0, 0.0, L0.sum()], rtol=0, atol=1e-15)
+    n = robot.n_segments
+    np.testing.assert_array_equal(fk[:, :3, :3], np.broadcast_to(np.eye(3), (n + 1, 3, 3)))
+    z = np.concatenate([[0.0], np.cumsum(L0)])
+    np.testing.assert_allclose(fk[:, :3, 3], np.stack([0 * z, 0 * z, z], -1), atol=1e-15)
+
+
+# ---------------------------------------------------------------------------------------
+# The removable singularity at theta = 0
+# ---------------------------------------------------------------------------------------
+
+
+def test_taylor_expansion_at_straight_pose():
+    """Along q(t) = q_base + t e (e: every theta_i from the straight pose, or theta_1
+    only with the other segments bent), in both charts, for the tip and the frames:
+    f(1e-8) = f(0) + 1e-8 f'(0) and f(1e-4) = f(0) + 1e-4 f'(0) + 0.5e-8 f''(0) to 1e-12
+    relative (the neglected terms are ~1e-24 and ~2e-13 times f'''); f', f'' by jacfwd."""
+    bases = jnp.stack([_path(0.0), _path(0.0, 1.3)])
+    dirs = np.zeros((2, 6))
+    dirs[0, 1::3] = 1.0
+    dirs[1, 1] = 1.0
+
+    def f(t, base, e):
+        q = base + t * e
+        k = pccjax.to_curvature(q)
+        return jnp.concatenate(
+            [
+                pccjax.tip_position(ROBOT2, q),
+                pccjax.forward_kinematics(ROBOT2, q).reshape(-1),
+                pccjax.tip_position(ROBOT2, k, chart="curvature"),
+                pccjax.forward_kinematics(ROBOT2, k, chart="curvature").reshape(-1),
+            ]
+        )
+
+    @fast_jit
+    @jax.vmap
+    def taylor(base, e):
+        g = lambda u: f(u, base, e)
+        zero = jnp.zeros((), base.dtype)
+        d1 = jax.jacfwd(g)
+        return g(zero), g(zero + 1e-8), g(zero + 1e-4), d1(zero), jax.jacfwd(d1)(zero)
+
+    f0, f_eps, f_h, d1, d2 = taylor(bases, jnp.asarray(dirs))
+    assert np.isfinite(d1).all() and np.isfinite(d2).all()
+    scale = np.abs(f0).max()
+    np.testing.assert_allclose(f_eps, f0 + 1e-8 * d1, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(f_h, f0 + 1e-4 * d1 + 0.5e-8 * d2, rtol=0, atol=1e-12 * scale)
+    # the first-order term alone misses the curvature, so the second check has teeth
+    assert np.abs(f_h - (f0 + 1e-4 * d1)).max() > 1e-10 * scale
+
+
+def _derivative_points(chart):
+    """Straight (exactly 0), 1e-8, 1e-4, pi, 2 pi, mixed, and 3 random configurations."""
+    rng = np.random.default_rng(31)
+    pts = [_path(t) for t in (0.0, 1e-8, 1e-4, np.pi, TWO_PI)]
+    pts += [_path(0.0, 1.2), _path(1.2, 0.0)]  # one straight segment, one bent
+    pts += [jnp.asarray(x) for x in random_q(rng, 2, 3)]
+    q = jnp.stack(pts)
+    if chart == "curvature":
+        q = pccjax.to_curvature(q)
+        assert not q[0, 0::3].any() and not q[0, 1::3].any()  # exactly k = 0
+    return q
+
+
+@pytest.mark.parametrize("chart", CHARTS)
+def test_jacobians_agree_with_finite_differences(chart):
+    """jacfwd == jacrev (1e-12) == central FD (h = 1e-6, 1e-8) for tip_position,
+    check_points and forward_kinematics, at theta = 0 / k = 0 exactly, 1e-8, 1e-4, pi,
+    2 pi, mixed and generic configurations; all finite."""
+    q = _derivative_points(chart)
+    f = lambda x: all_outputs(ROBOT2, x, chart)
+
+    @fast_jit
+    @jax.vmap
+    def jacs(x):
+        return jax.jacfwd(f)(x), jax.jacrev(f)(x), central_fd(f, x)
+
+    jf, jr, jd = jacs(q)
+    assert jf.shape == (q.shape[0], 3 + 12 + 48, 6)
+    assert np.isfinite(jf).all() and np.isfinite(jr).all()
+    np.testing.assert_allclose(jf, jr, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(jf, jd, rtol=0, atol=FD_TOL)
+    if chart == "curvature":
+        # smooth through k = 0 and not degenerate there: the tip moves sideways
+        assert np.abs(jf[0, :2, 0::3]).max() > 0.1
+
+
+def test_hessian_of_tip_finite_at_straight_pose():
+    """jax.hessian of tip_position at theta = 0 exactly (and 1e-8, generic) is finite,
+    symmetric and equals central FD of jax.jacfwd (1e-8)."""
+    q = jnp.stack([_path(0.0), _path(1e-8), _path(0.8)])
+    tip = lambda x: pccjax.tip_position(ROBOT2, x)
+
+    @fast_jit
+    @jax.vmap
+    def hess(x):
+        return jax.hessian(tip)(x), central_fd(jax.jacfwd(tip), x)
+
+    H, H_fd = hess(q)
+    assert H.shape == (3, 3, 6, 6) and np.isfinite(H).all()
+    np.testing.assert_allclose(H, jnp.swapaxes(H, -1, -2), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(H, H_fd, rtol=0, atol=FD_TOL)
+
+
+# One jitted function for every point, so that check_grads reuses its compiled
+# derivatives: one segment in the paper chart and one in the curvature chart.
+_SEGMENT_PAIR = jax.jit(
+    lambda x: jnp.concatenate(
+        [
+            pccjax.segment_transform(x[:3], 1.1).reshape(-1),
+            pccjax.segment_transform(x[3:], 0.8, chart="curvature").reshape(-1),
+        ]
+    )
+)
+
+
+@pytest.mark.parametrize("where", ["straight", "tiny", "generic", "pi"])
+def test_check_grads_second_order(where):
+    """jax.test_util.check_grads(order=2, fwd and rev) of segment_transform in both
+    charts at theta = 0 / k = 0 exactly, at 1e-8, at a generic bend and at pi."""
+    theta = {"straight": 0.0, "tiny": 1e-8, "generic": 0.9, "pi": np.pi}[where]
+    q_i = jnp.array([2.0, theta, -0.2])
+    x = jnp.concatenate([q_i, pccjax.to_curvature(q_i)])
+    if where == "straight":
+        assert not x[3:5].any()
+    check_grads(_SEGMENT_PAIR, (x,), order=2, modes=["fwd", "rev"])
+
+
+# ---------------------------------------------------------------------------------------
+# Curvature chart
+# ---------------------------------------------------------------------------------------
+
+
+def test_curvature_chart_round_trip():
+    """from_curvature(to_curvature(q)) = q for theta > 0 (down to 1e-150) and phi in
+    [0, 2 pi) (1e-12); to_curvature(from_curvature(k)) = k; batched leading axes."""
+    rng = np.random.default_rng(41)
+    q = random_q(rng, 3, 200, theta_lo=1e-6)
+    q[:4, 1] = [1e-150, 1e-12, 1e-8, TWO_PI]
+    np.testing.assert_allclose(
+        pccjax.from_curvature(pccjax.to_curvature(q)), q, rtol=1e-12, atol=1e-12
+    )
+    np.testing.assert_allclose(
+        pccjax.from_curvature(pccjax.to_curvature(q))[:4, 1], q[:4, 1], rtol=1e-12, atol=0
+    )
+    k = rng.normal(size=(200, 9))
+    np.testing.assert_allclose(pccjax.to_curvature(pccjax.from_curvature(k)), k, rtol=0, atol=1e-12)
+    back = np.asarray(pccjax.from_curvature(k)).reshape(200, 3, 3)
+    assert (back[..., 0] >= 0).all() and (back[..., 0] < TWO_PI).all() and (back[..., 1] >= 0).all()
+    assert pccjax.to_curvature(q.reshape(4, 50, 9)).shape == (4, 50, 9)
+    assert pccjax.from_curvature(k.reshape(2, 100, 9)).shape == (2, 100, 9)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="library: from_curvature squares kx, ky; kx^2 + ky^2 underflows to 0 for "
+    "|k| < ~1e-154, so such a theta comes back as theta = 0, phi = 0 "
+    "(jnp.hypot-style scaling would not underflow)",
+)
+def test_curvature_chart_round_trip_below_underflow():
+    q = np.array([1.0, 1e-200, -0.1])
+    np.testing.assert_allclose(pccjax.from_curvature(pccjax.to_curvature(q)), q, rtol=1e-12)
+
+
+def test_from_curvature_at_zero():
+    """from_curvature(0) = 0 (phi = theta = 0, dL unchanged) with finite derivatives."""
+    k = jnp.zeros(9).at[2::3].set(jnp.array([-0.1, -0.2, -0.3]))
+    f = pccjax.from_curvature
+    value, J_fwd, J_rev = fast_jit(lambda x: (f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x)))(k)
+    np.testing.assert_array_equal(value, k)
+    for J in (J_fwd, J_rev):
+        assert np.isfinite(J).all()
+        np.testing.assert_array_equal(J[2::3, 2::3], np.eye(3))  # dL passes through
+
+
+# ---------------------------------------------------------------------------------------
+# float32
+# ---------------------------------------------------------------------------------------
+
+
+def test_float32():
+    """A float32 robot (leaves cast with jax.tree.map) with float32 q gives float32,
+    finite outputs equal to float64 on the same rounded inputs to 1e-5 (m), in both
+    charts, including theta = 0, 1e-20, 1e-4; derivatives at theta = 0 / k = 0 are
+    finite float32 and equal float64 to 1e-5."""
+    robot32 = jax.tree.map(lambda x: x.astype(jnp.float32), PAPER)
+    assert robot32.dtype == jnp.float32
+    rng = np.random.default_rng(51)
+    q = random_q(rng, 3, 64)
+    q[0, 1::3] = 0.0
+    q[1, 1::3] = 1e-4
+    q[2, 1::3] = 1e-20
+    q32 = jnp.asarray(q, dtype=jnp.float32)
+    q64 = jnp.asarray(q32, dtype=jnp.float64)  # the same rounded configurations
+
+    def outputs(robot, x):
+        k = pccjax.to_curvature(x)
+        tip = lambda c, y: pccjax.tip_position(robot, y, chart=c)
+        return (
+            jax.vmap(lambda y: tip("paper", y))(x),
+            jax.vmap(lambda y: tip("curvature", y))(k),
+            jax.jacfwd(lambda y: tip("paper", y))(x[0]),
+            jax.jacrev(lambda y: tip("paper", y))(x[0]),
+            jax.jacfwd(lambda y: tip("curvature", y))(k[0]),
+        )
+
+    out32 = fast_jit(outputs)(robot32, q32)
+    out64 = fast_jit(outputs)(PAPER, q64)
+    for a, b in zip(out32, out64):
+        assert a.dtype == jnp.float32 and b.dtype == jnp.float64
+        assert np.isfinite(a).all()
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+
+
+# ---------------------------------------------------------------------------------------
+# jit, vmap, validation
+# ---------------------------------------------------------------------------------------
+
+
+def test_jit_and_vmap_every_kinematics_function():
+    """jit(vmap(f)) of every public kinematics function has the batched shape and
+    equals jit(f) applied sample by sample (1e-14)."""
+    robot = pccjax.make_robot(2, rest_length=[0.7, 1.3])
+    q = jnp.asarray(random_q(np.random.default_rng(61), 2, 3))
+    q = q.at[0, 1::3].set(0.0)
+
+    def every(x):
+        k = pccjax.to_curvature(x)
+        return {
+            "tip_position": pccjax.tip_position(robot, x),
+            "tip_position_k": pccjax.tip_position(robot, k, chart="curvature"),
+            "forward_kinematics": pccjax.forward_kinematics(robot, x),
+            "forward_kinematics_k": pccjax.forward_kinematics(robot, k, chart="curvature"),
+            "check_points": pccjax.check_points(robot, x),
+            "check_points_k": pccjax.check_points(robot, k, chart="curvature"),
+            "backbone": pccjax.backbone(robot, x, 6),
+            "backbone_k": pccjax.backbone(robot, k, 6, chart="curvature"),
+            "to_curvature": k,
+            "from_curvature": pccjax.from_curvature(k),
+            "segment_transform": pccjax.segment_transform(x[:3], 0.8, 0.6),
+            "segment_transform_k": pccjax.segment_transform(k[:3], 0.8, 0.6, chart="curvature"),
+        }
+
+    shapes = {
+        "tip_position": (3,),
+        "forward_kinematics": (3, 4, 4),
+        "check_points": (4, 3),
+        "backbone": (12, 3),
+        "to_curvature": (6,),
+        "from_curvature": (6,),
+        "segment_transform": (4, 4),
+    }
+    batched = fast_jit(jax.vmap(every))(q)
+    single = fast_jit(every)
+    one_by_one = [single(x) for x in q]
+    for name, value in batched.items():
+        assert value.shape == (3, *shapes[name.removesuffix("_k")]), name
+        expect = np.stack([o[name] for o in one_by_one])
+        np.testing.assert_allclose(value, expect, rtol=0, atol=1e-14, err_msg=name)
+    np.testing.assert_allclose(batched["from_curvature"][1:], q[1:], rtol=0, atol=1e-12)
+    # vmap over the arc fraction and over the rest length of segment_transform
+    s = jnp.linspace(0.0, 1.0, 5)
+    assert jax.vmap(lambda u: pccjax.segment_transform(q[1, :3], 0.8, u))(s).shape == (5, 4, 4)
+    assert jax.vmap(lambda l: pccjax.segment_transform(q[1, :3], l))(s + 0.5).shape == (5, 4, 4)
+    # jit with the static keyword arguments as static arguments
+    bb = jax.jit(pccjax.backbone, static_argnames=("num", "chart"))
+    np.testing.assert_allclose(
+        bb(robot, q[1], num=6, chart="paper"), batched["backbone"][1], rtol=0, atol=1e-14
+    )
+
+
+def test_bad_inputs_raise():
+    """Wrong q shapes (also under vmap) and unknown charts raise ValueError naming the
+    argument; so do a q_i that is not (3,) and a backbone num that is not an int >= 2."""
+    robot = PAPER
+    for f in (pccjax.tip_position, pccjax.forward_kinematics, pccjax.check_points, pccjax.backbone):
+        for bad in (jnp.zeros(8), jnp.zeros(12), jnp.zeros((2, 9)), jnp.zeros(())):
+            with pytest.raises(ValueError, match="q"):
+                f(robot, bad)
+        with pytest.raises(ValueError, match="q"):
+            jax.vmap(lambda x: f(robot, x))(jnp.zeros((2, 8)))
+        for chart in ("foo", "Paper"):
+            with pytest.raises(ValueError, match="chart"):
+                f(robot, jnp.zeros(9), chart=chart)
+    for bad in (jnp.zeros(4), jnp.zeros(9), jnp.zeros((1, 3))):
+        with pytest.raises(ValueError, match="q_i"):
+            pccjax.segment_transform(bad, 1.0)
+    with pytest.raises(ValueError, match="chart"):
+        pccjax.segment_transform(jnp.zeros(3), 1.0, chart="foo")
+    for num in (1, 0, 2.5):
+        with pytest.raises(ValueError, match="num"):
+            pccjax.backbone(robot, jnp.zeros(9), num)
