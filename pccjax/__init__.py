@@ -19,6 +19,7 @@ from ._actuation import actuation_matrix as actuation_matrix
 from ._actuation import alpha as alpha
 from ._actuation import alpha_inv as alpha_inv
 from ._actuation import chamber_matrix as chamber_matrix
+from ._actuation import steady_state_wrench as steady_state_wrench
 from ._allocation import PAPER_LAYOUT_ANGLES as PAPER_LAYOUT_ANGLES
 from ._allocation import admissible_margin as admissible_margin
 from ._allocation import allocate as allocate
@@ -27,6 +28,7 @@ from ._allocation import allocate_segment as allocate_segment
 from ._allocation import chamber_matrix_from_layout as chamber_matrix_from_layout
 from ._allocation import force_bounds as force_bounds
 from ._allocation import segment_margin as segment_margin
+from ._batching import batched as batched
 from ._dynamics import coriolis_matrix as coriolis_matrix
 from ._dynamics import damping_matrix as damping_matrix
 from ._dynamics import energy as energy

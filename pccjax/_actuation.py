@@ -21,9 +21,11 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import block_diag
 
-from ._kinematics import _check_chart, _check_config
+from ._dynamics import gravity_vector, stiffness_matrix
+from ._kinematics import _check_chart, _check_config, from_curvature, to_curvature
 from ._robot import Robot
 from ._special import sinc3_sq, sinc_sq
+from ._trig import sincos
 
 
 def chamber_matrix(delta):
@@ -55,7 +57,7 @@ def _alpha_paper(q_i, rest_length):
     L = rest_length + dl
     u = th * th
     S, A = sinc_sq(u), sinc3_sq(u)
-    c, s = jnp.cos(phi), jnp.sin(phi)
+    s, c = sincos(phi)
     z = jnp.zeros_like(th)
     sth = th * S
     return jnp.stack(
@@ -108,7 +110,7 @@ def _alpha_inv_paper(q_i, rest_length):
     S_safe = jnp.where(zero, 1.0, S)
     inv_sth = 1.0 / (th_safe * S_safe)
     e13 = L * th * A / S_safe  # L (th - sin th) / (th sin th)
-    c, s = jnp.cos(phi), jnp.sin(phi)
+    s, c = sincos(phi)
     z, o = jnp.zeros_like(th), jnp.ones_like(th)
     return jnp.stack(
         [
@@ -178,3 +180,36 @@ def actuation_matrix(robot: Robot, q, *, chart: str = "paper"):
         for i in range(robot.n_segments)
     ]
     return block_diag(*blocks)
+
+
+@functools.partial(jax.jit, static_argnames=("chart", "variant"))
+def steady_state_wrench(robot: Robot, q, *, chart: str = "paper", variant: str = "curvature"):
+    """Steady-state chamber wrench ``tau_xyz = alpha^-1(q) (K q + G(q))`` (eq. 18).
+
+    This is what controller (17) and sub-map 1 demand to hold ``q`` at rest.
+
+    Args:
+      q: (3n,) configuration in ``chart``.
+      variant: ``"curvature"`` (default): computed in the curvature chart,
+        ``alpha_k^-1 (K_k k + G_k(k))``, continuous at theta = 0; ``"paper"``: the
+        paper's generalized inverse (eq. 7) applied to ``K q + G(q)`` in the paper's
+        chart, which drops the finite limit of ``tau_phi / sin(theta)`` at theta = 0
+        exactly and so is discontinuous there (design.md section 5).
+
+    Returns:
+      (n, 3) ``(tau_x, tau_y, f_z)`` per segment; unbounded near theta = pi.
+    """
+
+    if variant not in ("curvature", "paper"):
+        raise ValueError(f"variant: must be 'curvature' or 'paper', got {variant!r}")
+    q = _check_config(robot, q, chart)
+    n = robot.n_segments
+    work = variant
+    if work == "curvature":
+        x = to_curvature(q) if chart == "paper" else q
+    else:
+        x = from_curvature(q) if chart == "curvature" else q
+    tau = stiffness_matrix(robot, chart=work) @ x + gravity_vector(robot, x, chart=work)
+    inv = _alpha_inv_curvature if work == "curvature" else _alpha_inv_paper
+    xs, ts = x.reshape(n, 3), tau.reshape(n, 3)
+    return jnp.stack([inv(xs[i], robot.rest_length[i]) @ ts[i] for i in range(n)])

@@ -28,11 +28,9 @@ from ._kinematics import (
     _check_chart,
     _check_config,
     _points_on_segments,
-    _segment_rt,
-    to_curvature,
 )
+from . import _chain
 from ._robot import Robot
-from ._special import cosc_sq, sinc3_sq
 
 
 @functools.lru_cache(maxsize=None)
@@ -57,68 +55,26 @@ def _mass_points_fn(robot: Robot, chart: str, s):
     return points
 
 
-def _segment_local(k_i, length, s):
-    """Local frame (R, t at s = 1) and node positions t(s) (m, 3) of one segment."""
-    R, t_end = _segment_rt(k_i, length, 1.0)
-    _, t_nodes = _segment_rt(k_i, length, s)
-    return R, t_end, t_nodes
-
-
-def _vee_cols(W):
-    """(3, 3, c) stack of skew matrices -> (3, c) axial vectors."""
-    return jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
-
-
 def _node_jacobians(robot: Robot, q, chart: str, s):
-    """Positions (n, m, 3) and Jacobians (n, m, 3, 3n) of the nodes at fractions s.
+    """Jacobians (n, m, 3, 3n) of the quadrature nodes at fractions s.
 
-    Exploits the chain structure: a node on segment i depends on q_1..q_i only.
-    Each segment's local derivatives come from forward mode over its own three
-    coordinates; segment j moves every distal node as the rigid twist of S_j,
-    ``dp/dq_ja = omega_ja x (p - o_j) + v_ja`` (base frame).
+    A node p on segment i moves with ``v0_ja + omega_ja x p`` for a coordinate of
+    segment j < i, with its own node velocity for j = i, and not at all for j > i.
     """
-    n = robot.n_segments
-    k = _as_curvature(robot, q, chart)
-    dtype = k.dtype
-    m = s.shape[0]
-    Rw = [jnp.eye(3, dtype=dtype)]  # world rotation of S_0..S_n
-    ow = [jnp.zeros(3, dtype=dtype)]  # world origin of S_0..S_n
-    pts, node_cols, twists = [], [], []
-    for j in range(n):
-        local = lambda kj: _segment_local(kj, robot.rest_length[j], s)
-        R, t_end, t_nodes = local(k[j])
-        dR, dt_end, dt_nodes = jax.jacfwd(local)(k[j])
-        if chart == "paper":  # chain rule through k_j(q_j), E = dk_j/dq_j
-            E = jax.jacfwd(to_curvature)(q.reshape(n, 3)[j])
-            dR, dt_end, dt_nodes = dR @ E, dt_end @ E, dt_nodes @ E
-        omega = Rw[j] @ _vee_cols(jnp.einsum("abc,db->adc", dR, R))  # (3, 3): column per coordinate
-        v = Rw[j] @ dt_end
-        pts.append(ow[j][None, :] + t_nodes @ Rw[j].T)
-        node_cols.append(jnp.einsum("ab,mbc->mac", Rw[j], dt_nodes))
-        ow.append(ow[j] + Rw[j] @ t_end)
-        Rw.append(Rw[j] @ R)
-        twists.append((omega, v))
-    J_rows = []
-    for i in range(n):
+    segs = _chain.segments(robot, q, chart, s)
+    rows = []
+    for i, si in enumerate(segs):
         blocks = []
-        for j in range(n):
+        for j, sj in enumerate(segs):
             if j < i:
-                omega, v = twists[j]
-                r = pts[i] - ow[j + 1][None, :]  # (m, 3)
-                blocks.append(jnp.cross(omega.T[None, :, :], r[:, None, :]).swapaxes(1, 2) + v[None])
+                rigid = jnp.cross(sj.omega.T[None, :, :], si.nodes[:, None, :]) + sj.v0.T[None]
+                blocks.append(rigid.swapaxes(1, 2))
             elif j == i:
-                blocks.append(node_cols[i])
+                blocks.append(si.node_vel)
             else:
-                blocks.append(jnp.zeros((m, 3, 3), dtype=dtype))
-        J_rows.append(jnp.concatenate(blocks, axis=-1))
-    return jnp.stack(pts), jnp.stack(J_rows)
-
-
-def _jacobians(robot: Robot, q, chart: str):
-    """Node Jacobians J (n, m, 3, 3n) and node mass weights (n, m)."""
-    q = _check_config(robot, q, chart)
-    s, mw = _node_weights(robot, q.dtype)
-    return _node_jacobians(robot, q, chart, s)[1], mw
+                blocks.append(jnp.zeros_like(si.node_vel))
+        rows.append(jnp.concatenate(blocks, axis=-1))
+    return jnp.stack(rows)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -135,8 +91,9 @@ def mass_matrix(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3n, 3n) [kg, kg m, kg m^2 entries by coordinate units].
     """
-    J, mw = _jacobians(robot, q, chart)
-    return jnp.einsum("ij,ijak,ijal->kl", mw, J, J)
+    q = _check_config(robot, q, chart)
+    s, mw = _node_weights(robot, q.dtype)
+    return _chain.mass_matrix(robot, _chain.segments(robot, q, chart, s), mw)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -156,38 +113,24 @@ def coriolis_matrix(robot: Robot, q, qd, *, chart: str = "paper"):
     q = _check_config(robot, q, chart)
     qd = _check_config(robot, qd, chart, "qd")
     s, mw = _node_weights(robot, q.dtype)
-    jac = lambda x: _node_jacobians(robot, x, chart, s)[1]
+    jac = lambda x: _node_jacobians(robot, x, chart, s)
     J, Jd = jax.jvp(jac, (q,), (qd,))
     return jnp.einsum("ij,ijak,ijal->kl", mw, J, Jd)
 
 
-def _bias_terms(robot: Robot, q, qd, chart: str):
-    """B (3n, 3n) and the Coriolis vector C(q, qd) qd (3n,) in one pass."""
-    s, mw = _node_weights(robot, q.dtype)
+def _node_accelerations(robot: Robot, q, qd, chart: str, s):
+    """d^2 p [qd, qd] (n, m, 3): node accelerations at zero qdd (nested forward mode)."""
     points = _mass_points_fn(robot, chart, s)
-    J = _node_jacobians(robot, q, chart, s)[1]
-    # second directional derivative d^2 p [qd, qd] = J_dot qd
     velocity = lambda x: jax.jvp(points, (x,), (qd,))[1]
-    acc = jax.jvp(velocity, (q,), (qd,))[1]
-    B = jnp.einsum("ij,ijak,ijal->kl", mw, J, J)
-    c = jnp.einsum("ij,ijak,ija->k", mw, J, acc)
-    return B, c
+    return jax.jvp(velocity, (q,), (qd,))[1]
 
 
 def _potential_gravity(robot: Robot, q, chart: str):
     """Gravitational energy -sum_i m_i g . centroid_i (exact arc centroids)."""
     k = _as_curvature(robot, q, chart)
     Rs, os = _base_frames(robot, k)
-    U = jnp.zeros((), dtype=k.dtype)
-    for i in range(robot.n_segments):
-        kx, ky, dl = k[i, 0], k[i, 1], k[i, 2]
-        u = kx * kx + ky * ky
-        A, C = sinc3_sq(u), cosc_sq(u)
-        # integral_0^1 t(s) ds = L (-kx A, -ky A, C)
-        centroid_local = (robot.rest_length[i] + dl) * jnp.stack([-kx * A, -ky * A, C])
-        centroid = os[i] + Rs[i] @ centroid_local
-        U = U - robot.mass[i] * jnp.dot(robot.gravity, centroid)
-    return U
+    centroids = [os[i] + Rs[i] @ _chain.arc_centroid(k[i], robot.rest_length[i]) for i in range(robot.n_segments)]
+    return -jnp.dot(robot.mass, jnp.stack(centroids) @ robot.gravity)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -299,8 +242,11 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     q = _check_config(robot, q, chart)
     qd = _check_config(robot, qd, chart, "qd")
     tau = _check_config(robot, tau, chart, "tau")
-    B, c = _bias_terms(robot, q, qd, chart)
-    G = gravity_vector(robot, q, chart=chart)
+    s, mw = _node_weights(robot, q.dtype)
+    segs = _chain.segments(robot, q, chart, s)
+    B = _chain.mass_matrix(robot, segs, mw)
+    c = _chain.coriolis_force(robot, segs, mw, _node_accelerations(robot, q, qd, chart, s))
+    G = _chain.gravity(robot, segs)
     rhs = tau - c - G - _stiffness_diag(robot, chart) * q - _damping_diag(robot, q, chart) * qd
     if chart == "paper":
         straight = jnp.zeros((robot.n_segments, 3), dtype=bool)

@@ -19,6 +19,7 @@ import jax.numpy as jnp
 
 from ._robot import Robot
 from ._special import cosc_sq, sinc_sq
+from ._trig import sincos
 
 CHARTS = ("paper", "curvature")
 
@@ -36,7 +37,8 @@ def to_curvature(q):
     q = jnp.asarray(q)
     qs = q.reshape(q.shape[:-1] + (-1, 3))
     phi, theta, dl = qs[..., 0], qs[..., 1], qs[..., 2]
-    k = jnp.stack([theta * jnp.cos(phi), theta * jnp.sin(phi), dl], axis=-1)
+    s, c = sincos(phi)
+    k = jnp.stack([theta * c, theta * s, dl], axis=-1)
     return k.reshape(q.shape)
 
 

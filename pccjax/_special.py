@@ -18,6 +18,8 @@ import math
 
 import jax.numpy as jnp
 
+from ._trig import sincos
+
 _U_SWITCH = 1.0
 _N_TERMS = 9
 
@@ -42,12 +44,18 @@ def _switch(u, series_fn, closed_fn):
     return jnp.where(small, series_fn(series_u), closed_fn(closed_u))
 
 
+def _half_angle(v):
+    t = jnp.sqrt(v)
+    sh, ch = sincos(0.5 * t)
+    return t, sh, ch
+
+
 def sinc_sq(u):
     """S(u) = sin(theta)/theta with u = theta^2. Shape as u."""
 
     def closed(v):
-        t = jnp.sqrt(v)
-        return jnp.sin(t) / t
+        t, sh, ch = _half_angle(v)
+        return 2.0 * sh * ch / t
 
     return _switch(u, lambda v: _series(v, 1), closed)
 
@@ -56,9 +64,8 @@ def cosc_sq(u):
     """C(u) = (1 - cos(theta))/theta^2 with u = theta^2. Shape as u."""
 
     def closed(v):
-        t = jnp.sqrt(v)
-        h = jnp.sin(0.5 * t)
-        return 2.0 * h * h / v
+        _, sh, _ = _half_angle(v)
+        return 2.0 * sh * sh / v
 
     return _switch(u, lambda v: _series(v, 2), closed)
 
@@ -67,7 +74,7 @@ def sinc3_sq(u):
     """A(u) = (theta - sin(theta))/theta^3 with u = theta^2. Shape as u."""
 
     def closed(v):
-        t = jnp.sqrt(v)
-        return (t - jnp.sin(t)) / (v * t)
+        t, sh, ch = _half_angle(v)
+        return (t - 2.0 * sh * ch) / (v * t)
 
     return _switch(u, lambda v: _series(v, 3), closed)

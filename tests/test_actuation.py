@@ -68,17 +68,70 @@ def body_jacobian_rows(x, L0, chart):
     return jnp.stack([omega_hat[2, 1], omega_hat[0, 2], v[2]])
 
 
-def random_segments(rng, size, theta):
-    """(size, 3) paper-chart q_i with the given thetas (array of size), L0 (size,)."""
-    phi = rng.uniform(0.0, TWO_PI, size)
-    dl = rng.uniform(-0.5, 0.0, size)
-    return np.stack([phi, theta, dl], -1), rng.uniform(0.5, 1.5, size)
+# ---------------------------------------------------------------------------------------
+# One table of per-segment samples, evaluated in a single compiled call
+# ---------------------------------------------------------------------------------------
+
+PHYS_PHI, PHYS_DL, PHYS_L0 = 1.1, -0.2, 1.0  # rows for the discontinuity tests
+LIMIT_DIRS = np.linspace(0.0, TWO_PI, 7)
+LIMIT_RHO = np.array([1e-2, 1e-4, 1e-8, 1e-12, 0.0])
+CONT_DIRS = np.array([[1.0, 0.0], [0.0, 1.0], [0.6, -0.8], [-0.28, -0.96]])
+CONT_RHO = np.array([0.0, 1e-12, 1e-6])
 
 
-def special_thetas(rng, size):
-    th = rng.uniform(0.0, TWO_PI, size)
-    th[:6] = [0.0, 0.0, 1e-12, 1e-8, 1e-4, np.pi]
-    return th
+@functools.lru_cache(maxsize=None)
+def _samples():
+    """Rows of (q_i, k_i, L0). Group "q" is drawn in the paper chart (k = to_curvature(q)):
+    theta = 0 (twice), 1e-12, 1e-8, 1e-4, 1e-2, pi, 2 pi, pi + 1e-9, 2 pi - 1e-9, 40 random
+    (20 in [0.05, 3], 20 in [3.3, 6]), and the two "phys" rows (phi = 1.1, theta = 0 and
+    1e-12). Group "k" is drawn in the curvature chart (q = from_curvature(k)): "limit"
+    (7 directions x |k| in LIMIT_RHO), "cont" (4 directions x |k| in CONT_RHO), and "fd"
+    (k0 = (0, 0, -0.2) +- 1e-6 e_j). Returns the rows, the index sets, and every output."""
+    rng = np.random.default_rng(101)
+    special = [0.0, 0.0, 1e-12, 1e-8, 1e-4, 1e-2, np.pi, TWO_PI, np.pi + 1e-9, TWO_PI - 1e-9]
+    th = np.concatenate([special, rng.uniform(0.05, 3.0, 20), rng.uniform(3.3, 6.0, 20)])
+    q_a = np.stack([rng.uniform(0, TWO_PI, th.size), th, rng.uniform(-0.5, 0, th.size)], -1)
+    L_a = rng.uniform(0.5, 1.5, th.size)
+    q_phys = np.array([[PHYS_PHI, 0.0, PHYS_DL], [PHYS_PHI, 1e-12, PHYS_DL]])
+    P, R = np.meshgrid(LIMIT_DIRS, LIMIT_RHO, indexing="ij")
+    k_lim = np.stack([R * np.cos(P), R * np.sin(P), np.full_like(P, -0.3)], -1).reshape(-1, 3)
+    k_cont = np.array([[r * d[0], r * d[1], -0.2] for d in CONT_DIRS for r in CONT_RHO])
+    k0 = np.array([0.0, 0.0, -0.2])
+    k_fd = np.stack([k0 + sgn * FD_STEP * e for e in np.eye(3) for sgn in (1, -1)])
+
+    q_rows = np.concatenate([q_a, q_phys])
+    k_rows = np.concatenate([k_lim, k_cont, k_fd])
+    q = np.concatenate([q_rows, np.asarray(pccjax.from_curvature(k_rows))])
+    k = np.concatenate([np.asarray(pccjax.to_curvature(q_rows)), k_rows])
+    L0 = np.concatenate([L_a, [PHYS_L0] * 2, [1.2] * len(k_lim), [0.9] * (len(k_cont) + 6)])
+    idx, start = {}, 0
+    sizes = (("q", len(q_a)), ("phys", 2), ("limit", len(k_lim)), ("cont", len(k_cont)), ("fd", 6))
+    for name, size in sizes:
+        idx[name] = np.arange(start, start + size)
+        start += size
+
+    @fast_jit
+    @jax.vmap
+    def run(qi, ki, l):
+        a = lambda x: pccjax.alpha(x, l)
+        ak = lambda x: pccjax.alpha(x, l, chart="curvature")
+        aik = lambda x: pccjax.alpha_inv(x, l, chart="curvature")
+        return {
+            "alpha": a(qi),
+            "alpha_inv": pccjax.alpha_inv(qi, l),
+            "body": body_jacobian_rows(qi, l, "paper"),
+            "d_alpha": jax.jacfwd(a)(qi),
+            "alpha_k": ak(ki),
+            "alpha_inv_k": aik(ki),
+            "body_k": body_jacobian_rows(ki, l, "curvature"),
+            "d_alpha_k": jax.jacfwd(ak)(ki),
+            "d_alpha_inv_k": jax.jacfwd(aik)(ki),
+            "dq_dk": jax.jacfwd(pccjax.from_curvature)(ki),
+            "dk_dq": jax.jacfwd(pccjax.to_curvature)(qi),
+        }
+
+    out = {key: np.asarray(v) for key, v in run(q, k, L0).items()}
+    return q, k, L0, idx, out
 
 
 # ---------------------------------------------------------------------------------------
@@ -90,82 +143,77 @@ def test_chamber_matrix_is_eq4():
     for d in (0.2, 0.37):
         expect = np.array([[0, 0, d, -d], [-d, d, 0, 0], [1, 1, 1, 1]], dtype=float)
         np.testing.assert_array_equal(pccjax.chamber_matrix(d), expect)
-        np.testing.assert_array_equal(jax.jit(pccjax.chamber_matrix)(d), expect)
-    assert jax.vmap(pccjax.chamber_matrix)(jnp.array([0.1, 0.2, 0.3])).shape == (3, 3, 4)
+    batched = jax.jit(jax.vmap(pccjax.chamber_matrix))(jnp.array([0.1, 0.2, 0.3]))
+    assert batched.shape == (3, 3, 4)
+    np.testing.assert_array_equal(batched[1], pccjax.chamber_matrix(0.2))
     # the null space of design.md 6
-    np.testing.assert_allclose(pccjax.chamber_matrix(0.2) @ np.array([1, 1, -1, -1]), 0, atol=0)
-
-
-@functools.lru_cache(maxsize=None)
-def _alpha_samples():
-    """alpha, alpha_inv and body-Jacobian rows in both charts for 48 segments."""
-    rng = np.random.default_rng(101)
-    q, L0 = random_segments(rng, 48, special_thetas(rng, 48))
-    k = np.asarray(pccjax.to_curvature(q))
-    assert not k[0, :2].any()
-
-    @fast_jit
-    @jax.vmap
-    def run(qi, ki, l):
-        dq_dk = jax.jacfwd(pccjax.from_curvature)(ki)
-        return {
-            "alpha": pccjax.alpha(qi, l),
-            "alpha_inv": pccjax.alpha_inv(qi, l),
-            "body": body_jacobian_rows(qi, l, "paper"),
-            "alpha_k": pccjax.alpha(ki, l, chart="curvature"),
-            "alpha_inv_k": pccjax.alpha_inv(ki, l, chart="curvature"),
-            "body_k": body_jacobian_rows(ki, l, "curvature"),
-            "dq_dk": dq_dk,
-        }
-
-    out = {key: np.asarray(v) for key, v in run(q, k, L0).items()}
-    return q, k, L0, out
+    np.testing.assert_array_equal(pccjax.chamber_matrix(0.2) @ np.array([1, 1, -1, -1]), 0.0)
 
 
 def test_alpha_closed_form_eq5_eq6():
-    """alpha = eq. 5 for theta != 0 (1e-12 relative to its scale; theta >= 1e-4 so that
-    NumPy's cancelling (theta - sin theta) is accurate), eq. 6 at theta = 0 exactly."""
-    q, _, L0, out = _alpha_samples()
-    for i in range(len(q)):
+    """alpha = eq. 5 for theta != 0 (1e-12; theta >= 1e-4 so that NumPy's cancelling
+    theta - sin(theta) is accurate), eq. 6 at theta = 0 exactly (1e-15: XLA's and
+    NumPy's sin may differ by an ulp)."""
+    q, _, L0, idx, out = _samples()
+    n_zero = 0
+    for i in idx["q"]:
         if q[i, 1] == 0:
             phi = q[i, 0]
             eq6 = np.array([[0, 0, 0], [-np.sin(phi), np.cos(phi), 0], [0, 0, 1]])
-            np.testing.assert_array_equal(out["alpha"][i], eq6)
+            np.testing.assert_allclose(out["alpha"][i], eq6, rtol=0, atol=1e-15)
+            n_zero += 1
         elif q[i, 1] >= 1e-4:
             np.testing.assert_allclose(out["alpha"][i], eq5(q[i], L0[i]), rtol=0, atol=1e-12)
+    assert n_zero == 2
 
 
 @pytest.mark.parametrize("chart", CHARTS)
 def test_alpha_is_transposed_body_jacobian(chart):
     """alpha = (rows omega_x, omega_y, v_z of the tip body Jacobian)^T with the two torque
-    columns negated (design.md 5), 1e-12, at theta = 0, 1e-12, 1e-8, 1e-4, pi and random;
-    in the curvature chart (Jacobian wrt k) including k = 0 exactly."""
-    _, _, _, out = _alpha_samples()
+    columns negated (design.md 5), 1e-12, on every sample (theta = 0, 1e-12, 1e-8, 1e-4,
+    pi, 2 pi, random); in the curvature chart (Jacobian wrt k) including k = 0 exactly."""
+    _, _, _, _, out = _samples()
     a, body = (out["alpha"], out["body"]) if chart == "paper" else (out["alpha_k"], out["body_k"])
     np.testing.assert_allclose(a, np.swapaxes(body, -1, -2) * SIGN, rtol=0, atol=1e-12)
 
 
 def test_alpha_inv_paper_eq7_eq8():
     """The paper's inverse: eq. 7 (1e-10 relative), alpha alpha_inv = alpha_inv alpha = I
-    for theta != 0 (1e-10; theta >= 1e-4 and away from pi so that the product is well
-    conditioned), diag(0, 1, 1) at theta = 0 exactly (eq. 8), with eq. 7's second branch."""
-    rng = np.random.default_rng(102)
-    th = np.concatenate([[0.0, 0.0, 1e-4, 1e-2], rng.uniform(0.05, 3.0, 20), rng.uniform(3.3, 6.0, 20)])
-    q, L0 = random_segments(rng, th.size, th)
-
-    @fast_jit
-    @jax.vmap
-    def run(qi, l):
-        return pccjax.alpha(qi, l), pccjax.alpha_inv(qi, l)
-
-    a, a_inv = map(np.asarray, run(q, L0))
-    for i in range(th.size):
-        np.testing.assert_allclose(a_inv[i], eq7(q[i], L0[i]), rtol=1e-10, atol=1e-12)
-        if th[i] == 0:
-            np.testing.assert_allclose(a[i] @ a_inv[i], np.diag([0.0, 1.0, 1.0]), rtol=0, atol=1e-15)
-        else:
+    for theta != 0 (1e-10; theta >= 1e-4 and 0.2 away from pi, 2 pi, so that the product
+    is well conditioned), diag(0, 1, 1) at theta = 0 exactly (eq. 8), with eq. 7's
+    second branch there."""
+    q, _, L0, idx, out = _samples()
+    a, a_inv = out["alpha"], out["alpha_inv"]
+    for i in np.concatenate([idx["q"], idx["phys"]]):
+        th = q[i, 1]
+        if th == 0:
+            np.testing.assert_allclose(a_inv[i], eq7(q[i], L0[i]), rtol=0, atol=1e-15)
+            np.testing.assert_allclose(a[i] @ a_inv[i], np.diag([0, 1.0, 1]), rtol=0, atol=1e-15)
+        elif th >= 1e-4 and min(abs(th - np.pi), abs(th - TWO_PI)) > 0.2:
+            np.testing.assert_allclose(a_inv[i], eq7(q[i], L0[i]), rtol=1e-10, atol=1e-12)
             np.testing.assert_allclose(a[i] @ a_inv[i], np.eye(3), rtol=0, atol=1e-10)
             np.testing.assert_allclose(a_inv[i] @ a[i], np.eye(3), rtol=0, atol=1e-10)
+
+
+def test_alpha_at_pi_and_two_pi():
+    """alpha and its derivatives are finite at theta = pi, 2 pi and just off (both
+    charts); alpha_inv has huge entries (> 1e8; sin theta ~ 1e-16 or 1e-9) but no NaN."""
+    q, _, _, idx, out = _samples()
+    rows = idx["q"][6:10]
+    np.testing.assert_allclose(q[rows, 1], [np.pi, TWO_PI, np.pi + 1e-9, TWO_PI - 1e-9])
+    for key in ("alpha", "d_alpha", "alpha_k", "d_alpha_k"):
+        assert np.isfinite(out[key][rows]).all(), key
+    for key in ("alpha_inv", "alpha_inv_k"):
+        v = out[key][rows]
+        assert not np.isnan(v).any(), key
+        assert (np.abs(v).max(axis=(1, 2)) > 1e8).all(), key
+        assert (np.abs(v).max(axis=(1, 2))[:2] > 1e12).all(), key
+
+
+def test_alpha_derivatives_finite_at_straight_pose():
+    """jax.jacfwd of the paper chart's alpha is finite at theta = 0 (and everywhere)."""
+    _, _, _, _, out = _samples()
+    assert np.isfinite(out["d_alpha"]).all()
 
 
 # ---------------------------------------------------------------------------------------
@@ -176,59 +224,58 @@ def test_alpha_inv_paper_eq7_eq8():
 def test_curvature_alpha_is_transformed_paper_alpha():
     """alpha_k = (dq/dk)^T alpha(q) for theta != 0 (1e-10), dq/dk = jacfwd(from_curvature):
     generalized forces transform as tau_k = (dq/dk)^T tau_q."""
-    q, _, _, out = _alpha_samples()
-    for i in np.flatnonzero(q[:, 1] >= 1e-8):
-        expect = out["dq_dk"][i].T @ out["alpha"][i]
-        np.testing.assert_allclose(out["alpha_k"][i], expect, rtol=1e-10, atol=1e-10)
+    q, _, _, idx, out = _samples()
+    rows = [i for i in idx["q"] if q[i, 1] >= 1e-8]
+    assert len(rows) > 40
+    expect = np.einsum("bji,bjk->bik", out["dq_dk"][rows], out["alpha"][rows])
+    np.testing.assert_allclose(out["alpha_k"][rows], expect, rtol=1e-10, atol=1e-10)
 
 
 def test_curvature_alpha_limit_at_zero():
-    """alpha_k -> [[0, 1, 0], [-1, 0, 0], [0, 0, 1]] as k -> 0 from every direction
+    """alpha_k -> [[0, 1, 0], [-1, 0, 0], [0, 0, 1]] as k -> 0 from 7 directions
     (error <= |k|), and equals it at k = 0."""
-    phis = np.linspace(0.0, TWO_PI, 7)
-    rho = np.array([1e-2, 1e-4, 1e-8, 1e-12, 0.0])
-    P, Rr = np.meshgrid(phis, rho, indexing="ij")
-    k = np.stack([Rr * np.cos(P), Rr * np.sin(P), np.full_like(P, -0.3)], -1).reshape(-1, 3)
-    a = np.asarray(jax.vmap(lambda x: pccjax.alpha(x, 1.2, chart="curvature"))(k))
+    _, k, _, idx, out = _samples()
+    rows = idx["limit"]
+    a = out["alpha_k"][rows]
     err = np.abs(a - LIMIT_K0).max(axis=(1, 2))
-    norm = np.hypot(k[:, 0], k[:, 1])
+    norm = np.hypot(k[rows, 0], k[rows, 1])
     assert (err <= norm).all(), (err, norm)
-    np.testing.assert_array_equal(a[norm == 0], np.broadcast_to(LIMIT_K0, (7, 3, 3)))
+    assert (norm == 0).sum() == len(LIMIT_DIRS)
+    np.testing.assert_array_equal(a[norm == 0], np.broadcast_to(LIMIT_K0, (len(LIMIT_DIRS), 3, 3)))
 
 
 def test_curvature_alpha_inv():
-    """alpha_inv_k is the inverse of alpha_k (1e-10, |k| <= 3 including 0 and tiny);
-    continuous at 0 (values at |k| = 0, 1e-12, 1e-6 agree to 1e-6 relative); its
-    derivatives (and alpha_k's) are finite at k = 0 and equal central FD (1e-8)."""
-    q, k, _, out = _alpha_samples()
-    good = np.hypot(k[:, 0], k[:, 1]) <= 3.0
-    for a, a_inv in zip(out["alpha_k"][good], out["alpha_inv_k"][good]):
-        np.testing.assert_allclose(a @ a_inv, np.eye(3), rtol=0, atol=1e-10)
-        np.testing.assert_allclose(a_inv @ a, np.eye(3), rtol=0, atol=1e-10)
-    np.testing.assert_allclose(out["alpha_inv_k"][0], np.linalg.inv(LIMIT_K0), atol=1e-15)
+    """alpha_inv_k is the inverse of alpha_k (1e-10, every sample with |k| <= 3, including
+    k = 0 and tiny k); at k = 0 it is [[0, -1, 0], [1, 0, 0], [0, 0, 1]]."""
+    _, k, _, _, out = _samples()
+    rows = np.hypot(k[:, 0], k[:, 1]) <= 3.0
+    a, a_inv = out["alpha_k"][rows], out["alpha_inv_k"][rows]
+    eye = np.broadcast_to(np.eye(3), a.shape)
+    np.testing.assert_allclose(a @ a_inv, eye, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(a_inv @ a, eye, rtol=0, atol=1e-10)
+    at_zero = out["alpha_inv_k"][np.hypot(k[:, 0], k[:, 1]) == 0]
+    assert len(at_zero) > 5
+    expect = np.broadcast_to(np.linalg.inv(LIMIT_K0), at_zero.shape)
+    np.testing.assert_allclose(at_zero, expect, rtol=0, atol=1e-15)
 
-    f = lambda x: jnp.concatenate(
-        [pccjax.alpha(x, 0.9, chart="curvature").ravel(), pccjax.alpha_inv(x, 0.9, chart="curvature").ravel()]
-    )
-    dirs = np.array([[1.0, 0.0], [0.0, 1.0], [0.6, -0.8], [-0.28, -0.96]])
-    pts = np.array([[rho * d[0], rho * d[1], -0.2] for d in dirs for rho in (0.0, 1e-12, 1e-6)])
 
-    @fast_jit
-    @jax.vmap
-    def run(x):
-        return f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x)
-
-    vals, jf, jr = map(np.asarray, run(pts))
-    vals = vals.reshape(4, 3, -1)
-    for v in vals:
-        scale = np.abs(v[0]).max()
-        np.testing.assert_allclose(v[1], v[0], rtol=0, atol=1e-12 * scale)
-        np.testing.assert_allclose(v[2], v[0], rtol=0, atol=1e-6 * scale)
-    x0 = jnp.asarray(pts[0])
-    jd = np.stack([(f(x0 + FD_STEP * e) - f(x0 - FD_STEP * e)) / (2 * FD_STEP) for e in np.eye(3)], -1)
-    assert np.isfinite(jf).all() and np.isfinite(jr).all()
-    np.testing.assert_allclose(jf, jr, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(jf[0], jd, rtol=0, atol=FD_TOL)
+def test_curvature_alpha_continuous_and_differentiable_at_zero():
+    """alpha_k and alpha_inv_k at |k| = 0, 1e-12, 1e-6 (4 directions) agree to 1e-12 and
+    1e-6 relative; their jacfwd is finite (everywhere) and equals central FD at k = 0
+    (h = 1e-6, 1e-8)."""
+    _, _, _, idx, out = _samples()
+    for key in ("alpha_k", "alpha_inv_k"):
+        v = out[key][idx["cont"]].reshape(len(CONT_DIRS), len(CONT_RHO), 3, 3)
+        for d in v:
+            scale = np.abs(d[0]).max()
+            np.testing.assert_allclose(d[1], d[0], rtol=0, atol=1e-12 * scale)
+            np.testing.assert_allclose(d[2], d[0], rtol=0, atol=1e-6 * scale)
+        jf = out["d_" + key]
+        assert np.isfinite(jf).all()
+        fd_vals = out[key][idx["fd"]].reshape(3, 2, 3, 3)
+        fd = np.stack([(p - m) / (2 * FD_STEP) for p, m in fd_vals], axis=-1)
+        at_k0 = jf[idx["cont"][0]]  # first "cont" row is k = (0, 0, -0.2)
+        np.testing.assert_allclose(at_k0, fd, rtol=0, atol=FD_TOL)
 
 
 # ---------------------------------------------------------------------------------------
@@ -239,11 +286,13 @@ def test_curvature_alpha_inv():
 def test_paper_inverse_jumps_for_a_fixed_generalized_force():
     """tau_xyz = alpha_inv(q_i) tau for a fixed tau with tau_phi != 0: bounded at theta = 0
     (eq. 7's second branch drops tau_phi), of order tau_phi / theta at theta = 1e-12.
-    Such a tau is not a physical force: tau_phi = (dk/dphi)^T tau_k vanishes like theta."""
-    tau = jnp.array([0.5, -1.0, -3.0])
-    q0, q1 = jnp.array([1.1, 0.0, -0.2]), jnp.array([1.1, 1e-12, -0.2])
-    w0, w1 = pccjax.alpha_inv(q0, 1.0) @ tau, pccjax.alpha_inv(q1, 1.0) @ tau
-    np.testing.assert_allclose(w0, eq7(np.asarray(q0), 1.0) @ np.asarray(tau), atol=1e-15)
+    Such a tau is not a physical force: tau_phi = (dk/dphi)^T tau_k vanishes like theta
+    (next test)."""
+    q, _, L0, idx, out = _samples()
+    tau = np.array([0.5, -1.0, -3.0])
+    i0, i1 = idx["phys"]
+    w0, w1 = out["alpha_inv"][i0] @ tau, out["alpha_inv"][i1] @ tau
+    np.testing.assert_allclose(w0, eq7(q[i0], L0[i0]) @ tau, atol=1e-15)
     assert np.isfinite(w1).all() and np.abs(w1).max() > 1e11
 
 
@@ -253,63 +302,61 @@ def test_paper_inverse_drops_the_limit_of_physical_forces():
     equals the curvature chart's alpha_k^-1 tau_k (continuous, 1e-10), but at theta = 0
     exactly it misses -l (cos phi, sin phi, 0), l = -sin phi tau_kx + cos phi tau_ky =
     lim tau_phi / sin theta (1e-12)."""
-    tau_k = jnp.array([0.7, -1.3, -2.0])
-    phi, dl, L0 = 1.1, -0.2, 1.0
-
-    def wrenches(theta):
-        q_i = jnp.array([phi, theta, dl])
-        k_i = pccjax.to_curvature(q_i)
-        tau_q = jax.jacfwd(pccjax.to_curvature)(q_i).T @ tau_k
-        return (
-            pccjax.alpha_inv(q_i, L0) @ tau_q,
-            pccjax.alpha_inv(k_i, L0, chart="curvature") @ tau_k,
-            tau_q,
-        )
-
-    paper0, curv0, tau_q0 = wrenches(0.0)
-    paper1, curv1, tau_q1 = wrenches(1e-12)
+    _, _, _, idx, out = _samples()
+    tau_k = np.array([0.7, -1.3, -2.0])
+    rows = idx["phys"]  # theta = 0 and 1e-12, same phi, dL, L0
+    tau_q0, tau_q1 = (out["dk_dq"][i].T @ tau_k for i in rows)
+    paper0, paper1 = (out["alpha_inv"][i] @ t for i, t in zip(rows, (tau_q0, tau_q1)))
+    curv0, curv1 = (out["alpha_inv_k"][i] @ tau_k for i in rows)
     assert tau_q0[0] == 0 and abs(tau_q1[0]) < 1e-11  # tau_phi vanishes with theta
     np.testing.assert_allclose(curv0, [-tau_k[1], tau_k[0], tau_k[2]], atol=1e-15)
     np.testing.assert_allclose(curv1, curv0, rtol=0, atol=1e-10)
     np.testing.assert_allclose(paper1, curv1, rtol=0, atol=1e-10)
-    l = -np.sin(phi) * tau_k[0] + np.cos(phi) * tau_k[1]
-    jump = -l * np.array([np.cos(phi), np.sin(phi), 0.0])
+    l = -np.sin(PHYS_PHI) * tau_k[0] + np.cos(PHYS_PHI) * tau_k[1]
+    jump = -l * np.array([np.cos(PHYS_PHI), np.sin(PHYS_PHI), 0.0])
     np.testing.assert_allclose(curv0 - paper0, jump, rtol=0, atol=1e-12)
     assert np.linalg.norm(jump) > 0.5
 
 
 def test_steady_state_wrench_at_the_straight_pose():
     """design.md 5's measurement: the steady-state wrench alpha^-1 (K q + G(q)) for
-    q = [0.3, th1, -0.2, 0, 1, -0.2, 0, 0, -0.2] on the paper robot. The paper chart's
-    wrench jumps between th1 = 0 and 1e-12 (|tx| + |ty| + D tz of segment 1: 1.8595 vs
-    1.2235); the curvature chart's (K_k k + G_k(k), alpha_k^-1) is continuous and equals
-    the paper chart's at 1e-12 (1e-9). Forces transform as tau_k = (dq/dk)^T tau_q (1e-10)."""
+    q = [0.3, th1, -0.2, 0, 1, -0.2, 0, 0, -0.2] on the paper robot. The curvature chart's
+    force tau_k = K_k k + G_k(k) (pccjax.gravity_vector, chart="curvature") is smooth; the
+    paper chart's is tau_q = (dk/dq)^T tau_k (the chain rule for the same energies:
+    K q + G(q) with K = blockdiag(0, k_bend, k_axial)). The paper's wrench
+    alpha_inv(q) tau_q jumps between th1 = 0 and 1e-12 (|tx| + |ty| + D tz of segment 1:
+    1.8595 vs 1.2235); the curvature chart's alpha_k^-1 tau_k is continuous (1e-9) and
+    equals the paper's on every bent segment (1e-9), but not on the straight ones."""
     if not hasattr(pccjax, "gravity_vector"):
         pytest.skip("pccjax.gravity_vector is not available yet")
     robot = pccjax.paper_robot()
     kb, ka = np.asarray(robot.bend_stiffness), np.asarray(robot.axial_stiffness)
-    K_q = np.diag(np.stack([0 * kb, kb, ka], -1).reshape(-1))
     K_k = np.diag(np.stack([kb, kb, ka], -1).reshape(-1))
     L0 = robot.rest_length
 
     def wrench(th1):
         q = jnp.array([0.3, 0.0, -0.2, 0.0, 1.0, -0.2, 0.0, 0.0, -0.2]).at[1].set(th1)
         k = pccjax.to_curvature(q)
-        tau_q = K_q @ q + pccjax.gravity_vector(robot, q)
         tau_k = K_k @ k + pccjax.gravity_vector(robot, k, chart="curvature")
-        dq_dk = jax.jacfwd(pccjax.from_curvature)(k)
-        w_q = jnp.stack([pccjax.alpha_inv(q[3 * i : 3 * i + 3], L0[i]) @ tau_q[3 * i : 3 * i + 3] for i in range(3)])
-        w_k = jnp.stack(
-            [pccjax.alpha_inv(k[3 * i : 3 * i + 3], L0[i], chart="curvature") @ tau_k[3 * i : 3 * i + 3] for i in range(3)]
-        )
-        return w_q, w_k, tau_k, dq_dk.T @ tau_q
+        tau_q = jax.jacfwd(pccjax.to_curvature)(q).T @ tau_k
+        seg = lambda v, i: v[3 * i : 3 * i + 3]
+        w_q = jnp.stack([pccjax.alpha_inv(seg(q, i), L0[i]) @ seg(tau_q, i) for i in range(3)])
+        inv_k = lambda i: pccjax.alpha_inv(seg(k, i), L0[i], chart="curvature")
+        w_k = jnp.stack([inv_k(i) @ seg(tau_k, i) for i in range(3)])
+        return w_q, w_k, tau_q
 
-    w_q, w_k, tau_k, tau_k_from_q = map(np.asarray, fast_jit(jax.vmap(wrench))(jnp.array([0.0, 1e-12, 0.5])))
-    np.testing.assert_allclose(tau_k_from_q[2], tau_k[2], rtol=0, atol=1e-10)
+    w_q, w_k, tau_q = map(np.asarray, fast_jit(jax.vmap(wrench))(jnp.array([0.0, 1e-12, 0.5])))
+    # the paper chart's K q is part of tau_q
+    q_half = np.array([0.3, 0.5, -0.2, 0.0, 1.0, -0.2, 0.0, 0.0, -0.2])
+    G_q = tau_q[2] - np.diag(np.stack([0 * kb, kb, ka], -1).reshape(-1)) @ q_half
+    assert G_q[1] < 0 and G_q[4] < 0  # gravity pulls the bent segments further down
     np.testing.assert_allclose(w_k[1], w_k[0], rtol=0, atol=1e-9)  # continuous
-    np.testing.assert_allclose(w_q[1], w_k[1], rtol=0, atol=1e-9)  # paper = curvature, theta != 0
-    np.testing.assert_allclose(w_q[2], w_k[2], rtol=0, atol=1e-9)
-    np.testing.assert_allclose(w_q[0, 1:], w_k[0, 1:], rtol=0, atol=1e-9)  # straight segment only
+    # paper = curvature on the bent segments (segment 3 is straight throughout, segment 1
+    # at th1 = 0), and the paper's inverse differs on the straight ones
+    np.testing.assert_allclose(w_q[1:, :2], w_k[1:, :2], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(w_q[0, 1], w_k[0, 1], rtol=0, atol=1e-9)
+    assert np.abs(w_q[0, 0] - w_k[0, 0]).max() > 0.1
+    assert np.abs(w_q[2, 2] - w_k[2, 2]).max() > 0.05  # straight segment 3, th1 = 0.5
     violation = lambda w: np.abs(w[0]) + np.abs(w[1]) + 0.2 * w[2]
     np.testing.assert_allclose(violation(w_q[0, 0]), 1.8595, atol=1e-4)  # paper inverse, th1 = 0
     np.testing.assert_allclose(violation(w_q[1, 0]), 1.2235, atol=1e-4)  # th1 = 1e-12
@@ -320,7 +367,7 @@ def test_steady_state_wrench_at_the_straight_pose():
 # The actuation matrix
 # ---------------------------------------------------------------------------------------
 
-ROBOT4 = pccjax.make_robot(4, rest_length=[0.7, 1.3, 0.9, 1.6], delta=[0.1, 0.2, 0.3, 0.15])
+ROBOT3 = pccjax.make_robot(3, rest_length=[0.7, 1.3, 0.9], delta=[0.1, 0.3, 0.15])
 # Chamber j's attachment point in the tip cross-section of its segment, in the tip frame
 # (Delta units): with the paper's M and torques the labels are mirrored (design.md 5).
 CHAMBERS = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
@@ -330,9 +377,8 @@ def chamber_power(robot, x, xd, chart):
     """(4n,) velocity of each chamber's attachment point along the tip axis, relative to
     the segment's base frame: the power per unit chamber force of forces f_j applied at
     the tip cap along the tip's z-axis (reaction at the segment base)."""
-    n = robot.n_segments
     out = []
-    for i in range(n):
+    for i in range(robot.n_segments):
         xi, xdi = x[3 * i : 3 * i + 3], xd[3 * i : 3 * i + 3]
         f = lambda y: pccjax.segment_transform(y, robot.rest_length[i], chart=chart)
         T, Td = jax.jvp(f, (xi,), (xdi,))
@@ -343,41 +389,51 @@ def chamber_power(robot, x, xd, chart):
 
 
 @functools.lru_cache(maxsize=None)
-def _actuation_samples(chart):
+def _actuation_samples():
+    """For 6 configurations of ROBOT3 (straight, with theta = 0 / 1e-8 / pi segments,
+    random) and random velocities: g and the blocks alpha_i M_i in both charts; in the
+    paper chart also the chamber power and its reverse-mode Jacobian wrt the velocity."""
     rng = np.random.default_rng(103)
-    q = rng.uniform(0.0, TWO_PI, (6, 12))
-    q[:, 2::3] = rng.uniform(-0.5, 0.0, (6, 4))
+    robot = ROBOT3
+    q = rng.uniform(0.0, TWO_PI, (6, 9))
+    q[:, 2::3] = rng.uniform(-0.5, 0.0, (6, 3))
     q[0, 1::3] = 0.0
-    q[1, 1::3] = [0.0, 1e-8, 2.0, np.pi]
-    x = q if chart == "paper" else np.asarray(pccjax.to_curvature(q))
-    xd = rng.normal(size=(6, 12))
-    robot = ROBOT4
+    q[1, 1::3] = [0.0, 1e-8, np.pi]
+    xd = rng.normal(size=(6, 9))
 
-    @fast_jit
-    @jax.vmap
-    def run(x, xd):
+    def one(x, xd, chart):
         blocks = jnp.stack(
             [
                 pccjax.alpha(x[3 * i : 3 * i + 3], robot.rest_length[i], chart=chart)
                 @ pccjax.chamber_matrix(robot.delta[i])
-                for i in range(4)
+                for i in range(3)
             ]
         )
-        power = lambda v: chamber_power(robot, x, v, chart)
-        return pccjax.actuation_matrix(robot, x, chart=chart), blocks, power(xd), jax.jacrev(power)(xd)
+        return pccjax.actuation_matrix(robot, x, chart=chart), blocks
 
-    return x, xd, tuple(map(np.asarray, run(x, xd)))
+    @fast_jit
+    @jax.vmap
+    def run(x, xd):
+        power, pullback = jax.vjp(lambda v: chamber_power(robot, x, v, "paper"), xd)
+        d_power = jax.vmap(pullback)(jnp.eye(power.shape[0], dtype=power.dtype))[0]  # jacrev
+        return {
+            "paper": one(x, xd, "paper") + (power, d_power),
+            "curvature": one(pccjax.to_curvature(x), xd, "curvature"),
+        }
+
+    return xd, {c: tuple(map(np.asarray, v)) for c, v in run(q, xd).items()}
 
 
 @pytest.mark.parametrize("chart", CHARTS)
 def test_actuation_matrix_is_block_diagonal(chart):
-    """g (3n, 4n) = blockdiag(alpha_i M_i) on a 4-segment robot with different L0 and
+    """g (3n, 4n) = blockdiag(alpha_i M_i) on a 3-segment robot with different L0 and
     Delta, including theta = 0 (k = 0) and pi."""
-    _, _, (g, blocks, _, _) = _actuation_samples(chart)
-    assert g.shape == (6, 12, 16)
+    _, out = _actuation_samples()
+    g, blocks = out[chart][:2]
+    assert g.shape == (6, 9, 12)
     for b in range(6):
-        for i in range(4):
-            for j in range(4):
+        for i in range(3):
+            for j in range(3):
                 blk = g[b, 3 * i : 3 * i + 3, 4 * j : 4 * j + 4]
                 if i == j:
                     np.testing.assert_allclose(blk, blocks[b, i], rtol=0, atol=1e-15)
@@ -385,61 +441,44 @@ def test_actuation_matrix_is_block_diagonal(chart):
                     np.testing.assert_array_equal(blk, 0.0)
 
 
-@pytest.mark.parametrize("chart", CHARTS)
-def test_actuation_matrix_is_virtual_work(chart):
+def test_actuation_matrix_is_virtual_work():
     """g(q)^T qd = the chamber-wise power (chamber forces applied at the tip cap along the
-    tip axis, mirrored labels), 1e-12; and g^T = jax.jacrev of that power wrt qd."""
-    _, xd, (g, _, power, dpower) = _actuation_samples(chart)
+    tip axis, mirrored labels), 1e-12; and g^T = the reverse-mode Jacobian (jax.vjp
+    rows, as jax.jacrev) of that power wrt qd. (Paper chart; the curvature chart's alpha_k
+    is checked against the same body Jacobian above.)"""
+    xd, out = _actuation_samples()
+    g, _, power, d_power = out["paper"]
     np.testing.assert_allclose(np.einsum("bij,bi->bj", g, xd), power, rtol=0, atol=1e-12)
-    np.testing.assert_allclose(dpower, np.swapaxes(g, -1, -2), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(d_power, np.swapaxes(g, -1, -2), rtol=0, atol=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
-# theta = pi, 2 pi; jit / vmap; validation
+# jit / vmap; validation
 # ---------------------------------------------------------------------------------------
-
-
-def test_alpha_at_pi_and_two_pi():
-    """alpha and its derivatives are finite at theta = pi, 2 pi (both charts); alpha_inv
-    has huge entries (> 1e12, sin theta ~ 1e-16) but no NaN; same for theta just off."""
-    thetas = np.array([np.pi, TWO_PI, np.pi + 1e-9, TWO_PI - 1e-9])
-    q = np.stack([np.full(4, 0.8), thetas, np.full(4, -0.1)], -1)
-    q = np.concatenate([q, q * np.array([0.0, 1.0, 1.0])])  # phi = 0 too
-    k = np.asarray(pccjax.to_curvature(q))
-
-    @fast_jit
-    @jax.vmap
-    def run(qi, ki):
-        a = lambda x: pccjax.alpha(x, 1.0)
-        ak = lambda x: pccjax.alpha(x, 1.0, chart="curvature")
-        return (
-            a(qi), jax.jacfwd(a)(qi), pccjax.alpha_inv(qi, 1.0),
-            ak(ki), jax.jacfwd(ak)(ki), pccjax.alpha_inv(ki, 1.0, chart="curvature"),
-        )  # fmt: skip
-
-    a, da, a_inv, ak, dak, ak_inv = map(np.asarray, run(q, k))
-    for v in (a, da, ak, dak):
-        assert np.isfinite(v).all()
-    for v in (a_inv, ak_inv):
-        assert not np.isnan(v).any()
-        assert (np.abs(v).max(axis=(1, 2))[[0, 1, 4, 5]] > 1e12).all()
 
 
 def test_jit_and_vmap():
-    q = jnp.asarray(np.random.default_rng(104).uniform(0.1, 3.0, (5, 3)))
-    L0 = jnp.linspace(0.5, 1.5, 5)
-    for f in (pccjax.alpha, pccjax.alpha_inv):
-        for chart in CHARTS:
-            g = lambda x, l: f(x, l, chart=chart)
-            batched = jax.jit(jax.vmap(g))(q, L0)
-            assert batched.shape == (5, 3, 3)
-            np.testing.assert_allclose(batched, np.stack([g(*a) for a in zip(q, L0)]), atol=1e-14)
-    robot = pccjax.paper_robot()
-    qs = jnp.asarray(np.random.default_rng(105).uniform(0.0, 3.0, (4, 9)))
-    for chart in CHARTS:
-        g = jax.jit(jax.vmap(lambda x: pccjax.actuation_matrix(robot, x, chart=chart)))(qs)
-        assert g.shape == (4, 9, 12)
-        np.testing.assert_allclose(g[2], pccjax.actuation_matrix(robot, qs[2], chart=chart), atol=1e-14)
+    """alpha, alpha_inv (both charts) and actuation_matrix run under jit(vmap) (the
+    sample tables above); shapes; and jit of a single sample equals its batched row."""
+    q, k, L0, idx, out = _samples()
+    n = len(q)
+    for key in ("alpha", "alpha_inv", "alpha_k", "alpha_inv_k"):
+        assert out[key].shape == (n, 3, 3)
+    _, acts = _actuation_samples()
+    assert acts["curvature"][0].shape == (6, 9, 12)
+
+    @jax.jit
+    def single(x, y, l):
+        return (
+            pccjax.alpha(x, l),
+            pccjax.alpha_inv(x, l),
+            pccjax.alpha(y, l, chart="curvature"),
+            pccjax.alpha_inv(y, l, chart="curvature"),
+        )
+
+    i = idx["q"][-1]
+    for a, key in zip(single(q[i], k[i], L0[i]), ("alpha", "alpha_inv", "alpha_k", "alpha_inv_k")):
+        np.testing.assert_allclose(a, out[key][i], rtol=1e-14, atol=1e-14, err_msg=key)
 
 
 def test_bad_inputs_raise():

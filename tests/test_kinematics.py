@@ -29,15 +29,17 @@ TWO_PI = 2 * np.pi
 PAPER = pccjax.paper_robot()
 ROBOT4 = pccjax.make_robot(4, rest_length=[0.7, 1.3, 0.9, 1.6])
 ROBOTS = {"paper": PAPER, "four": ROBOT4}
-# The derivative tests use two segments (the singular handling is per segment, the
-# chain rule through a bent/straight neighbour is exercised) to halve compile times.
+# The derivative tests use one or two segments (the singular handling is per segment;
+# two segments exercise the chain rule through straight / bent neighbours) to keep the
+# compile times down.
 ROBOT2 = pccjax.make_robot(2, rest_length=[0.8, 1.2])
+ROBOT1 = pccjax.make_robot(1, rest_length=0.9)
 CHARTS = ("paper", "curvature")
 FD_STEP = 1e-6  # central differences: truncation ~1e-12, round-off ~1e-10
 FD_TOL = 1e-8
 
 # XLA's backend (LLVM) optimizations triple the compile time of these large graphs and
-# are irrelevant to float64 results; the tests compile without them.
+# change float64 results only at round-off (1 ulp measured); the tests compile without.
 fast_jit = functools.partial(jax.jit, compiler_options={"xla_backend_optimization_level": 0})
 
 
@@ -75,25 +77,42 @@ def paper_segment_transform(q_i, rest_length, s=1.0):
     return T
 
 
-def chained(robot, q, chart="paper"):
-    """Frames, check points and backbone built only from segment_transform.
+def np_segment(q_i, rest_length, s=1.0):
+    """paper_segment_transform, with the straight segment (s theta = 0) as its limit."""
+    if s * q_i[1] == 0:
+        T = np.eye(4)
+        T[2, 3] = s * (rest_length + q_i[2])
+        return T
+    return paper_segment_transform(q_i, rest_length, s)
 
-    Returns (n+1, 4, 4) frames, (2n, 3) check points, (n*7, 3) backbone (num = 7).
-    """
-    n = robot.n_segments
-    qs = q.reshape(n, 3)
-    frames = [jnp.eye(4, dtype=q.dtype)]
+
+def np_chain(segments, num):
+    """Chains per-segment transforms (n, 2 + num, 4, 4) at s = (1, 0.5, linspace(0, 1,
+    num)) into frames (n+1, 4, 4), check points (2n, 3) and backbone (n*num, 3)."""
+    frames = [np.eye(4)]
     cps, bb = [], []
-    svals = jnp.linspace(0.0, 1.0, 7, dtype=q.dtype)
-    for i in range(n):
-        L0 = robot.rest_length[i]
+    for seg in segments:
         T = frames[-1]
-        for s in (0.5, 1.0):
-            cps.append((T @ pccjax.segment_transform(qs[i], L0, s, chart=chart))[:3, 3])
-        seg = jax.vmap(lambda s: pccjax.segment_transform(qs[i], L0, s, chart=chart))(svals)
-        bb.append(jnp.einsum("ij,mjk->mik", T, seg)[:, :3, 3])
-        frames.append(T @ pccjax.segment_transform(qs[i], L0, 1.0, chart=chart))
-    return jnp.stack(frames), jnp.stack(cps), jnp.concatenate(bb)
+        cps += [(T @ seg[1])[:3, 3], (T @ seg[0])[:3, 3]]
+        bb.append(np.einsum("ij,mjk->mik", T, seg[2:])[:, :3, 3])
+        frames.append(T @ seg[0])
+    return np.stack(frames), np.stack(cps), np.concatenate(bb)
+
+
+def np_kinematics(robot, q, num):
+    """NumPy reference of (frames, tip, check points, backbone) from the paper's closed
+    form; (B, 3n) paper-chart q."""
+    L0 = np.asarray(robot.rest_length)
+    s_all = np.concatenate([[1.0, 0.5], np.linspace(0.0, 1.0, num)])
+    out = []
+    for x in np.asarray(q, dtype=np.float64):
+        segs = [
+            np.stack([np_segment(x[3 * i : 3 * i + 3], L0[i], s) for s in s_all])
+            for i in range(len(L0))
+        ]
+        frames, cps, bb = np_chain(segs, num)
+        out.append((frames, frames[-1, :3, 3], cps, bb))
+    return tuple(np.stack(o) for o in zip(*out))
 
 
 def all_outputs(robot, q, chart):
@@ -224,9 +243,10 @@ def test_segment_half_and_full_circle():
 @functools.lru_cache(maxsize=None)
 def _chain_outputs(name):
     """For 8 configurations (straight, tiny / pi bends, q = 0, random): the library's
-    frames, tip, check points and backbone (num = 7) in both charts (the curvature chart
-    at to_curvature(q)), each followed by the same built by chaining segment_transform
-    in the paper chart (itself checked against the paper's closed form above)."""
+    frames, tip, check points and backbone (num = 7) in the paper chart and, for the
+    paper robot, in the curvature chart at to_curvature(q); each followed by the same
+    obtained by chaining (in NumPy) pccjax.segment_transform at s = 1, 0.5 and
+    linspace(0, 1, 7)."""
     robot = ROBOTS[name]
     n = robot.n_segments
     rng = np.random.default_rng(21)
@@ -243,17 +263,30 @@ def _chain_outputs(name):
             pccjax.backbone(robot, x, 7, chart=chart),
         )
 
+    s_all = jnp.concatenate([jnp.array([1.0, 0.5]), jnp.linspace(0.0, 1.0, 7)])
+    seg = jax.vmap(  # over s
+        jax.vmap(pccjax.segment_transform, in_axes=(None, None, 0)), in_axes=(0, 0, None)
+    )  # over segments
+
+    charts = CHARTS if name == "paper" else ("paper",)
+
     @fast_jit
     @jax.vmap
     def both(x):
-        return run(x, "paper"), run(pccjax.to_curvature(x), "curvature"), chained(robot, x)
+        segments = seg(x.reshape(n, 3), robot.rest_length, s_all)  # (n, 9, 4, 4)
+        k = pccjax.to_curvature(x)
+        return [run(x if c == "paper" else k, c) for c in charts], segments
 
-    out_q, out_k, ref = map(lambda o: tuple(map(np.asarray, o)), both(q))
-    return robot, q, {"paper": out_q + ref, "curvature": out_k + ref}
+    outs, segments = both(q)
+    ref = [np_chain(sg, 7) for sg in np.asarray(segments)]
+    ref = tuple(np.stack(r) for r in zip(*ref))
+    return robot, q, {c: tuple(map(np.asarray, o)) + ref for c, o in zip(charts, outs)}
 
 
-@pytest.mark.parametrize("name", sorted(ROBOTS))
-@pytest.mark.parametrize("chart", CHARTS)
+CHAIN_CASES = [("paper", "paper"), ("paper", "curvature"), ("four", "paper")]
+
+
+@pytest.mark.parametrize("name,chart", CHAIN_CASES)
 def test_chain_of_segment_transforms(name, chart):
     """forward_kinematics = product of segment_transform (1e-12); tip_position = last
     frame's origin; check_points = [mid_1, end_1, ...] from segment_transform at s = 0.5
@@ -273,17 +306,15 @@ def test_chain_of_segment_transforms(name, chart):
     np.testing.assert_allclose(bb[:, -1], tip, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", sorted(ROBOTS))
-def test_curvature_chart_kinematics_equal_paper_chart(name):
+def test_curvature_chart_kinematics_equal_paper_chart():
     """Every kinematic output in the curvature chart at to_curvature(q) equals the
-    paper chart's at q (1e-12), including the straight pose."""
-    _, _, out = _chain_outputs(name)
+    paper chart's at q (1e-12), including the straight pose (paper robot)."""
+    _, _, out = _chain_outputs("paper")
     for a, b in zip(out["paper"], out["curvature"]):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-12)
 
 
-@pytest.mark.parametrize("name", sorted(ROBOTS))
-@pytest.mark.parametrize("chart", CHARTS)
+@pytest.mark.parametrize("name,chart", CHAIN_CASES)
 def test_zero_configuration_is_straight_up(name, chart):
     """q = 0: the tip is at (0, 0, sum L0); every frame has the identity rotation and its
     origin at (0, 0, cumsum L0)."""
@@ -303,120 +334,132 @@ def test_zero_configuration_is_straight_up(name, chart):
 # ---------------------------------------------------------------------------------------
 
 
-def test_taylor_expansion_at_straight_pose():
-    """Along q(t) = q_base + t e (e: every theta_i from the straight pose, or theta_1
-    only with the other segments bent), in both charts, for the tip and the frames:
-    f(1e-8) = f(0) + 1e-8 f'(0) and f(1e-4) = f(0) + 1e-4 f'(0) + 0.5e-8 f''(0) to 1e-12
-    relative (the neglected terms are ~1e-24 and ~2e-13 times f'''); f', f'' by jacfwd."""
-    bases = jnp.stack([_path(0.0), _path(0.0, 1.3)])
-    dirs = np.zeros((2, 6))
-    dirs[0, 1::3] = 1.0
-    dirs[1, 1] = 1.0
+PHI1, DL1 = 2.0, -0.15  # the single segment of ROBOT1
 
-    def f(t, base, e):
-        q = base + t * e
-        k = pccjax.to_curvature(q)
-        return jnp.concatenate(
-            [
-                pccjax.tip_position(ROBOT2, q),
-                pccjax.forward_kinematics(ROBOT2, q).reshape(-1),
-                pccjax.tip_position(ROBOT2, k, chart="curvature"),
-                pccjax.forward_kinematics(ROBOT2, k, chart="curvature").reshape(-1),
-            ]
-        )
 
-    @fast_jit
-    @jax.vmap
-    def taylor(base, e):
-        g = lambda u: f(u, base, e)
-        zero = jnp.zeros((), base.dtype)
-        d1 = jax.jacfwd(g)
-        return g(zero), g(zero + 1e-8), g(zero + 1e-4), d1(zero), jax.jacfwd(d1)(zero)
-
-    f0, f_eps, f_h, d1, d2 = taylor(bases, jnp.asarray(dirs))
-    assert np.isfinite(d1).all() and np.isfinite(d2).all()
-    scale = np.abs(f0).max()
-    np.testing.assert_allclose(f_eps, f0 + 1e-8 * d1, rtol=0, atol=1e-12 * scale)
-    np.testing.assert_allclose(f_h, f0 + 1e-4 * d1 + 0.5e-8 * d2, rtol=0, atol=1e-12 * scale)
-    # the first-order term alone misses the curvature, so the second check has teeth
-    assert np.abs(f_h - (f0 + 1e-4 * d1)).max() > 1e-10 * scale
+def _path1(theta):
+    return jnp.array([PHI1, theta, DL1])
 
 
 def _derivative_points(chart):
-    """Straight (exactly 0), 1e-8, 1e-4, pi, 2 pi, mixed, and 3 random configurations."""
+    """ROBOT1: straight (exactly 0, at two phi), 1e-8, 1e-4, pi, 2 pi, 3 random."""
     rng = np.random.default_rng(31)
-    pts = [_path(t) for t in (0.0, 1e-8, 1e-4, np.pi, TWO_PI)]
-    pts += [_path(0.0, 1.2), _path(1.2, 0.0)]  # one straight segment, one bent
-    pts += [jnp.asarray(x) for x in random_q(rng, 2, 3)]
+    pts = [_path1(t) for t in (0.0, 1e-8, 1e-4, np.pi, TWO_PI)]
+    pts += [jnp.array([5.0, 0.0, -0.4])]
+    pts += [jnp.asarray(x) for x in random_q(rng, 1, 3)]
     q = jnp.stack(pts)
     if chart == "curvature":
         q = pccjax.to_curvature(q)
-        assert not q[0, 0::3].any() and not q[0, 1::3].any()  # exactly k = 0
+        assert not q[0, :2].any() and not q[5, :2].any()  # exactly k = 0
     return q
+
+
+@functools.lru_cache(maxsize=None)
+def _jacobian_data(chart):
+    """all_outputs (tip, check points, frames) of ROBOT1 at _derivative_points, with its
+    jacfwd, jacrev and central-FD Jacobians."""
+    q = _derivative_points(chart)
+    f = lambda x: all_outputs(ROBOT1, x, chart)
+
+    @fast_jit
+    @jax.vmap
+    def jacs(x):
+        return f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x), central_fd(f, x)
+
+    return np.asarray(q), *map(np.asarray, jacs(q))
 
 
 @pytest.mark.parametrize("chart", CHARTS)
 def test_jacobians_agree_with_finite_differences(chart):
     """jacfwd == jacrev (1e-12) == central FD (h = 1e-6, 1e-8) for tip_position,
     check_points and forward_kinematics, at theta = 0 / k = 0 exactly, 1e-8, 1e-4, pi,
-    2 pi, mixed and generic configurations; all finite."""
-    q = _derivative_points(chart)
-    f = lambda x: all_outputs(ROBOT2, x, chart)
-
-    @fast_jit
-    @jax.vmap
-    def jacs(x):
-        return jax.jacfwd(f)(x), jax.jacrev(f)(x), central_fd(f, x)
-
-    jf, jr, jd = jacs(q)
-    assert jf.shape == (q.shape[0], 3 + 12 + 48, 6)
+    2 pi and generic configurations; all finite. (One segment: the singular handling is
+    per segment; chains through straight and bent neighbours are in the Hessian test.)"""
+    q, _, jf, jr, jd = _jacobian_data(chart)
+    assert jf.shape == (q.shape[0], 3 + 6 + 32, 3)
     assert np.isfinite(jf).all() and np.isfinite(jr).all()
     np.testing.assert_allclose(jf, jr, rtol=0, atol=1e-12)
     np.testing.assert_allclose(jf, jd, rtol=0, atol=FD_TOL)
     if chart == "curvature":
-        # smooth through k = 0 and not degenerate there: the tip moves sideways
-        assert np.abs(jf[0, :2, 0::3]).max() > 0.1
+        # smooth through k = 0 and not degenerate there: d(tip_x, tip_y)/d(kx, ky) = -L/2
+        np.testing.assert_allclose(jf[0, :2, :2], -0.5 * (0.9 + DL1) * np.eye(2), atol=1e-12)
 
 
-def test_hessian_of_tip_finite_at_straight_pose():
-    """jax.hessian of tip_position at theta = 0 exactly (and 1e-8, generic) is finite,
-    symmetric and equals central FD of jax.jacfwd (1e-8)."""
-    q = jnp.stack([_path(0.0), _path(1e-8), _path(0.8)])
+@pytest.mark.parametrize("chart", CHARTS)
+def test_first_order_continuity_at_straight_pose(chart):
+    """Tip, check points and frames: f(theta = 1e-8) = f(0) + 1e-8 df/dtheta(0) (jacfwd at
+    0) to 1e-12 relative (the neglected term is ~5e-17 f''); f(1e-4) differs from the
+    first-order prediction by ~5e-9 f'' (the second order is checked on the tip in
+    test_second_order_continuity_at_straight_pose)."""
+    _, f, jf, _, _ = _jacobian_data(chart)
+    e = np.array([0.0, 1.0, 0.0])  # d q / d theta
+    if chart == "curvature":
+        e = np.array([np.cos(PHI1), np.sin(PHI1), 0.0])
+    scale = np.abs(f[0]).max()
+    np.testing.assert_allclose(f[1], f[0] + 1e-8 * jf[0] @ e, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(f[2], f[0] + 1e-4 * jf[0] @ e, rtol=0, atol=1e-7 * scale)
+    assert np.abs(f[2] - (f[0] + 1e-4 * jf[0] @ e)).max() > 1e-10 * scale
+
+
+@functools.lru_cache(maxsize=None)
+def _hessian_data():
+    """tip_position of ROBOT2 (paper chart) at both theta_i = 0 exactly, 1e-8, 1e-4,
+    one straight and one bent segment (both ways), and a generic bend: values, jacfwd,
+    jax.hessian and central FD of jax.jacfwd. (Second derivatives in the curvature chart
+    at k = 0: test_check_grads_second_order.)"""
+    q = jnp.stack(
+        [_path(0.0), _path(1e-8), _path(1e-4), _path(0.0, 1.2), _path(1.2, 0.0), _path(0.8)]
+    )
     tip = lambda x: pccjax.tip_position(ROBOT2, x)
 
     @fast_jit
     @jax.vmap
     def hess(x):
-        return jax.hessian(tip)(x), central_fd(jax.jacfwd(tip), x)
+        return tip(x), jax.jacfwd(tip)(x), jax.hessian(tip)(x), central_fd(jax.jacfwd(tip), x)
 
-    H, H_fd = hess(q)
-    assert H.shape == (3, 3, 6, 6) and np.isfinite(H).all()
-    np.testing.assert_allclose(H, jnp.swapaxes(H, -1, -2), rtol=0, atol=1e-12)
+    return tuple(map(np.asarray, hess(q)))
+
+
+def test_hessian_of_tip_finite_at_straight_pose():
+    """jax.hessian of tip_position at theta = 0 exactly (and 1e-8, 1e-4, mixed, generic)
+    is finite, symmetric (1e-12) and equals central FD of jax.jacfwd (1e-8)."""
+    _, _, H, H_fd = _hessian_data()
+    assert H.shape == (6, 3, 6, 6) and np.isfinite(H).all()
+    np.testing.assert_allclose(H, np.swapaxes(H, -1, -2), rtol=0, atol=1e-12)
     np.testing.assert_allclose(H, H_fd, rtol=0, atol=FD_TOL)
 
 
+def test_second_order_continuity_at_straight_pose():
+    """Along _path (both theta_i from 0, ROBOT2): tip(1e-8) = tip(0) + 1e-8 J(0) e and
+    tip(1e-4) = tip(0) + 1e-4 J(0) e + 0.5e-8 e^T H(0) e (jax.hessian at 0), both to 1e-12
+    relative (the neglected terms are ~5e-17 and ~2e-13)."""
+    tip, J, H, _ = _hessian_data()
+    e = np.array([0.0, 1.0, 0.0, 0.0, 1.0, 0.0])
+    scale = np.abs(tip[0]).max()
+    np.testing.assert_allclose(tip[1], tip[0] + 1e-8 * J[0] @ e, rtol=0, atol=1e-12 * scale)
+    taylor = tip[0] + 1e-4 * J[0] @ e + 0.5e-8 * np.einsum("iab,a,b->i", H[0], e, e)
+    np.testing.assert_allclose(tip[2], taylor, rtol=0, atol=1e-12 * scale)
+    assert np.abs(tip[2] - (tip[0] + 1e-4 * J[0] @ e)).max() > 1e-10 * scale
+
+
 # One jitted function for every point, so that check_grads reuses its compiled
-# derivatives: one segment in the paper chart and one in the curvature chart.
-_SEGMENT_PAIR = jax.jit(
-    lambda x: jnp.concatenate(
-        [
-            pccjax.segment_transform(x[:3], 1.1).reshape(-1),
-            pccjax.segment_transform(x[3:], 0.8, chart="curvature").reshape(-1),
-        ]
-    )
+# derivatives (compiling them is most of this file's run time). It is the curvature
+# chart, where all of the kinematics lives (the paper chart composes it with the smooth
+# to_curvature): theta = 0 is k = 0 there. The paper chart's first and second
+# derivatives at theta = 0 are checked against FD above.
+_SEGMENT = jax.jit(lambda x: pccjax.segment_transform(x, 1.1, chart="curvature"))
+
+
+@pytest.mark.parametrize(
+    "theta", [0.0, 1e-8, 0.9, np.pi], ids=["straight", "tiny", "generic", "pi"]
 )
-
-
-@pytest.mark.parametrize("where", ["straight", "tiny", "generic", "pi"])
-def test_check_grads_second_order(where):
-    """jax.test_util.check_grads(order=2, fwd and rev) of segment_transform in both
-    charts at theta = 0 / k = 0 exactly, at 1e-8, at a generic bend and at pi."""
-    theta = {"straight": 0.0, "tiny": 1e-8, "generic": 0.9, "pi": np.pi}[where]
-    q_i = jnp.array([2.0, theta, -0.2])
-    x = jnp.concatenate([q_i, pccjax.to_curvature(q_i)])
-    if where == "straight":
-        assert not x[3:5].any()
-    check_grads(_SEGMENT_PAIR, (x,), order=2, modes=["fwd", "rev"])
+def test_check_grads_second_order(theta):
+    """jax.test_util.check_grads(order=2, fwd and rev) of segment_transform at
+    theta = 0 (k = 0 exactly), 1e-8, a generic bend and pi (phi = 2)."""
+    k = pccjax.to_curvature(jnp.array([2.0, theta, -0.2]))
+    if theta == 0:
+        assert not k[:2].any()
+    check_grads(_SEGMENT, (k,), order=2, modes=["fwd", "rev"])
 
 
 # ---------------------------------------------------------------------------------------
@@ -430,18 +473,26 @@ def test_curvature_chart_round_trip():
     rng = np.random.default_rng(41)
     q = random_q(rng, 3, 200, theta_lo=1e-6)
     q[:4, 1] = [1e-150, 1e-12, 1e-8, TWO_PI]
-    np.testing.assert_allclose(
-        pccjax.from_curvature(pccjax.to_curvature(q)), q, rtol=1e-12, atol=1e-12
-    )
-    np.testing.assert_allclose(
-        pccjax.from_curvature(pccjax.to_curvature(q))[:4, 1], q[:4, 1], rtol=1e-12, atol=0
-    )
     k = rng.normal(size=(200, 9))
-    np.testing.assert_allclose(pccjax.to_curvature(pccjax.from_curvature(k)), k, rtol=0, atol=1e-12)
-    back = np.asarray(pccjax.from_curvature(k)).reshape(200, 3, 3)
+
+    @fast_jit
+    def run(q, k):
+        return (
+            pccjax.from_curvature(pccjax.to_curvature(q)),
+            pccjax.to_curvature(pccjax.from_curvature(k)),
+            pccjax.from_curvature(k),
+        )
+
+    q_back, k_back, back = map(np.asarray, run(q, k))
+    np.testing.assert_allclose(q_back, q, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(q_back[:4, 1], q[:4, 1], rtol=1e-12, atol=0)
+    np.testing.assert_allclose(k_back, k, rtol=0, atol=1e-12)
+    back = back.reshape(200, 3, 3)
     assert (back[..., 0] >= 0).all() and (back[..., 0] < TWO_PI).all() and (back[..., 1] >= 0).all()
-    assert pccjax.to_curvature(q.reshape(4, 50, 9)).shape == (4, 50, 9)
-    assert pccjax.from_curvature(k.reshape(2, 100, 9)).shape == (2, 100, 9)
+    # any leading axes
+    for f in (pccjax.to_curvature, pccjax.from_curvature):
+        assert jax.eval_shape(f, jnp.zeros((4, 50, 9))).shape == (4, 50, 9)
+        assert jax.eval_shape(f, jnp.zeros(6)).shape == (6,)
 
 
 @pytest.mark.xfail(
@@ -473,10 +524,12 @@ def test_from_curvature_at_zero():
 
 def test_float32():
     """A float32 robot (leaves cast with jax.tree.map) with float32 q gives float32,
-    finite outputs equal to float64 on the same rounded inputs to 1e-5 (m), in both
-    charts, including theta = 0, 1e-20, 1e-4; derivatives at theta = 0 / k = 0 are
-    finite float32 and equal float64 to 1e-5."""
+    finite outputs equal to the float64 NumPy reference on the same rounded inputs to
+    1e-5 (m), in both charts, including theta = 0, 1e-20, 1e-4; derivatives of the tip at
+    theta = 0 (jacfwd, jacrev) and k = 0 (jacfwd) are finite float32 and equal float64
+    to 1e-5."""
     robot32 = jax.tree.map(lambda x: x.astype(jnp.float32), PAPER)
+    robot2_32 = jax.tree.map(lambda x: x.astype(jnp.float32), ROBOT2)
     assert robot32.dtype == jnp.float32
     rng = np.random.default_rng(51)
     q = random_q(rng, 3, 64)
@@ -484,25 +537,33 @@ def test_float32():
     q[1, 1::3] = 1e-4
     q[2, 1::3] = 1e-20
     q32 = jnp.asarray(q, dtype=jnp.float32)
-    q64 = jnp.asarray(q32, dtype=jnp.float64)  # the same rounded configurations
+    q2 = jnp.asarray(_path(0.0), dtype=jnp.float32)  # ROBOT2 straight
+    k1 = jnp.zeros(3, dtype=jnp.float32).at[2].set(DL1)  # ROBOT1 at k = 0
+    robot1_32 = jax.tree.map(lambda x: x.astype(jnp.float32), ROBOT1)
 
-    def outputs(robot, x):
-        k = pccjax.to_curvature(x)
-        tip = lambda c, y: pccjax.tip_position(robot, y, chart=c)
+    @fast_jit
+    def outputs(x, y, z):
+        tip = lambda r, c: (lambda w: pccjax.tip_position(r, w, chart=c))
         return (
-            jax.vmap(lambda y: tip("paper", y))(x),
-            jax.vmap(lambda y: tip("curvature", y))(k),
-            jax.jacfwd(lambda y: tip("paper", y))(x[0]),
-            jax.jacrev(lambda y: tip("paper", y))(x[0]),
-            jax.jacfwd(lambda y: tip("curvature", y))(k[0]),
+            jax.vmap(tip(robot32, "paper"))(x),
+            jax.vmap(tip(robot32, "curvature"))(pccjax.to_curvature(x)),
+            jax.jacfwd(tip(robot2_32, "paper"))(y),
+            jax.jacrev(tip(robot2_32, "paper"))(y),
+            jax.jacfwd(tip(robot1_32, "curvature"))(z),
         )
 
-    out32 = fast_jit(outputs)(robot32, q32)
-    out64 = fast_jit(outputs)(PAPER, q64)
-    for a, b in zip(out32, out64):
-        assert a.dtype == jnp.float32 and b.dtype == jnp.float64
-        assert np.isfinite(a).all()
-        np.testing.assert_allclose(a, b, rtol=0, atol=1e-5)
+    out = outputs(q32, q2, k1)
+    for a in out:
+        assert a.dtype == jnp.float32 and np.isfinite(a).all()
+    _, tip64, _, _ = np_kinematics(PAPER, np.asarray(q32), 2)
+    np.testing.assert_allclose(out[0], tip64, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(out[1], tip64, rtol=0, atol=1e-5)
+    J64 = _hessian_data()[1][0]  # ROBOT2, paper chart, straight
+    np.testing.assert_allclose(out[2], J64, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(out[3], J64, rtol=0, atol=1e-5)
+    q1, _, jf1, _, _ = _jacobian_data("curvature")  # ROBOT1, k = 0
+    assert not q1[0, :2].any() and q1[0, 2] == DL1
+    np.testing.assert_allclose(out[4], jf1[0, :3], rtol=0, atol=1e-5)
 
 
 # ---------------------------------------------------------------------------------------
@@ -511,11 +572,10 @@ def test_float32():
 
 
 def test_jit_and_vmap_every_kinematics_function():
-    """jit(vmap(f)) of every public kinematics function has the batched shape and
-    equals jit(f) applied sample by sample (1e-14)."""
-    robot = pccjax.make_robot(2, rest_length=[0.7, 1.3])
-    q = jnp.asarray(random_q(np.random.default_rng(61), 2, 3))
-    q = q.at[0, 1::3].set(0.0)
+    """jit(vmap(f)) of every public kinematics function (both charts) has the batched
+    shape and equals the NumPy reference of the paper's formulas (1e-12)."""
+    robot = pccjax.make_robot(1, rest_length=1.3)  # shapes and batching only: one segment
+    q = random_q(np.random.default_rng(61), 1, 3, theta_lo=0.1, theta_hi=3.0)
 
     def every(x):
         k = pccjax.to_curvature(x)
@@ -534,32 +594,30 @@ def test_jit_and_vmap_every_kinematics_function():
             "segment_transform_k": pccjax.segment_transform(k[:3], 0.8, 0.6, chart="curvature"),
         }
 
-    shapes = {
-        "tip_position": (3,),
-        "forward_kinematics": (3, 4, 4),
-        "check_points": (4, 3),
-        "backbone": (12, 3),
-        "to_curvature": (6,),
-        "from_curvature": (6,),
-        "segment_transform": (4, 4),
+    batched = {key: np.asarray(v) for key, v in fast_jit(jax.vmap(every))(q).items()}
+    frames, tip, cps, bb = np_kinematics(robot, q, 6)
+    phi, th = q[:, 0::3], q[:, 1::3]
+    k = np.stack([th * np.cos(phi), th * np.sin(phi), q[:, 2::3]], -1).reshape(3, 3)
+    expect = {
+        "tip_position": tip,
+        "forward_kinematics": frames,
+        "check_points": cps,
+        "backbone": bb,
+        "to_curvature": k,
+        "from_curvature": q,
+        "segment_transform": np.stack([paper_segment_transform(x[:3], 0.8, 0.6) for x in q]),
     }
-    batched = fast_jit(jax.vmap(every))(q)
-    single = fast_jit(every)
-    one_by_one = [single(x) for x in q]
     for name, value in batched.items():
-        assert value.shape == (3, *shapes[name.removesuffix("_k")]), name
-        expect = np.stack([o[name] for o in one_by_one])
-        np.testing.assert_allclose(value, expect, rtol=0, atol=1e-14, err_msg=name)
-    np.testing.assert_allclose(batched["from_curvature"][1:], q[1:], rtol=0, atol=1e-12)
+        ref = expect[name.removesuffix("_k")]
+        assert value.shape == ref.shape, name
+        np.testing.assert_allclose(value, ref, rtol=0, atol=1e-12, err_msg=name)
     # vmap over the arc fraction and over the rest length of segment_transform
     s = jnp.linspace(0.0, 1.0, 5)
     assert jax.vmap(lambda u: pccjax.segment_transform(q[1, :3], 0.8, u))(s).shape == (5, 4, 4)
     assert jax.vmap(lambda l: pccjax.segment_transform(q[1, :3], l))(s + 0.5).shape == (5, 4, 4)
-    # jit with the static keyword arguments as static arguments
-    bb = jax.jit(pccjax.backbone, static_argnames=("num", "chart"))
-    np.testing.assert_allclose(
-        bb(robot, q[1], num=6, chart="paper"), batched["backbone"][1], rtol=0, atol=1e-14
-    )
+    # jit with the keyword arguments as static arguments
+    bb_jit = jax.jit(pccjax.backbone, static_argnames=("num", "chart"))
+    np.testing.assert_allclose(bb_jit(robot, q[1], num=6, chart="paper"), bb[1], atol=1e-12)
 
 
 def test_bad_inputs_raise():

@@ -1,0 +1,85 @@
+"""Batched evaluation over all devices, in cache-sized chunks.
+
+XLA on CPU runs one computation largely on one core and materialises every
+intermediate of a ``vmap`` over the whole batch. :func:`batched` shards the batch
+over ``jax.devices()`` (host devices on CPU:
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``; GPUs as they are) and,
+on each device, maps ``vmap`` over chunks with ``lax.map`` so intermediates stay
+in cache. Results are identical to ``jax.vmap(fn)`` (same per-sample arithmetic).
+"""
+
+from __future__ import annotations
+
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, PartitionSpec
+
+
+def batched(
+    fn: Callable,
+    in_axes: int | None | Sequence[int | None] = 0,
+    *,
+    chunk_size: int = 2048,
+    devices: Sequence[jax.Device] | None = None,
+) -> Callable:
+    """Vectorizes a one-sample function over a leading batch axis, on all devices.
+
+    Args:
+      fn: function of one sample; positional arguments only; returns a pytree.
+      in_axes: ``0`` (batched) or ``None`` (broadcast, e.g. the robot) per
+        positional argument, or one value for all. Batched arguments are pytrees
+        whose leaves share the leading batch dimension B.
+      chunk_size: samples per ``vmap`` chunk on each device (a static int > 0).
+      devices: the devices to shard over; default ``jax.devices()``.
+
+    Returns:
+      A jitted function of the same arguments returning ``fn``'s outputs stacked
+      along a leading axis of size B.
+    """
+    if not isinstance(chunk_size, int) or chunk_size < 1:
+        raise ValueError(f"chunk_size: must be a positive int, got {chunk_size!r}")
+    devs = list(devices) if devices is not None else jax.devices()
+    mesh = Mesh(np.array(devs), ("batch",))
+    n_dev = len(devs)
+
+    def run(*args):
+        axes = (in_axes,) * len(args) if not isinstance(in_axes, (tuple, list)) else tuple(in_axes)
+        if len(axes) != len(args):
+            raise ValueError(f"in_axes: expected {len(args)} entries, got {len(axes)}")
+        sizes = {
+            leaf.shape[0]
+            for a, ax in zip(args, axes)
+            if ax == 0
+            for leaf in jax.tree.leaves(a)
+        }
+        if len(sizes) != 1:
+            raise ValueError(f"batched arguments must share one leading dimension, got {sorted(sizes)}")
+        (size,) = sizes
+        pad = (-size) % n_dev
+        padded = tuple(
+            jax.tree.map(lambda x: jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x, a)
+            if ax == 0
+            else a
+            for a, ax in zip(args, axes)
+        )
+        specs = tuple(PartitionSpec("batch") if ax == 0 else PartitionSpec() for ax in axes)
+
+        def local(*local_args):
+            mapped = tuple(a for a, ax in zip(local_args, axes) if ax == 0)
+            fixed = {i: a for i, (a, ax) in enumerate(zip(local_args, axes)) if ax != 0}
+
+            def one(xs):
+                it = iter(xs)
+                full = [fixed[i] if i in fixed else next(it) for i in range(len(axes))]
+                return fn(*full)
+
+            per_device = (size + pad) // n_dev
+            return jax.lax.map(one, mapped, batch_size=min(chunk_size, per_device))
+
+        out = jax.shard_map(local, mesh=mesh, in_specs=specs, out_specs=PartitionSpec("batch"))(*padded)
+        return jax.tree.map(lambda x: x[:size], out) if pad else out
+
+    return jax.jit(run)
