@@ -69,36 +69,40 @@ def _vee(W):
 
 
 def segments(robot: Robot, q, chart: str, s):
-    """Base-frame :class:`Segment` data for every segment, base to tip (a list)."""
+    """Base-frame :class:`Segment` data for every segment, base to tip (a list).
+
+    The local (per-segment) work is vectorized over segments; only the chain of
+    frames is sequential.
+    """
     n = robot.n_segments
     k = _as_curvature(robot, q, chart)
     dtype = k.dtype
-    Rw = jnp.eye(3, dtype=dtype)
-    ow = jnp.zeros(3, dtype=dtype)
-    out = []
-    for j in range(n):
-        local = lambda kj: _local(kj, robot.rest_length[j], s)
-        R, t_end, t_nodes, cen = local(k[j])
-        dR, dt_end, dt_nodes, dcen = jax.jacfwd(local)(k[j])
-        if chart == "paper":
-            E = _dk_dq(jnp.asarray(q).reshape(n, 3)[j])
-            dR, dt_end, dt_nodes, dcen = dR @ E, dt_end @ E, dt_nodes @ E, dcen @ E
-        omega = Rw @ _vee(jnp.einsum("abc,db->adc", dR, R))
-        o_end = ow + Rw @ t_end
-        v_end = Rw @ dt_end
-        v0 = v_end - jnp.cross(omega.T, o_end[None, :]).T
-        out.append(
-            Segment(
-                omega=omega,
-                v0=v0,
-                nodes=ow[None, :] + t_nodes @ Rw.T,
-                node_vel=jnp.einsum("ab,mbc->mac", Rw, dt_nodes),
-                centroid=ow + Rw @ cen,
-                centroid_vel=Rw @ dcen,
-            )
-        )
-        ow, Rw = o_end, Rw @ R
-    return out
+    local = lambda kj, length: _local(kj, length, s)
+    R, t_end, t_nodes, cen = jax.vmap(local)(k, robot.rest_length)
+    dR, dt_end, dt_nodes, dcen = jax.vmap(jax.jacfwd(local))(k, robot.rest_length)
+    if chart == "paper":
+        E = jax.vmap(_dk_dq)(jnp.asarray(q).reshape(n, 3))
+        dR = jnp.einsum("nabc,ncd->nabd", dR, E)
+        dt_end = jnp.einsum("nac,ncd->nad", dt_end, E)
+        dt_nodes = jnp.einsum("nmac,ncd->nmad", dt_nodes, E)
+        dcen = jnp.einsum("nac,ncd->nad", dcen, E)
+    omega_local = jax.vmap(lambda dr, r: _vee(jnp.einsum("abc,db->adc", dr, r)))(dR, R)
+    Rws, ows = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
+    for j in range(n):  # frames S_0 .. S_n
+        ows.append(ows[j] + Rws[j] @ t_end[j])
+        Rws.append(Rws[j] @ R[j])
+    Rw, ow, o_end = jnp.stack(Rws[:-1]), jnp.stack(ows[:-1]), jnp.stack(ows[1:])
+    omega = jnp.einsum("nab,nbc->nac", Rw, omega_local)
+    v_end = jnp.einsum("nab,nbc->nac", Rw, dt_end)
+    v0 = v_end - jnp.cross(jnp.swapaxes(omega, 1, 2), o_end[:, None, :]).swapaxes(1, 2)
+    nodes = ow[:, None, :] + jnp.einsum("nmb,nab->nma", t_nodes, Rw)
+    node_vel = jnp.einsum("nab,nmbc->nmac", Rw, dt_nodes)
+    centroid = ow + jnp.einsum("nab,nb->na", Rw, cen)
+    centroid_vel = jnp.einsum("nab,nbc->nac", Rw, dcen)
+    return [
+        Segment(omega[j], v0[j], nodes[j], node_vel[j], centroid[j], centroid_vel[j])
+        for j in range(n)
+    ]
 
 
 def _rigid_form(omega_a, v0_a, omega_b, v0_b, mass, first, inertia):

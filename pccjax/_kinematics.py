@@ -146,26 +146,32 @@ def segment_transform(q_i, rest_length, s=1.0, *, chart: str = "paper"):
     return _homogeneous(R, t)
 
 
+def _local_frames(robot: Robot, k):
+    """R (n, 3, 3), t (n, 3) of every segment's end in its own base, vectorized."""
+    return jax.vmap(lambda ki, length: _segment_rt(ki, length, 1.0))(k, robot.rest_length)
+
+
+def _chain_frames(R, t):
+    """Frames S_0..S_n from local frames, as lists of R (3, 3) and origin o (3,)."""
+    Rs = [jnp.eye(3, dtype=R.dtype)]
+    os = [jnp.zeros(3, dtype=R.dtype)]
+    for i in range(R.shape[0]):
+        os.append(os[-1] + Rs[-1] @ t[i])
+        Rs.append(Rs[-1] @ R[i])
+    return Rs, os
+
+
 def _base_frames(robot: Robot, k):
     """Frames S_0..S_n as lists of R (3, 3) and origin o (3,), base frame."""
-    dtype = k.dtype
-    Rs = [jnp.eye(3, dtype=dtype)]
-    os = [jnp.zeros(3, dtype=dtype)]
-    for i in range(robot.n_segments):
-        R, t = _segment_rt(k[i], robot.rest_length[i], 1.0)
-        os.append(os[-1] + Rs[-1] @ t)
-        Rs.append(Rs[-1] @ R)
-    return Rs, os
+    return _chain_frames(*_local_frames(robot, k))
 
 
 def _points_on_segments(robot: Robot, k, s):
     """Points at arc fractions ``s`` (m,) of every segment: (n, m, 3), base frame."""
     Rs, os = _base_frames(robot, k)
-    pts = []
-    for i in range(robot.n_segments):
-        _, t = _segment_rt(k[i], robot.rest_length[i], s)
-        pts.append(os[i][None, :] + t @ Rs[i].T)
-    return jnp.stack(pts)
+    _, t = jax.vmap(lambda ki, length: _segment_rt(ki, length, s))(k, robot.rest_length)
+    Rw, ow = jnp.stack(Rs[:-1]), jnp.stack(os[:-1])
+    return ow[:, None, :] + jnp.einsum("nmb,nab->nma", t, Rw)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -195,13 +201,12 @@ def tip_position(robot: Robot, q, *, chart: str = "paper"):
       (3,) position of the origin of S_n in the base frame.
     """
     k = _as_curvature(robot, q, chart)
-    n = robot.n_segments
-    R_base, o = None, None
-    for i in range(n):
-        R, t = _segment_rt(k[i], robot.rest_length[i], 1.0)
-        o = t if i == 0 else o + R_base @ t
-        if i + 1 < n:  # the tip's own rotation is not needed
-            R_base = R if i == 0 else R_base @ R
+    R, t = _local_frames(robot, k)
+    o, R_base = t[0], R[0]
+    for i in range(1, robot.n_segments):
+        o = o + R_base @ t[i]
+        if i + 1 < robot.n_segments:  # the tip's own rotation is not needed
+            R_base = R_base @ R[i]
     return o
 
 

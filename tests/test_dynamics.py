@@ -241,8 +241,15 @@ def test_gravity_exact_centroid_matches_dense_quadrature():
         np.testing.assert_allclose(U, U_ref, rtol=1e-13)
 
 
-@pytest.mark.parametrize("chart", ["paper", "curvature"])
-def test_values_and_gradients_finite_at_theta_zero(chart):
+FINITE_AT_ZERO = [
+    pytest.param(name, chart, marks=[pytest.mark.slow] if name in ("coriolis", "fd") else [])
+    for name in ("mass", "coriolis", "gravity", "damping", "energy", "fd")
+    for chart in ("paper", "curvature")
+]
+
+
+@pytest.mark.parametrize("name,chart", FINITE_AT_ZERO)
+def test_values_and_gradients_finite_at_theta_zero(name, chart):
     robot = ROBOTS["paper"]
     q = jnp.zeros(9).at[2::3].set(-0.2)
     qd = jnp.linspace(-1, 1, 9)
@@ -254,7 +261,7 @@ def test_values_and_gradients_finite_at_theta_zero(chart):
         "energy": lambda x: jnp.stack(p.energy(robot, x, qd, chart=chart)),
         "fd": lambda x: p.forward_dynamics(robot, x, qd, qd, chart=chart),
     }
-    for name, f in fns.items():
+    for f in [fns[name]]:
         value, jf, jr = jax.jit(lambda x: (f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x)))(q)
         assert np.isfinite(value).all(), name
         assert np.isfinite(jf).all(), name
@@ -276,6 +283,7 @@ def test_gravity_jacobians_agree_at_and_near_theta_zero():
         np.testing.assert_allclose(jf, fd, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_gradients_with_respect_to_parameters():
     robot = ROBOTS["paper"]
     q, qd, tau = random_states(robot, 1, 11)
