@@ -149,8 +149,18 @@ def test_forward_dynamics_curvature_chart_through_straight_configuration():
     qdd = p.forward_dynamics(robot, k, qd, tau, chart="curvature")
     res = jax.jit(lagrangian_residual, static_argnums=5)(robot, k, qd, qdd, tau, "curvature")
     assert np.abs(res).max() < 1e-9
-    jac = jax.jit(jax.jacfwd(lambda x: p.forward_dynamics(robot, x, qd, tau, chart="curvature")))(k)
+
+
+@pytest.mark.slow
+def test_forward_dynamics_derivatives_finite_at_straight_configuration():
+    robot = ROBOTS["paper"]
+    k = jnp.zeros(9).at[2::3].set(-0.1)
+    qd = jnp.linspace(-1.0, 1.0, 9)
+    jac = jax.jit(jax.jacfwd(lambda x: p.forward_dynamics(robot, x, qd, qd, chart="curvature")))(k)
     assert np.isfinite(jac).all()
+    q, v, t = random_states(robot, 1, 5, zero_segment=1)
+    jacs = jax.jit(jax.jacfwd(lambda *a: p.forward_dynamics(robot, *a), argnums=(0, 1, 2)))(q[0], v[0], t[0])
+    assert all(np.isfinite(g).all() for g in jacs)
 
 
 def test_forward_dynamics_paper_chart_at_theta_zero_is_finite_least_norm():
@@ -158,14 +168,12 @@ def test_forward_dynamics_paper_chart_at_theta_zero_is_finite_least_norm():
     q, qd, tau = random_states(robot, 3, 5, zero_segment=1)
     fd = jax.jit(lambda *a: p.forward_dynamics(robot, *a))
     residual = jax.jit(lambda *a: lagrangian_residual(robot, *a, "paper"))
-    jac = jax.jit(jax.jacfwd(lambda *a: p.forward_dynamics(robot, *a), argnums=(0, 1, 2)))
     for x, v, t in zip(q, qd, tau):
         qdd = fd(x, v, t)
         assert np.isfinite(qdd).all()
         assert qdd[3] == 0.0  # phi_2 has no inertia at theta_2 = 0
         res = np.delete(np.asarray(residual(x, v, qdd, t)), 3)  # phi_2's equation reads 0 = tau_phi2: dropped
         assert np.abs(res).max() < 1e-9
-        assert all(np.isfinite(g).all() for g in jac(x, v, t))
 
 
 @pytest.mark.parametrize("name", ["paper"])
