@@ -36,5 +36,23 @@ from ._dynamics import forward_dynamics as forward_dynamics
 from ._dynamics import gravity_vector as gravity_vector
 from ._dynamics import mass_matrix as mass_matrix
 from ._dynamics import stiffness_matrix as stiffness_matrix
+from ._control import ConstantForces as ConstantForces
+from ._control import ControlInfo as ControlInfo
+from ._control import Gains as Gains
+from ._control import PDController as PDController
+from ._control import Reference as Reference
+from ._control import State as State
+from ._control import control_forces as control_forces
+from ._control import default_gains as default_gains
+from ._control import pd_compensation as pd_compensation
+from ._control import reference_from_paper as reference_from_paper
+from ._control import state_from_paper as state_from_paper
+from ._simulation import Trajectory as Trajectory
+from ._simulation import applied_forces as applied_forces
+from ._simulation import closed_loop_step as closed_loop_step
+from ._simulation import plant_derivative as plant_derivative
+from ._simulation import rk4_step as rk4_step
+from ._simulation import simulate as simulate
+from ._simulation import trajectory_reference as trajectory_reference
 
 __version__ = "0.1.0"

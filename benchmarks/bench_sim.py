@@ -1,0 +1,257 @@
+"""Closed-loop simulation benchmark: wall time of rollouts and of their gradient.
+
+Scenario: the paper's robot (3 segments, vacuum, gravity), PD + compensation (eq. 17)
+with :func:`pccjax.default_gains`, optimal allocation, RK4 with zero-order hold,
+dt = 1 ms, a 2 s horizon (2000 steps), regulation from rest near the straight pose to
+a feasible constant reference. Measured in one run:
+
+- compile time of each executable, separately (``jit(...).lower(...).compile()``);
+- 1 robot: one rollout;
+- B robots (default 100) in one ``vmap``, the batch sharded over the host devices
+  (``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below unless
+  ``XLA_FLAGS`` is already set) so that both cores work; every robot has its own
+  masses and initial state;
+- the gradient of a tracking loss of the B-robot rollout with respect to every
+  robot's parameters (reverse mode through the ``jax.checkpoint``-ed scan), timed
+  over ``--grad-seconds`` (default 0.2 s, to keep the default run near 3 minutes:
+  the gradient's compilation alone takes about 2 minutes) and compared per step
+  with the forward rollout (both costs are linear in the horizon;
+  ``--grad-seconds 2`` measures the full 2 s gradient);
+- a plain NumPy RK4 loop of the same plant (tests/numpy_reference.py, curvature
+  chart, float64) for a few steps from the same state with the same held chamber
+  forces, against the JAX plant on the same steps (states compared). The NumPy
+  reference has no Coriolis term: it is computed here as
+  ``sum_nodes w m J^T (J_dot kd)`` with ``J`` by complex step and ``J_dot kd`` by a
+  central finite difference of ``J`` along ``kd`` (h = 1e-6).
+
+Each figure is one timed run after compilation (no repeats, no tuning); the machine
+may be shared, so rerun for stable numbers. Run from the repository root:
+
+    python benchmarks/bench_sim.py            # default, about 3.5 minutes on 2 idle cores
+    python benchmarks/bench_sim.py --robots 10 --no-grad
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
+
+import argparse  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+
+import jax  # noqa: E402
+
+jax.config.update("jax_enable_x64", True)
+
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from jax.sharding import NamedSharding, PartitionSpec  # noqa: E402
+
+import pccjax as pj  # noqa: E402
+from pccjax._control import (  # noqa: E402
+    ConstantForces,
+    PDController,
+    State,
+    default_gains,
+    reference_from_paper,
+)
+from pccjax._simulation import simulate  # noqa: E402
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+import numpy_reference as npr  # noqa: E402
+
+TARGET_BATCH_S = 8.0  # 100 robots x 2 s
+TARGET_GRAD_RATIO = 5.0  # gradient / forward
+TARGET_COMPILE_S = 10.0
+
+Q_REF = np.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])  # feasible (test_simulation)
+
+
+CPU_USE = {}  # label -> process CPU time / wall time of the last timed run
+
+
+def timed(fn, *args, label=None):
+    t, c = time.perf_counter(), time.process_time()
+    out = jax.block_until_ready(fn(*args))
+    wall = time.perf_counter() - t
+    if label:
+        CPU_USE[label] = (time.process_time() - c) / wall
+    return out, wall
+
+
+def compiled(fn, *args):
+    t = time.perf_counter()
+    exe = jax.jit(fn).lower(*args).compile()
+    return exe, time.perf_counter() - t
+
+
+# ---------------------------------------------------------------------------
+# NumPy plant (curvature chart), from tests/numpy_reference.py
+# ---------------------------------------------------------------------------
+
+
+class NumpyPlant:
+    def __init__(self, robot):
+        self.L0 = np.asarray(robot.rest_length)
+        self.mass = np.asarray(robot.mass)
+        self.g = np.asarray(robot.gravity)
+        self.delta = np.asarray(robot.delta)
+        self.s, self.w = npr.gauss_legendre_01(robot.quad_order)
+        self.n = self.L0.shape[0]
+        kb, ka = np.asarray(robot.bend_stiffness), np.asarray(robot.axial_stiffness)
+        db, da = np.asarray(robot.bend_damping), np.asarray(robot.axial_damping)
+        self.K = np.stack([kb, kb, ka], -1).reshape(-1)
+        self.D = np.stack([db, db, da], -1).reshape(-1)
+
+    def _jac(self, k):  # (P, 3n) -> (P, n, m, 3, 3n)
+        return npr.complex_step_jacobian(lambda x: npr.backbone_points_curvature(x, self.L0, self.s), k)
+
+    def accel(self, k, kd, f):
+        h = 1e-6
+        J3 = self._jac(np.stack([k, k + h * kd, k - h * kd]))
+        J = J3[0]
+        Jdot_kd = np.einsum("nmxd,d->nmx", (J3[1] - J3[2]) / (2 * h), kd)
+        mw = self.mass[:, None] * self.w[None, :]
+        B = np.einsum("nm,nmxk,nmxl->kl", mw, J, J)
+        c = np.einsum("nm,nmxk,nmx->k", mw, J, Jdot_kd)
+        G = npr.complex_step_jacobian(
+            lambda x: npr.potential_gravity_curvature(x, self.L0, self.mass, self.g), k[None]
+        )[0]
+        # tau = alpha_k(k) M f per segment; alpha_k from the paper-chart alpha (theta != 0)
+        ks = k.reshape(self.n, 3)
+        theta = np.hypot(ks[:, 0], ks[:, 1])
+        q = np.stack([np.arctan2(ks[:, 1], ks[:, 0]), theta, ks[:, 2]], -1)
+        fs = f.reshape(self.n, 4)
+        tau = np.concatenate(
+            [npr.alpha_curvature(q[i : i + 1], self.L0[i])[0] @ npr.chamber_matrix(self.delta[i]) @ fs[i] for i in range(self.n)]
+        )
+        rhs = tau - c - G - self.K * k - self.D * kd
+        return np.linalg.solve(B, rhs)
+
+    def rk4(self, k, kd, f, dt, steps):
+        for _ in range(steps):
+            a1 = (kd, self.accel(k, kd, f))
+            a2 = (kd + 0.5 * dt * a1[1], self.accel(k + 0.5 * dt * a1[0], kd + 0.5 * dt * a1[1], f))
+            a3 = (kd + 0.5 * dt * a2[1], self.accel(k + 0.5 * dt * a2[0], kd + 0.5 * dt * a2[1], f))
+            a4 = (kd + dt * a3[1], self.accel(k + dt * a3[0], kd + dt * a3[1], f))
+            k = k + dt / 6 * (a1[0] + 2 * a2[0] + 2 * a3[0] + a4[0])
+            kd = kd + dt / 6 * (a1[1] + 2 * a2[1] + 2 * a3[1] + a4[1])
+        return k, kd
+
+
+# ---------------------------------------------------------------------------
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--robots", type=int, default=100)
+    ap.add_argument("--seconds", type=float, default=2.0)
+    ap.add_argument("--dt", type=float, default=1e-3)
+    ap.add_argument("--numpy-steps", type=int, default=50)
+    ap.add_argument("--grad-seconds", type=float, default=0.2,
+                    help="horizon [s] of the timed gradient (its compilation does not depend on it); "
+                         "2.0 gives the full 2 s gradient, about 2 minutes more")
+    ap.add_argument("--no-grad", action="store_true", help="skip the gradient (its compilation is the longest part)")
+    args = ap.parse_args()
+    steps = int(round(args.seconds / args.dt))
+    nb = args.robots
+
+    devices = jax.devices()
+    print("machine:", platform.processor() or platform.machine(), f"| os.cpu_count() = {os.cpu_count()}")
+    print("jax", jax.__version__, "| devices:", devices, "| XLA_FLAGS:", os.environ.get("XLA_FLAGS"))
+    print(f"scenario: paper robot, PD + compensation + allocation, RK4 dt = {args.dt} s, {steps} steps ({args.seconds} s)")
+
+    robot = pj.paper_robot()
+    ref = reference_from_paper(jnp.asarray(Q_REF))
+    controller = PDController(default_gains(robot))
+    rng = np.random.default_rng(0)
+    k0 = jnp.asarray(0.3 * np.asarray(ref.k) + rng.normal(scale=0.02, size=(nb, 9)))
+    x0_batch = State(k0, jnp.zeros_like(k0))
+    masses = np.asarray(robot.mass) * rng.uniform(0.8, 1.2, size=(nb, 3))  # each robot its own
+    robots = jax.tree.map(lambda *a: jnp.stack(a), *[robot.replace(mass=m) for m in masses])
+    x0 = State(k0[0], jnp.zeros(9))
+
+    def rollout(r, x):
+        return simulate(r, controller, x, dt=args.dt, steps=steps, reference=ref)
+
+    grad_steps = int(round(args.grad_seconds / args.dt))
+
+    def loss(rs, xs):
+        roll = lambda r, x: simulate(r, controller, x, dt=args.dt, steps=grad_steps, reference=ref)
+        traj = jax.vmap(roll)(rs, xs)
+        e = traj.k - ref.k
+        return jnp.mean(jnp.sum(e * e, axis=-1)) + 1e-4 * jnp.mean(traj.f**2)
+
+    results = {}
+
+    # 1 robot
+    exe1, c1 = compiled(rollout, robot, x0)
+    traj1, t1 = timed(exe1, robot, x0)
+    err = float(jnp.abs(traj1.k[-1] - ref.k).max())
+    sat = int((~traj1.info.feasible).any(axis=1).sum())
+    print(f"\n1 robot x {args.seconds} s: {t1:.2f} s wall ({1e6 * t1 / steps:.0f} us/step), compile {c1:.1f} s"
+          f"  [final |k - k_ref| = {err:.1e}, saturated steps {sat}, max f = {float(traj1.f.max()):.1e} N]")
+
+    # B robots, sharded over the host devices
+    mesh = jax.make_mesh((len(devices),), ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
+    shard = NamedSharding(mesh, PartitionSpec("batch"))
+    if nb % len(devices):
+        print(f"warning: {nb} robots do not split evenly over {len(devices)} devices")
+    robots_s = jax.device_put(robots, shard)
+    x0_s = jax.device_put(x0_batch, shard)
+    batched = jax.vmap(rollout)
+    exeb, cb = compiled(batched, robots_s, x0_s)
+    trajb, tb = timed(exeb, robots_s, x0_s, label="batch")
+    shards = [s.data.shape for s in trajb.k.addressable_shards]
+    errb = float(jnp.abs(trajb.k[:, -1] - ref.k).max())
+    print(f"{nb} robots x {args.seconds} s (vmap, sharded over {len(devices)} devices, shards {shards}): "
+          f"{tb:.2f} s wall ({1e6 * tb / (steps * nb):.1f} us per robot-step; CPU time / wall = "
+          f"{CPU_USE['batch']:.2f} cores), compile {cb:.1f} s  [worst final |k - k_ref| = {errb:.1e}]")
+    results.update(batch=tb, compile=max(c1, cb))
+
+    if not args.no_grad:
+        grad = jax.grad(loss)
+        exeg, cg = compiled(grad, robots_s, x0_s)
+        g, tg = timed(exeg, robots_s, x0_s, label="grad")
+        finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
+        ratio = (tg / grad_steps) / (tb / steps)  # per step: both are linear in the horizon
+        print(f"gradient of the {nb}-robot loss ({args.grad_seconds} s horizon) wrt every robot's parameters: "
+              f"{tg:.2f} s wall ({1e6 * tg / (grad_steps * nb):.1f} us per robot-step, {CPU_USE['grad']:.2f} cores), "
+              f"compile {cg:.1f} s"
+              f"  [finite: {finite}; per step {ratio:.2f}x the {nb}-robot forward rollout]")
+        results.update(grad_ratio=ratio, compile=max(results["compile"], cg))
+
+    # NumPy RK4 loop of the same plant vs the JAX plant, same held forces
+    ns = args.numpy_steps
+    f_hold = traj1.f[0]
+    plant = NumpyPlant(robot)
+    k_np0, kd_np0 = np.asarray(x0.k), np.asarray(x0.kd)
+    plant.rk4(k_np0, kd_np0, np.asarray(f_hold), args.dt, 1)  # warm-up
+    t = time.perf_counter()
+    k_np, kd_np = plant.rk4(k_np0, kd_np0, np.asarray(f_hold), args.dt, ns)
+    t_np = time.perf_counter() - t
+    open_loop = lambda r, x, f: simulate(r, ConstantForces(f), x, dt=args.dt, steps=ns)
+    exen, cn = compiled(open_loop, robot, x0, f_hold)
+    trajn, t_jx = timed(exen, robot, x0, f_hold)
+    diff = max(float(np.abs(np.asarray(trajn.k[-1]) - k_np).max()), float(np.abs(np.asarray(trajn.kd[-1]) - kd_np).max()))
+    print(f"\nNumPy RK4 loop, 1 robot, plant only, {ns} steps: {t_np:.2f} s ({1e3 * t_np / ns:.1f} ms/step); "
+          f"JAX plant, same steps: {t_jx * 1e3:.1f} ms ({1e6 * t_jx / ns:.0f} us/step, compile {cn:.1f} s); "
+          f"ratio NumPy/JAX {t_np / t_jx:.0f}x; states agree to {diff:.1e}")
+    print(f"JAX closed loop vs NumPy plant alone, per robot-step: 1 robot {t_np / ns / (t1 / steps):.0f}x, "
+          f"{nb} robots {t_np / ns / (tb / (steps * nb)):.0f}x")
+
+    print("\ntargets:")
+    print(f"  {nb} robots x {args.seconds} s <= {TARGET_BATCH_S} s wall: {results['batch']:.2f} s -> "
+          f"{'met' if results['batch'] <= TARGET_BATCH_S else 'NOT met'}")
+    if "grad_ratio" in results:
+        print(f"  gradient <= {TARGET_GRAD_RATIO}x forward: {results['grad_ratio']:.2f}x -> "
+              f"{'met' if results['grad_ratio'] <= TARGET_GRAD_RATIO else 'NOT met'}")
+    print(f"  compile <= {TARGET_COMPILE_S} s (each executable): worst {results['compile']:.1f} s -> "
+          f"{'met' if results['compile'] <= TARGET_COMPILE_S else 'NOT met'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,419 @@
+"""Closed-loop simulation of eq. 1 driven by chamber forces (paper Fig. 3, the plant).
+
+The plant is integrated in the curvature chart ``k = (kx, ky, dL)`` per segment,
+where ``B(k)`` is positive definite everywhere, so trajectories pass through and rest
+at the straight configuration (design.md section 3). It is driven only by chamber
+forces: ``tau = g(k) f`` with ``g`` the curvature-chart actuation matrix
+(:func:`pccjax.actuation_matrix` with ``chart="curvature"``); a controller never
+sets ``tau`` itself.
+
+Time stepping: fixed-step classical Runge-Kutta 4 with a zero-order hold of the
+chamber forces. At ``t_i = t0 + i dt`` the controller sees the state ``x_i`` and the
+reference sample ``r_i`` and returns ``f_i``; ``f_i`` is held over
+``[t_i, t_{i+1})`` and through all four RK4 stages, while ``g(k)`` is evaluated at
+each stage's own configuration (the pressures are held, not the generalized
+forces). This is a sampled-data controller at rate ``1/dt``, as on a real robot.
+
+The simulator is a pure function of its array inputs: ``jit``-, ``vmap``- and
+``grad``-able (the step is wrapped in ``jax.checkpoint``, so reverse mode stores
+only the state at every step). Batch over initial states, references or robot
+parameters with ``jax.vmap``.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._actuation import _alpha_curvature
+from ._control import Reference, State, _as_pair, _as_reference
+from ._dynamics import forward_dynamics
+from ._kinematics import _check_chart, to_curvature
+from ._robot import Robot
+
+# Classical RK4: stage s evaluates the vector field at x + _RK4_A[s] dt k_{s-1}
+# (k_{-1} = 0) and the step adds dt * sum_s _RK4_B[s] k_s.
+_RK4_A = (0.0, 0.5, 0.5, 1.0)
+_RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+
+class Trajectory(NamedTuple):
+    """Result of :func:`simulate` (``N = steps``, curvature chart throughout).
+
+    Attributes:
+      t: (N + 1,) times ``t0 + i dt`` [s].
+      k: (N + 1, 3n) configurations, ``k[0]`` the initial one.
+      kd: (N + 1, 3n) velocities.
+      f: (N, 4n) chamber forces [N]; ``f[i]`` is held over ``[t[i], t[i + 1])``.
+      reference: :class:`Reference` of (N, 3n) arrays, the samples the controller
+        saw at ``t[:-1]``.
+      info: the controller's per-step info, stacked along a leading axis N (for
+        :class:`pccjax.PDController` a :class:`pccjax.ControlInfo`).
+      finite: bool scalar, True iff every state is finite (a status flag instead of
+        an exception from inside ``jit``).
+    """
+
+    t: jax.Array
+    k: jax.Array
+    kd: jax.Array
+    f: jax.Array
+    reference: Reference
+    info: Any
+    finite: jax.Array
+
+
+def applied_forces(robot: Robot, k, f):
+    """Generalized forces ``tau = g(k) f`` in the curvature chart.
+
+    Equal to ``actuation_matrix(robot, k, chart="curvature") @ f``, evaluated per
+    segment as ``alpha_k(k_i) (M_i f_i)``.
+
+    Args:
+      k: (3n,) curvature-chart configuration.
+      f: (4n,) chamber forces [N].
+
+    Returns:
+      (3n,).
+    """
+    n = robot.n_segments
+    return _applied(robot, k, _local_wrench(robot, f).reshape(n, 3))
+
+
+def _local_wrench(robot: Robot, f):
+    """``M_i f_i`` per segment, (n, 3): ``(D (f3 - f4), D (f2 - f1), sum f)``."""
+    fs = f.reshape(robot.n_segments, 4)
+    D = robot.delta
+    return jnp.stack(
+        [D * (fs[:, 2] - fs[:, 3]), D * (fs[:, 1] - fs[:, 0]), jnp.sum(fs, axis=1)], axis=-1
+    )
+
+
+def _applied(robot: Robot, k, wrench):
+    n = robot.n_segments
+    a = jax.vmap(_alpha_curvature)(k.reshape(n, 3), robot.rest_length)
+    return jnp.einsum("iab,ib->ia", a, wrench).reshape(3 * n)
+
+
+def plant_derivative(robot: Robot, state: State, f) -> State:
+    """Time derivative of the state under chamber forces ``f`` (eq. 1, curvature chart).
+
+    Args:
+      state: :class:`State` ``(k, kd)``, (3n,) each.
+      f: (4n,) chamber forces [N].
+
+    Returns:
+      :class:`State` ``(kd, kdd)``.
+    """
+    k, kd = state
+    n = robot.n_segments
+    return _derivative(robot, k, kd, _local_wrench(robot, f).reshape(n, 3))
+
+
+def _derivative(robot, k, kd, wrench):
+    tau = _applied(robot, k, wrench)
+    return State(kd, forward_dynamics(robot, k, kd, tau, chart="curvature"))
+
+
+def rk4_step(robot: Robot, state: State, f, dt) -> State:
+    """One classical RK4 step of the plant with ``f`` held constant (zero-order hold).
+
+    The four stages are a ``lax.scan`` over the Butcher coefficients, so the
+    dynamics are traced (and compiled) once per step, not four times.
+
+    Args:
+      state: :class:`State` ``(k, kd)``, (3n,) each, curvature chart.
+      f: (4n,) chamber forces [N], held over the step.
+      dt: step [s].
+
+    Returns:
+      :class:`State` at ``t + dt``.
+    """
+    k, kd = state
+    n = robot.n_segments
+    wrench = _local_wrench(robot, f).reshape(n, 3)
+    dtype = jnp.result_type(k, kd)
+    coef = (jnp.asarray(_RK4_A, dtype), jnp.asarray(_RK4_B, dtype))
+
+    def stage(carry, ab):
+        acc_k, acc_v, prev_k, prev_v = carry
+        a, b = ab
+        dk, dv = _derivative(robot, k + (a * dt) * prev_k, kd + (a * dt) * prev_v, wrench)
+        return (acc_k + b * dk, acc_v + b * dv, dk, dv), None
+
+    z = jnp.zeros_like(k)
+    (acc_k, acc_v, _, _), _ = jax.lax.scan(stage, (z, z, z, z), coef)
+    return State(k + dt * acc_k, kd + dt * acc_v)
+
+
+def closed_loop_step(robot: Robot, controller, state: State, reference: Reference, t, dt):
+    """One sampled-data step: ``f = controller(robot, t, state, reference)``, then
+    :func:`rk4_step` with ``f`` held.
+
+    Args:
+      controller: callable ``(robot, t, state, reference) -> (f (4n,), info)``,
+        e.g. :class:`pccjax.PDController`.
+      state: :class:`State` (3n,) each; reference: :class:`Reference` (3n,) each.
+      t: time [s]; dt: step [s].
+
+    Returns:
+      ``(next_state, f, info)``.
+    """
+    f, info = controller(robot, t, state, reference)
+    return rk4_step(robot, state, f, dt), f, info
+
+
+# ---------------------------------------------------------------------------
+# Entry point
+# ---------------------------------------------------------------------------
+
+
+def _is_array(x):
+    return isinstance(x, (jax.Array, np.ndarray, np.generic))
+
+
+class _Static:
+    """The non-array part of a pytree (its structure and non-array leaves), hashable
+    so that it can be a static argument of ``jit``."""
+
+    def __init__(self, treedef, leaves):
+        self.treedef, self.leaves = treedef, leaves
+        try:
+            self._hash = hash((treedef, leaves))
+        except TypeError as e:
+            raise ValueError(
+                f"controller/reference: every non-array leaf must be hashable ({e}); "
+                "pass arrays (or a pytree of arrays) for the data"
+            ) from None
+
+    def __hash__(self):
+        return self._hash
+
+    def __eq__(self, other):
+        return isinstance(other, _Static) and (self.treedef, self.leaves) == (other.treedef, other.leaves)
+
+
+def _split(tree):
+    leaves, treedef = jax.tree_util.tree_flatten(tree)
+    dynamic = [x if _is_array(x) else None for x in leaves]
+    static = tuple(None if _is_array(x) else x for x in leaves)
+    return dynamic, _Static(treedef, static)
+
+
+def _merge(dynamic, static: _Static):
+    leaves = [d if s is None else s for d, s in zip(dynamic, static.leaves)]
+    return jax.tree_util.tree_unflatten(static.treedef, leaves)
+
+
+def _numpy_if_concrete(x):
+    """``x`` as a NumPy array, or None if it is a tracer (checked before any jnp op,
+    which would itself be traced inside an enclosing ``jit``)."""
+    if isinstance(x, jax.core.Tracer):
+        return None
+    return np.asarray(x)
+
+
+def _check_vector(x, size, name):
+    if jnp.shape(x) != (size,):
+        raise ValueError(f"{name}: expected shape ({size},), got {jnp.shape(x)}")
+    a = _numpy_if_concrete(x)
+    if a is not None:
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{name}: expected real numbers, got dtype {a.dtype}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"{name}: contains NaN or inf")
+    return jnp.asarray(x)
+
+
+def _check_scalar_time(x, name, positive):
+    if isinstance(x, (bool, np.bool_)):
+        raise ValueError(f"{name}: expected a real scalar, got {x!r}")
+    if jnp.shape(x) != ():
+        raise ValueError(f"{name}: expected a scalar, got shape {jnp.shape(x)}")
+    a = _numpy_if_concrete(x)
+    if a is not None:
+        if not (np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)):
+            raise ValueError(f"{name}: expected a real scalar, got dtype {a.dtype}")
+        v = float(a)
+        if not math.isfinite(v) or (positive and v <= 0):
+            raise ValueError(f"{name}: must be finite{' and > 0' if positive else ''}, got {v}")
+    return jnp.asarray(x)
+
+
+def _check_reference(reference, m, steps):
+    """-> (mode, payload): 'constant' / 'samples' with a Reference, or 'function'."""
+    if reference is None:
+        z = jnp.zeros((m,))
+        return "constant", Reference(z, z, z)
+    if isinstance(reference, (Reference, tuple, list)):
+        ref = _as_reference(reference)
+        arrs = list(ref)
+        shape = jnp.shape(arrs[0])
+        if shape not in ((m,), (steps, m)):
+            raise ValueError(
+                f"reference.k: expected shape ({m},) (constant) or ({steps}, {m}) (one sample "
+                f"per step), got {shape}"
+            )
+        for name, a in zip(Reference._fields, arrs):
+            if jnp.shape(a) != shape:
+                raise ValueError(f"reference.{name}: expected shape {shape}, got {jnp.shape(a)}")
+            c = _numpy_if_concrete(a)
+            if c is not None and not np.all(np.isfinite(c)):
+                raise ValueError(f"reference.{name}: contains NaN or inf")
+        return ("constant" if shape == (m,) else "samples"), Reference(*(jnp.asarray(a) for a in arrs))
+    if callable(reference):
+        return "function", reference
+    raise ValueError(
+        "reference: expected None, a Reference (arrays (3n,) or (steps, 3n)) or a "
+        f"function t -> Reference, got {type(reference).__name__}"
+    )
+
+
+def simulate(
+    robot: Robot,
+    controller: Callable,
+    x0,
+    *,
+    dt,
+    steps: int,
+    reference=None,
+    t0=0.0,
+) -> Trajectory:
+    """Closed-loop rollout: controller at every step, RK4 plant, zero-order hold.
+
+    For ``i = 0 .. steps-1``: ``t_i = t0 + i dt``, ``r_i`` the reference at ``t_i``,
+    ``(f_i, info_i) = controller(robot, t_i, x_i, r_i)``, and ``x_{i+1}`` is one
+    :func:`rk4_step` of ``dt`` with ``f_i`` held. Everything is in the curvature
+    chart (use :func:`pccjax.state_from_paper` / :func:`pccjax.reference_from_paper`
+    to convert paper-chart data). The rollout is one ``lax.scan`` with a
+    ``jax.checkpoint``-ed step, compiled once per (robot structure, controller
+    type, reference kind, ``steps``); changing array values does not recompile.
+
+    Args:
+      robot: the simulated robot (pytree; differentiable).
+      controller: callable ``(robot, t, state, reference) -> (f (4n,), info)``,
+        e.g. :class:`pccjax.PDController` or :class:`pccjax.ConstantForces`. Its
+        array leaves (if it is a pytree) are traced; anything else (a plain
+        function, Python scalars) is static: a new one recompiles.
+      x0: :class:`State` ``(k0, kd0)`` (or a pair), (3n,) each, curvature chart.
+      dt: step [s], > 0 (a Python float or a scalar array).
+      steps: number of steps, a positive Python int (static).
+      reference: ``None`` (the straight pose at rest); a :class:`Reference` of
+        (3n,) arrays (constant) or of (steps, 3n) arrays (sample ``i`` used at
+        ``t_i``); or a pure, jittable function ``t -> Reference`` (e.g. from
+        :func:`trajectory_reference`).
+      t0: initial time [s].
+
+    Returns:
+      :class:`Trajectory`.
+
+    Raises:
+      ValueError: on bad shapes, ``dt <= 0``, ``steps`` not a positive int, or NaN
+        / inf in ``x0`` or reference arrays (checked when concrete, i.e. outside
+        ``jit``/``vmap``/``grad`` tracing; traced inputs are checked for shape only
+        and a blow-up shows in ``Trajectory.finite``).
+    """
+    if not isinstance(robot, Robot):
+        raise ValueError(f"robot: expected a Robot, got {type(robot).__name__}")
+    if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 1:
+        raise ValueError(f"steps: must be a positive int, got {steps!r}")
+    steps = int(steps)
+    if not callable(controller):
+        raise ValueError(f"controller: must be callable, got {type(controller).__name__}")
+    m = 3 * robot.n_segments
+    x0 = _as_pair(x0, "x0")
+    k0 = _check_vector(x0[0], m, "x0.k")
+    kd0 = _check_vector(x0[1], m, "x0.kd")
+    dt = _check_scalar_time(dt, "dt", positive=True)
+    t0 = _check_scalar_time(t0, "t0", positive=False)
+    mode, ref = _check_reference(reference, m, steps)
+    ctrl_dyn, ctrl_static = _split(controller)
+    ref_dyn, ref_static = _split(ref)
+    return _simulate(
+        robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0,
+        ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps,
+    )
+
+
+@functools.partial(jax.jit, static_argnames=("ctrl_static", "ref_static", "mode", "steps"))
+def _simulate(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps):
+    controller = _merge(ctrl_dyn, ctrl_static)
+    ref_src = _merge(ref_dyn, ref_static)
+    dtype = jnp.result_type(k0, kd0, robot.rest_length)
+    state0 = State(k0.astype(dtype), kd0.astype(dtype))
+    dt, t0 = dt.astype(dtype), t0.astype(dtype)
+
+    def reference_at(i, t, sample):
+        if mode == "constant":
+            r = ref_src
+        elif mode == "samples":
+            r = sample
+        else:
+            r = _as_reference(ref_src(t))
+        return Reference(*(jnp.broadcast_to(jnp.asarray(x, dtype), k0.shape) for x in r))
+
+    @jax.checkpoint
+    def step(state, xs):
+        i, sample = xs
+        t = t0 + i.astype(dtype) * dt
+        r = reference_at(i, t, sample)
+        nxt, f, info = closed_loop_step(robot, controller, state, r, t, dt)
+        return nxt, (nxt, f, r, info)
+
+    idx = jnp.arange(steps)
+    samples = ref_src if mode == "samples" else None
+    _, (states, f, refs, info) = jax.lax.scan(step, state0, (idx, samples))
+    k = jnp.concatenate([state0.k[None], states.k])
+    kd = jnp.concatenate([state0.kd[None], states.kd])
+    t = t0 + jnp.arange(steps + 1, dtype=dtype) * dt
+    finite = jnp.all(jnp.isfinite(k)) & jnp.all(jnp.isfinite(kd))
+    return Trajectory(t=t, k=k, kd=kd, f=f, reference=refs, info=info, finite=finite)
+
+
+def trajectory_reference(fn: Callable, *, chart: str = "paper"):
+    """A reference ``t -> Reference`` from a configuration trajectory ``fn(t)``.
+
+    The derivatives are exact, by forward mode in ``t``: ``k_ref(t) = c(fn(t))``,
+    ``kd_ref = d/dt k_ref``, ``kdd_ref = d^2/dt^2 k_ref`` with ``c`` =
+    :func:`pccjax.to_curvature` for ``chart="paper"`` (the chain rule through the
+    chart change, as in :func:`pccjax.reference_from_paper`) or the identity for
+    ``chart="curvature"``.
+
+    Args:
+      fn: pure, jittable ``t (scalar) -> (3n,)`` configuration in ``chart``. The
+        returned function closes over it, so :func:`simulate` treats it as
+        static (pass the same function object to avoid recompiling).
+      chart: ``"paper"`` or ``"curvature"``.
+
+    Returns:
+      ``t -> Reference`` with (3n,) fields.
+    """
+    _check_chart(chart)
+    if not callable(fn):
+        raise ValueError(f"fn: must be callable, got {type(fn).__name__}")
+    return _TimeReference(fn, chart)
+
+
+class _TimeReference:
+    """Hashable (by the wrapped function and chart) reference ``t -> Reference``."""
+
+    def __init__(self, fn, chart):
+        self.fn, self.chart = fn, chart
+
+    def __hash__(self):
+        return hash((self.fn, self.chart))
+
+    def __eq__(self, other):
+        return isinstance(other, _TimeReference) and (self.fn, self.chart) == (other.fn, other.chart)
+
+    def __call__(self, t):
+        t = jnp.asarray(t)
+        conv = to_curvature if self.chart == "paper" else (lambda q: q)
+        pos = lambda s: conv(jnp.asarray(self.fn(s)))
+        vel = lambda s: jax.jvp(pos, (s,), (jnp.ones_like(s),))
+        (k, kd), (_, kdd) = jax.jvp(vel, (t,), (jnp.ones_like(t),))
+        return Reference(k, kd, kdd)

@@ -1,0 +1,217 @@
+"""Controller (eq. 17) and the chain of paper Fig. 3: tau -> tau_xyz -> f."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pccjax as p
+from pccjax._control import (
+    Gains,
+    Reference,
+    State,
+    control_forces,
+    default_gains,
+    pd_compensation,
+    reference_from_paper,
+    state_from_paper,
+)
+
+ROBOT = p.paper_robot(bend_damping=0.05, axial_damping=0.3)
+GAINS = default_gains(ROBOT)
+N = ROBOT.n_segments
+# a reference whose steady-state wrench is admissible (checked in test_simulation)
+Q_REF = jnp.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])
+
+
+def random_curvature_states(count, seed):
+    rng = np.random.default_rng(seed)
+    k = rng.uniform(-1.0, 1.0, (count, 3 * N))
+    k[:, 2::3] = rng.uniform(-0.4, 0.0, (count, N))
+    kd, v, a = (rng.normal(size=(count, 3 * N)) for _ in range(3))
+    return (jnp.asarray(x) for x in (k, kd, v, a))
+
+
+
+def forces(k, kd, k_ref, kd_ref, kdd_ref):
+    """control_forces (curvature chart) on a batch, by a loop over the jitted
+    single-sample function (compiled once for all tests)."""
+    outs = [
+        control_forces(ROBOT, GAINS, State(*x[:2]), Reference(*x[2:]))
+        for x in zip(k, kd, k_ref, kd_ref, kdd_ref)
+    ]
+    return jax.tree.map(lambda *a: jnp.stack(a), *outs)
+
+
+def test_eq17_against_the_public_model_terms():
+    """Every term of eq. 17, assembled from pccjax's public model functions."""
+    k, kd, k_ref, qd_ref = [x[:4] for x in random_curvature_states(4, 0)]
+    qdd_ref = jnp.flip(qd_ref, axis=1)
+    _, info = forces(k, kd, k_ref, qd_ref, qdd_ref)  # eq. 17 in the curvature chart
+    tau = info.tau
+
+    def expected(q, qd, qr, vr, ar):
+        c = "curvature"
+        return (
+            GAINS.kp * (qr - q)
+            + GAINS.kd * (vr - qd)
+            + p.stiffness_matrix(ROBOT, chart=c) @ qr
+            + p.damping_matrix(ROBOT, q, chart=c) @ vr
+            + p.mass_matrix(ROBOT, q, chart=c) @ ar
+            + p.coriolis_matrix(ROBOT, q, qd, chart=c) @ vr
+            + p.gravity_vector(ROBOT, q, chart=c)
+        )
+
+    want = jnp.stack([jax.jit(expected)(*x) for x in zip(k, kd, k_ref, qd_ref, qdd_ref)])
+    np.testing.assert_allclose(tau, want, rtol=1e-12, atol=1e-12 * float(jnp.abs(want).max()))
+
+
+@pytest.mark.parametrize("chart", ["curvature", "paper"])
+def test_eq17_at_the_reference_is_the_static_compensation(chart):
+    """q = q_ref, qd = qd_ref = 0, qdd_ref = 0: tau = K q_ref + G(q_ref)."""
+    refs = [Q_REF, jnp.array([0.0, 0.0, -0.2, 4.0, 1.3, -0.1, 0.0, 2.5, 0.0]), jnp.zeros(3 * N)]
+    z = jnp.zeros(3 * N)
+    for q in refs:
+        q = p.to_curvature(q) if chart == "curvature" else q
+        static = p.stiffness_matrix(ROBOT, chart=chart) @ q + p.gravity_vector(ROBOT, q, chart=chart)
+        if chart == "paper":
+            tau = pd_compensation(ROBOT, GAINS, q, z, q, z, z, chart=chart)
+        else:  # the same eq. 17, as evaluated inside the controller's chain
+            tau = control_forces(ROBOT, GAINS, State(q, z), Reference(q, z, z))[1].tau
+        np.testing.assert_allclose(tau, static, rtol=1e-13, atol=1e-13)
+
+
+def test_chain_is_alpha_inverse_then_allocation():
+    k, kd, k_ref, qd_ref = [x[:4] for x in random_curvature_states(4, 1)]
+    k_ref = k + 0.1 * k_ref
+    f, info = forces(k, kd, k_ref, qd_ref, 0 * qd_ref)
+    for b in range(k.shape[0]):
+        ks = k[b].reshape(N, 3)
+        ainv = [p.alpha_inv(ks[i], ROBOT.rest_length[i], chart="curvature") for i in range(N)]
+        tau_xyz = jnp.stack([ainv[i] @ info.tau[b].reshape(N, 3)[i] for i in range(N)])
+        np.testing.assert_allclose(info.tau_xyz[b], tau_xyz, rtol=1e-12, atol=1e-12)
+        f_want, feasible = p.allocate(ROBOT, tau_xyz)
+        np.testing.assert_allclose(f[b], f_want, rtol=1e-12, atol=1e-12)
+        np.testing.assert_array_equal(info.feasible[b], feasible)
+        np.testing.assert_array_equal(info.saturated[b], ~feasible)
+        np.testing.assert_allclose(info.margin[b], p.admissible_margin(ROBOT, tau_xyz), rtol=1e-12, atol=1e-12)
+        # where feasible, the chamber forces reproduce the commanded generalized force
+        g = p.actuation_matrix(ROBOT, k[b], chart="curvature")
+        tau_made = (g @ f[b]).reshape(N, 3)
+        for i in range(N):
+            if feasible[i]:
+                np.testing.assert_allclose(tau_made[i], info.tau[b].reshape(N, 3)[i], rtol=1e-9, atol=1e-9)
+    assert np.all(np.asarray(f) <= 0.0)  # vacuum
+
+
+def test_straight_pose_is_finite_and_continuous():
+    """At k = 0 (every segment straight) and at |k| = 1e-12 ... 1e-6 from every
+    direction the chain gives the same forces (no jump as with eq. 7's inverse)."""
+    k_ref = p.to_curvature(jnp.array([0.0, 0.0, -0.25, 0.0, 0.0, -0.25, 0.0, 0.0, -0.25]))
+    z = jnp.zeros(3 * N)
+    rng = np.random.default_rng(2)
+    dirs = rng.normal(size=(6, 3 * N))
+    dirs[:, 2::3] = 0.0  # bend only: dL stays at 0
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    scales = np.array([0.0, 1e-12, 1e-9, 1e-6])
+    k = jnp.asarray((scales[:, None, None] * dirs[None]).reshape(-1, 3 * N))
+    m = k.shape[0]
+    kd = jnp.asarray(np.tile(rng.normal(size=3 * N), (m, 1)))
+    f, info = forces(k, kd, jnp.tile(k_ref, (m, 1)), jnp.zeros_like(k), jnp.zeros_like(k))
+    for x in (f, info.tau, info.tau_xyz, info.margin):
+        assert np.all(np.isfinite(np.asarray(x)))
+    f0, w0 = f[0], info.tau_xyz[0]  # exactly straight
+    for j in range(m):
+        scale = scales[j // dirs.shape[0]]
+        tol = 1e-12 + 1e3 * scale
+        np.testing.assert_allclose(f[j], f0, rtol=0, atol=tol * (1 + float(jnp.abs(f0).max())))
+        np.testing.assert_allclose(info.tau_xyz[j], w0, rtol=0, atol=tol * (1 + float(jnp.abs(w0).max())))
+
+
+@pytest.mark.slow
+def test_derivatives_at_the_straight_pose_are_finite():
+    """Derivatives of the chain at exactly k = 0 (one segment: the chain is per
+    segment), against central differences."""
+    robot = p.make_robot(1)
+    gains = default_gains(robot)
+    ref = reference_from_paper(jnp.array([0.4, 0.3, -0.2]))
+    kd = jnp.array([0.2, -0.1, 0.05])
+    fn = lambda k: control_forces(robot, gains, State(k, kd), ref)[1].tau_xyz.reshape(-1)
+    z = jnp.zeros(3)
+    jf = jax.jit(jax.jacfwd(fn))(z)
+    jr = jax.jit(jax.jacrev(fn))(z)
+    h = 1e-6
+    fd = jnp.stack([(fn(h * e) - fn(-h * e)) / (2 * h) for e in jnp.eye(3)], axis=1)
+    assert np.all(np.isfinite(np.asarray(jf)))
+    np.testing.assert_allclose(jf, jr, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(jf, fd, rtol=1e-6, atol=1e-6)
+
+
+def test_paper_chart_inputs_are_converted():
+    """chart="paper" converts state and reference by the chain rule of to_curvature."""
+    rng = np.random.default_rng(3)
+    q = jnp.asarray([0.4, 0.7, -0.1, 2.0, 0.3, -0.2, 5.0, 1.1, -0.05])
+    qd, qr_d, qr_dd = (jnp.asarray(rng.normal(size=3 * N)) for _ in range(3))
+    q_ref = q + 0.05
+    st = state_from_paper(q, qd)
+    ref = reference_from_paper(q_ref, qr_d, qr_dd)
+    # finite differences of k(t) = to_curvature(q_ref + t v + t^2 a / 2)
+    h = 1e-4
+    path = lambda t: p.to_curvature(q_ref + t * qr_d + 0.5 * t * t * qr_dd)
+    np.testing.assert_allclose(ref.k, path(0.0), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(ref.kd, (path(h) - path(-h)) / (2 * h), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(ref.kdd, (path(h) - 2 * path(0.0) + path(-h)) / h**2, rtol=0, atol=1e-5)
+    np.testing.assert_allclose(st.kd, (p.to_curvature(q + h * qd) - p.to_curvature(q - h * qd)) / (2 * h), atol=1e-7)
+    f_paper, info_paper = control_forces(ROBOT, GAINS, (q, qd), (q_ref, qr_d, qr_dd), chart="paper")
+    f_curv, info_curv = control_forces(ROBOT, GAINS, st, ref)
+    np.testing.assert_allclose(f_paper, f_curv, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(info_paper.tau, info_curv.tau, rtol=1e-12, atol=1e-12)
+
+
+def test_theta_pi_is_infeasible_not_nan():
+    """alpha_k is singular at theta = pi: the wrench is unbounded, so the segment is
+    flagged infeasible and gets the admissible force closest in wrench."""
+    k = p.to_curvature(jnp.array([0.3, jnp.pi, -0.2, 0.0, 0.5, -0.2, 0.0, 0.0, -0.2]))
+    z = jnp.zeros(3 * N)
+    f, info = control_forces(ROBOT, GAINS, State(k, z), Reference(k, z, z))
+    assert np.all(np.isfinite(np.asarray(f)))
+    assert not bool(info.feasible[0])
+    assert np.all(np.asarray(f) <= 0.0)
+
+
+def test_default_gains():
+    g = default_gains(ROBOT, bandwidth=3.0, damping_ratio=0.7)
+    assert g.kp.shape == g.kd.shape == (3 * N,)
+    assert np.all(np.asarray(g.kp) >= 0) and np.all(np.asarray(g.kd) >= 0)
+    b = np.diag(np.asarray(p.mass_matrix(ROBOT, jnp.zeros(3 * N), chart="curvature")))
+    K = np.diag(np.asarray(p.stiffness_matrix(ROBOT, chart="curvature")))
+    np.testing.assert_allclose(g.kp, np.maximum(9.0 * b - K, 0.0), rtol=1e-14)
+    np.testing.assert_allclose(g.kp[0], g.kp[1])  # isotropic in (kx, ky)
+    for bad in (dict(bandwidth=0.0), dict(bandwidth=-1.0), dict(damping_ratio=0.0)):
+        with pytest.raises(ValueError):
+            default_gains(ROBOT, **bad)
+
+
+def test_bad_input_raises():
+    z = jnp.zeros(3 * N)
+    good = dict(gains=GAINS, state=State(z, z), reference=Reference(z, z, z))
+    cases = [
+        dict(gains=Gains(z[:-1], z)),
+        dict(gains="high"),
+        dict(state=State(z[:-1], z)),
+        dict(state=(z,)),
+        dict(reference=Reference(z, z, z[:3])),
+        dict(reference=(z, z)),
+    ]
+    for case in cases:
+        kw = {**good, **case}
+        with pytest.raises(ValueError):
+            control_forces(ROBOT, kw["gains"], kw["state"], kw["reference"])
+    with pytest.raises(ValueError):
+        control_forces(ROBOT, GAINS, good["state"], good["reference"], chart="polar")
+    with pytest.raises(ValueError):
+        pd_compensation(ROBOT, GAINS, z, z, z, z, z[:4])
+    with pytest.raises(ValueError):
+        reference_from_paper(z, z[:3])
+    with pytest.raises(ValueError):
+        state_from_paper(z, z[:3])

@@ -1,0 +1,315 @@
+"""Closed-loop simulator: energy, regulation through the allocation, gradients, inputs."""
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import pccjax as p
+from pccjax._control import (
+    ConstantForces,
+    PDController,
+    Reference,
+    State,
+    default_gains,
+    reference_from_paper,
+)
+from pccjax._simulation import (
+    Trajectory,
+    applied_forces,
+    rk4_step,
+    simulate,
+    trajectory_reference,
+)
+
+FREE = p.paper_robot(gravity=(0.0, 0.0, 0.0))  # undamped, no gravity: q = 0 is stable
+DAMPED = p.paper_robot(gravity=(0.0, 0.0, 0.0), bend_damping=0.05, axial_damping=0.5)
+PASSIVE = ConstantForces(jnp.zeros(12))
+DT, STEPS_5S = 1e-3, 5000
+# tip segment bent in the x-z plane, at rest: the motion stays planar, so theta_3 =
+# |kx_3| passes through 0 exactly each time kx_3 changes sign
+BENT = State(jnp.array([0.0, 0, 0, 0, 0, 0, 1.0, 0, 0]), jnp.zeros(9))
+
+total_energy = jax.jit(
+    jax.vmap(lambda r, k, kd: sum(p.energy(r, k, kd, chart="curvature")), in_axes=(None, 0, 0))
+)
+
+# A one-segment robot: cheap to compile, for the plumbing tests.
+ONE = p.make_robot(1, bend_damping=0.02, axial_damping=0.2)
+ONE_REF = reference_from_paper(jnp.array([0.5, 0.3, -0.2]))
+
+
+@pytest.fixture(scope="module")
+def passive_rollouts():
+    """The undamped and the damped robot released from BENT (one compilation: the
+    robots differ only in parameter values)."""
+    trajs = [simulate(r, PASSIVE, BENT, dt=DT, steps=STEPS_5S) for r in (FREE, DAMPED)]
+    energies = [np.asarray(total_energy(r, t.k, t.kd)) for r, t in zip((FREE, DAMPED), trajs)]
+    return trajs, energies
+
+
+def test_passive_undamped_energy_is_conserved_through_the_straight_pose(passive_rollouts):
+    (traj, _), (E, _) = passive_rollouts
+    assert isinstance(traj, Trajectory)
+    assert traj.k.shape == (STEPS_5S + 1, 9) and traj.f.shape == (STEPS_5S, 12)
+    assert bool(traj.finite)
+    assert np.all(np.isfinite(np.asarray(traj.k))) and np.all(np.isfinite(np.asarray(traj.kd)))
+    kx3 = np.asarray(traj.k[:, 6])
+    crossings = np.count_nonzero(np.diff(np.sign(kx3)) != 0)
+    assert crossings >= 4, crossings  # theta_3 passes through 0 (and phi_3 flips by pi)
+    assert np.abs(np.asarray(traj.k[:, 7])).max() == 0.0  # planar
+    theta = np.hypot(np.asarray(traj.k[:, 0::3]), np.asarray(traj.k[:, 1::3]))
+    assert theta[:, 2].min() < 1e-3
+    assert np.count_nonzero(np.diff(np.sign(np.asarray(traj.k[:, 3]))) != 0) >= 2  # segment 2 too
+    drift = np.abs(E - E[0]).max() / abs(E[0])
+    assert drift < 1e-6, drift
+    np.testing.assert_allclose(traj.t[-1], STEPS_5S * DT, rtol=1e-12)
+
+
+def test_passive_damped_energy_never_increases(passive_rollouts):
+    _, (_, E) = passive_rollouts
+    increase = np.diff(E).max()
+    assert increase <= 1e-13 * E[0], increase  # round-off
+    assert E[-1] < 0.5 * E[0]
+
+
+def steady_state_wrench(robot, k):
+    tau = p.stiffness_matrix(robot, chart="curvature") @ k + p.gravity_vector(robot, k, chart="curvature")
+    n = robot.n_segments
+    ks, ts = k.reshape(n, 3), tau.reshape(n, 3)
+    return jnp.stack(
+        [p.alpha_inv(ks[i], robot.rest_length[i], chart="curvature") @ ts[i] for i in range(n)]
+    )
+
+
+def test_regulation_to_a_feasible_reference_with_vacuum_forces():
+    robot = p.paper_robot()  # vacuum, gravity, no damping
+    q_ref = jnp.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])
+    ref = reference_from_paper(q_ref)
+    margin = p.admissible_margin(robot, steady_state_wrench(robot, ref.k))
+    assert np.all(np.asarray(margin) >= 1.0), margin  # feasible with margin [N m]
+    # gains from the inertia: closed-loop bandwidth 5 rad/s, critically damped per
+    # (decoupled) coordinate; with kp a few times the bending stiffness the slowest
+    # mode would decay at only ~0.25 1/s (see default_gains)
+    controller = PDController(default_gains(robot, bandwidth=5.0))
+    start = State(jnp.zeros(9), jnp.zeros(9))  # straight, at rest
+    traj = simulate(robot, controller, start, dt=DT, steps=STEPS_5S, reference=ref)
+    assert bool(traj.finite)
+    assert np.all(np.asarray(traj.f) <= 0.0)  # every chamber force, every step
+    err = np.abs(np.asarray(traj.k - ref.k[None])).max(axis=1)
+    assert err[-1] < 1e-4, err[-1]
+    assert np.abs(np.asarray(traj.kd[-1])).max() < 1e-3
+    # the start is far: the allocation saturates at first, and stops saturating
+    feasible = np.asarray(traj.info.feasible).all(axis=1)
+    assert not feasible[0] and feasible[-1000:].all()
+    # the reference samples are reported
+    np.testing.assert_array_equal(traj.reference.k, jnp.broadcast_to(ref.k, (STEPS_5S, 9)))
+    q_end = p.from_curvature(traj.k[-1])
+    np.testing.assert_allclose(q_end, q_ref, atol=1e-3)
+
+
+def test_applied_forces_are_the_curvature_actuation_matrix():
+    rng = np.random.default_rng(0)
+    robot = p.paper_robot()
+    f = jnp.asarray(-np.abs(rng.normal(size=12)))
+    for k in (jnp.zeros(9), jnp.asarray(rng.normal(size=9) * 0.5)):
+        want = p.actuation_matrix(robot, k, chart="curvature") @ f
+        np.testing.assert_allclose(applied_forces(robot, k, f), want, rtol=1e-13, atol=1e-13)
+
+
+def _one_step_rk4_reference(robot, state, f, dt):
+    """Textbook RK4 from the public API: tau = actuation_matrix(k) @ f held."""
+
+    def vf(x):
+        k, kd = x[:3], x[3:]
+        tau = p.actuation_matrix(robot, k, chart="curvature") @ f
+        return jnp.concatenate([kd, p.forward_dynamics(robot, k, kd, tau, chart="curvature")])
+
+    x = jnp.concatenate(state)
+    a = vf(x)
+    b = vf(x + 0.5 * dt * a)
+    c = vf(x + 0.5 * dt * b)
+    d = vf(x + dt * c)
+    return x + dt / 6 * (a + 2 * b + 2 * c + d)
+
+
+class Spring(NamedTuple):
+    """A model-free test controller (cheap to compile): chamber forces affine in the
+    reference error; its info is the time it was called at."""
+
+    gain: jax.Array
+
+    def __call__(self, robot, t, state, reference):
+        e = reference.k - state.k + 0.1 * (reference.kd - state.kd)
+        f = -2.0 + self.gain * jnp.stack([e[1], -e[1], e[0], -e[0]]) + e[2]
+        return f, t
+
+
+def test_rk4_step_and_reference_forms_one_segment():
+    """rk4_step is classical RK4 on eq. 1 driven by g(k) f; a reference given as a
+    function of time and as per-step samples give the same rollout (the constant form
+    is used by the regulation test)."""
+    state = State(jnp.array([0.2, -0.1, -0.05]), jnp.array([0.3, 0.1, -0.2]))
+    f = jnp.array([-0.5, -0.1, -0.3, -0.2])
+    got = jnp.concatenate(jax.jit(rk4_step)(ONE, state, f, 1e-2))
+    want = jax.jit(_one_step_rk4_reference)(ONE, state, f, 1e-2)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-14)
+
+    ctrl = Spring(jnp.asarray(0.5))
+    x0 = State(jnp.zeros(3), jnp.zeros(3))
+    steps, t0 = 50, 0.25
+    # a moving reference as a function of time, and the same sampled at t_i
+    ref_fn = trajectory_reference(lambda t: jnp.stack([0.5 + t, 0.3 * jnp.cos(3 * t), -0.2 + 0.0 * t]))
+    a = simulate(ONE, ctrl, x0, dt=DT, steps=steps, reference=ref_fn, t0=t0)
+    samples = jax.vmap(ref_fn)(t0 + DT * jnp.arange(steps))
+    b = simulate(ONE, ctrl, x0, dt=DT, steps=steps, reference=samples, t0=t0)
+    np.testing.assert_allclose(a.k, b.k, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(a.f, b.f, rtol=1e-14, atol=1e-15)
+    for got, want in zip(a.reference, samples):
+        np.testing.assert_allclose(got, want, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(a.info, t0 + DT * np.arange(steps), rtol=1e-14)  # t_i seen by the controller
+    np.testing.assert_allclose(a.t, t0 + DT * np.arange(steps + 1), rtol=1e-14)
+    # the first step is controller -> f -> one RK4 step with f held
+    r0 = Reference(*(x[0] for x in samples))
+    f0, _ = ctrl(ONE, t0, x0, r0)
+    np.testing.assert_allclose(a.f[0], f0, rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(
+        jnp.concatenate([a.k[1], a.kd[1]]),
+        jax.jit(_one_step_rk4_reference)(ONE, x0, f0, DT),
+        rtol=1e-12,
+        atol=1e-15,
+    )
+
+
+def test_trajectory_reference_derivatives():
+    q0 = jnp.array([0.5, 0.3, -0.2])
+    v = jnp.array([0.4, 0.2, 0.05])
+    fn = lambda t: q0 + t * v + jnp.stack([0.0 * t, 0.1 * t * t, 0.0 * t])
+    ref_fn = trajectory_reference(fn, chart="paper")
+    t = 0.7
+    got = ref_fn(jnp.asarray(t))
+    qd = v + jnp.array([0.0, 0.2 * t, 0.0])
+    qdd = jnp.array([0.0, 0.2, 0.0])
+    want = reference_from_paper(fn(t), qd, qdd)
+    for g, w in zip(got, want):
+        np.testing.assert_allclose(g, w, rtol=1e-13, atol=1e-15)
+    with pytest.raises(ValueError):
+        trajectory_reference(fn, chart="polar")
+
+
+def test_vmap_over_initial_states_and_references():
+    ctrl = Spring(jnp.asarray(0.5))
+    rng = np.random.default_rng(1)
+    k0 = jnp.asarray(rng.normal(size=(3, 3)) * 0.2)
+    q_refs = jnp.asarray(np.column_stack([rng.uniform(0, 6, 3), rng.uniform(0, 0.4, 3), -rng.uniform(0.1, 0.3, 3)]))
+    refs = reference_from_paper(q_refs)
+    steps = 50
+
+    def final(k, ref):
+        return simulate(ONE, ctrl, State(k, jnp.zeros(3)), dt=DT, steps=steps, reference=ref).k[-1]
+
+    batched = jax.jit(jax.vmap(final))(k0, refs)
+    for b in range(3):
+        single = final(k0[b], Reference(*(x[b] for x in refs)))
+        np.testing.assert_allclose(batched[b], single, rtol=1e-12, atol=1e-14)
+
+
+def rollout_loss(robot, controller, x0, ref, steps):
+    traj = simulate(robot, controller, x0, dt=DT, steps=steps, reference=ref)
+    e = traj.k - ref.k[None]
+    loss = jnp.sum(e[-1] ** 2) + jnp.mean(jnp.sum(traj.kd**2, axis=1)) + 1e-4 * jnp.mean(traj.f**2)
+    return loss, jnp.max(traj.f)
+
+
+def check_gradient(robot, controller, x0, ref, steps, fields, rtol):
+    """jax.grad against central differences, per parameter (one compilation: the
+    differences reuse the value of the jitted value_and_grad)."""
+    value_and_grad = jax.jit(
+        jax.value_and_grad(lambda r: rollout_loss(r, controller, x0, ref, steps), has_aux=True)
+    )
+    (_, f_max), grad = value_and_grad(robot)
+    # the rollout stays in one region of the piecewise-linear allocation (all
+    # chambers strictly in vacuum), where the loss is smooth
+    assert f_max < -1e-3, f_max
+    loss = lambda r: value_and_grad(r)[0][0]
+    for field in fields:
+        value = np.asarray(getattr(robot, field))
+        for i in range(value.shape[0]):
+            h = 1e-5 * value[i]
+
+            def moved(d):
+                return robot.replace(**{field: getattr(robot, field).at[i].add(d)})
+
+            fd = (loss(moved(h)) - loss(moved(-h))) / (2 * h)
+            ad = getattr(grad, field)[i]
+            assert abs(ad - fd) <= rtol * abs(fd), (field, i, float(ad), float(fd))
+
+
+GRAD_FIELDS = ("mass", "bend_stiffness", "axial_stiffness")
+
+
+def test_gradient_wrt_parameters_matches_finite_differences():
+    """Reverse mode through a 0.2 s rollout of the plant (one segment, gravity, a
+    model-free controller), starting exactly straight."""
+    robot = ONE.replace(gravity=jnp.array([0.0, 0.0, -9.81]))
+    ref = reference_from_paper(jnp.array([0.5, 0.3, -0.25]))
+    x0 = State(jnp.zeros(3), jnp.zeros(3))
+    check_gradient(robot, Spring(jnp.asarray(2.0)), x0, ref, 200, GRAD_FIELDS, 1e-5)
+
+
+@pytest.mark.slow
+def test_gradient_through_the_model_based_controller_one_segment():
+    """As above with eq. 17 + allocation (exact model: the gradient flows through the
+    plant and the controller's compensation), starting exactly straight."""
+    robot = ONE.replace(gravity=jnp.array([0.0, 0.0, -9.81]))
+    ref = reference_from_paper(jnp.array([0.5, 0.3, -0.25]))
+    controller = PDController(default_gains(robot, bandwidth=3.0))
+    x0 = State(jnp.zeros(3), jnp.zeros(3))
+    check_gradient(robot, controller, x0, ref, 200, GRAD_FIELDS, 1e-5)
+
+
+@pytest.mark.slow
+def test_gradient_wrt_parameters_matches_finite_differences_paper_robot():
+    """Paper robot, exact-model controller (gradient through plant and controller)."""
+    robot = p.paper_robot(bend_damping=0.02, axial_damping=0.1)
+    q_ref = jnp.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])
+    ref = reference_from_paper(q_ref)
+    x0 = reference_from_paper(q_ref + 0.01)  # close enough that no chamber reaches 0
+    controller = PDController(default_gains(robot))
+    check_gradient(robot, controller, State(x0.k, jnp.zeros(9)), ref, 200, GRAD_FIELDS, 1e-5)
+
+
+def test_bad_input_raises():
+    x0 = State(jnp.zeros(3), jnp.zeros(3))
+    ok = dict(dt=DT, steps=10)
+    bad_calls = [
+        dict(dt=0.0),
+        dict(dt=-1e-3),
+        dict(dt=float("nan")),
+        dict(dt=jnp.ones(2)),
+        dict(steps=0),
+        dict(steps=-3),
+        dict(steps=2.5),
+        dict(steps=True),
+        dict(steps=np.float64(10)),
+        dict(x0=State(jnp.array([0.0, jnp.nan, 0.0]), jnp.zeros(3))),
+        dict(x0=State(jnp.zeros(3), jnp.array([jnp.inf, 0.0, 0.0]))),
+        dict(x0=State(jnp.zeros(4), jnp.zeros(4))),
+        dict(x0=(jnp.zeros(3),)),
+        dict(x0=jnp.zeros(6)),
+        dict(reference=Reference(jnp.zeros(4), jnp.zeros(4), jnp.zeros(4))),
+        dict(reference=Reference(jnp.zeros((9, 3)), jnp.zeros((9, 3)), jnp.zeros((9, 3)))),
+        dict(reference=Reference(jnp.zeros(3), jnp.zeros(3), jnp.zeros(2))),
+        dict(reference=Reference(jnp.array([jnp.nan, 0, 0]), jnp.zeros(3), jnp.zeros(3))),
+        dict(reference=3.0),
+        dict(controller="pd"),
+        dict(robot="robot"),
+        dict(t0=float("inf")),
+    ]
+    for case in bad_calls:
+        kw = {"robot": ONE, "controller": PASSIVE, "x0": x0, **ok, **case}
+        robot, controller, start = kw.pop("robot"), kw.pop("controller"), kw.pop("x0")
+        with pytest.raises(ValueError):
+            simulate(robot, controller, start, **kw)
