@@ -1,0 +1,434 @@
+"""Scenarios for the feasible-box search (paper Sec. VI-A, eq. 19; design.md section 8).
+
+A :class:`Scenario` holds the environment and task of problem (19):
+
+- axis-aligned obstacle boxes and obstacle spheres ``O`` (base frame, metres) that no
+  check point ``h_c(q)`` (middle and end of every segment) may enter;
+- tip target boxes ``T_i``: every accepted box of configurations must contain, for each
+  target, at least one sampled configuration whose tip lies in it (Alg. 2 lines 8-10);
+- target configurations that the box must contain (e.g. the straight robot; a target
+  of measure zero such as the paper's ``{theta_i = 0}`` is never hit by random samples,
+  design.md section 8);
+- the configuration limits ``I_q = I(q_lower, q_upper)`` (default: the robot's).
+
+It is a frozen dataclass registered as a pytree (like :class:`pccjax.Robot`): the arrays
+are leaves, so changing an obstacle never recompiles a jitted function; the counts of
+obstacles, spheres, targets and target configurations are static array shapes, and
+each may be zero.
+
+:func:`make_scenario` builds one from Python values, :func:`load_scenario` from a TOML
+file (stdlib ``tomllib``); both validate and raise ``ValueError`` naming the key and
+the reason (and the file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import tomllib
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._robot import Robot, _is_concrete, paper_robot
+
+_FIELDS = (
+    "obstacles",
+    "sphere_centers",
+    "sphere_radii",
+    "targets",
+    "target_configurations",
+    "q_lower",
+    "q_upper",
+)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Scenario:
+    """Obstacles, targets and limits of the feasible-box problem (eq. 19).
+
+    Attributes:
+      obstacles: (n_obs, 2, 3) axis-aligned boxes, ``[:, 0]`` the min corner and
+        ``[:, 1]`` the max corner, base frame [m].
+      sphere_centers: (n_sph, 3) centres of obstacle spheres [m].
+      sphere_radii: (n_sph,) their radii [m], >= 0.
+      targets: (n_t, 2, 3) tip target boxes (min, max corners) [m].
+      target_configurations: (n_tc, 3n) configurations (paper chart) that an
+        accepted box must contain.
+      q_lower, q_upper: (3n,) the configuration limits I_q, ordered
+        ``[phi_1, theta_1, dL_1, ...]`` [rad, rad, m].
+
+    The constructor converts array-likes to JAX arrays of the default float dtype and
+    validates concrete values (shapes, NaN, min > max, negative radii, lower > upper,
+    target configurations outside the limits), raising ``ValueError`` naming the
+    field. Traced values are not checked.
+    """
+
+    obstacles: jax.Array
+    sphere_centers: jax.Array
+    sphere_radii: jax.Array
+    targets: jax.Array
+    target_configurations: jax.Array
+    q_lower: jax.Array
+    q_upper: jax.Array
+
+    def __post_init__(self):
+        values = {name: getattr(self, name) for name in _FIELDS}
+        if not all(_is_concrete(v) for v in values.values()):
+            return  # traced or abstract values: trust the caller
+        a = {name: np.asarray(v, dtype=np.float64) for name, v in values.items()}
+        lo = a["q_lower"]
+        if lo.ndim != 1 or lo.shape[0] < 3 or lo.shape[0] % 3:
+            raise ValueError(f"q_lower: expected shape (3n,) with n >= 1, got {lo.shape}")
+        m = lo.shape[0]
+        expected = {
+            "q_upper": (m,),
+            "obstacles": (None, 2, 3),
+            "sphere_centers": (None, 3),
+            "sphere_radii": (None,),
+            "targets": (None, 2, 3),
+            "target_configurations": (None, m),
+        }
+        for name, shape in expected.items():
+            x = a[name]
+            if x.size == 0 and x.ndim < len(shape):  # e.g. [] for "none"
+                x = a[name] = np.zeros((0,) + tuple(s for s in shape[1:]), dtype=np.float64)
+            if x.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, x.shape)):
+                want = "(" + ", ".join("k" if s is None else str(s) for s in shape) + ")"
+                raise ValueError(f"{name}: expected shape {want}, got {x.shape}")
+        if a["sphere_radii"].shape[0] != a["sphere_centers"].shape[0]:
+            raise ValueError(
+                f"sphere_radii: {a['sphere_radii'].shape[0]} radii for "
+                f"{a['sphere_centers'].shape[0]} sphere centres"
+            )
+        for name, x in a.items():
+            if np.isnan(x).any():
+                raise ValueError(f"{name}: contains NaN")
+        for name in ("obstacles", "sphere_centers", "sphere_radii", "targets", "target_configurations"):
+            if not np.isfinite(a[name]).all():
+                raise ValueError(f"{name}: must be finite")
+        for name in ("obstacles", "targets"):
+            x = a[name]
+            bad = x[:, 0] > x[:, 1]
+            if bad.any():
+                k, j = np.argwhere(bad)[0]
+                raise ValueError(
+                    f"{name}: box {k} has min[{j}] = {x[k, 0, j]} > max[{j}] = {x[k, 1, j]}"
+                )
+        if (a["sphere_radii"] < 0).any():
+            raise ValueError(f"sphere_radii: must be >= 0, got {a['sphere_radii']}")
+        hi = a["q_upper"]
+        if (lo > hi).any():
+            i = int(np.argmax(lo > hi))
+            raise ValueError(f"q_lower: q_lower[{i}] = {lo[i]} is above q_upper[{i}] = {hi[i]}")
+        qt = a["target_configurations"]
+        outside = (qt < lo) | (qt > hi)
+        if outside.any():
+            k, i = np.argwhere(outside)[0]
+            raise ValueError(
+                f"target_configurations: configuration {k} has q[{i}] = {qt[k, i]} outside "
+                f"the limits [{lo[i]}, {hi[i]}] (no box inside the limits can contain it)"
+            )
+        dtype = jnp.zeros(()).dtype
+        for name, x in a.items():
+            object.__setattr__(self, name, jnp.asarray(x, dtype=dtype))
+
+    @property
+    def n_obstacles(self) -> int:
+        """Number of obstacle boxes (static)."""
+        return int(jnp.shape(self.obstacles)[0])
+
+    @property
+    def n_spheres(self) -> int:
+        """Number of obstacle spheres (static)."""
+        return int(jnp.shape(self.sphere_radii)[0])
+
+    @property
+    def n_targets(self) -> int:
+        """Number of tip target boxes (static)."""
+        return int(jnp.shape(self.targets)[0])
+
+    @property
+    def n_target_configurations(self) -> int:
+        """Number of target configurations (static)."""
+        return int(jnp.shape(self.target_configurations)[0])
+
+    def replace(self, **changes) -> "Scenario":
+        """A copy with some fields changed (validated like the constructor)."""
+        return dataclasses.replace(self, **changes)
+
+    def astype(self, dtype) -> "Scenario":
+        """A copy with every array cast to ``dtype`` (e.g. float32), not validated."""
+        return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), self)
+
+
+def _flatten_with_keys(s: Scenario):
+    return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), ()
+
+
+def _flatten(s: Scenario):
+    return tuple(getattr(s, k) for k in _FIELDS), ()
+
+
+def _unflatten(aux, children) -> Scenario:
+    s = object.__new__(Scenario)  # no validation: leaves may be tracers, gradients, None
+    for k, v in zip(_FIELDS, children):
+        object.__setattr__(s, k, v)
+    return s
+
+
+jax.tree_util.register_pytree_with_keys(Scenario, _flatten_with_keys, _unflatten, _flatten)
+
+
+def _boxes(name: str, boxes: Any) -> np.ndarray:
+    """Sequence of (min, max) pairs or an (k, 2, 3) array -> (k, 2, 3)."""
+    if boxes is None:
+        return np.zeros((0, 2, 3))
+    try:
+        a = np.asarray(boxes, dtype=np.float64)
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{name}: expected (min, max) pairs of 3-vectors: {e}") from None
+    if a.size == 0:
+        return np.zeros((0, 2, 3))
+    if a.shape[1:] != (2, 3) or a.ndim != 3:
+        raise ValueError(f"{name}: expected shape (k, 2, 3) (min, max corners), got {a.shape}")
+    return a
+
+
+def _limits(name: str, value: Any, default: np.ndarray, n: int) -> np.ndarray:
+    if value is None:
+        return np.asarray(default, dtype=np.float64)
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (3,):
+        return np.tile(a, n)
+    if a.shape != (3 * n,):
+        raise ValueError(
+            f"{name}: expected 3 per-segment values [phi, theta, dL] or {3 * n} values, got shape {a.shape}"
+        )
+    return a
+
+
+def make_scenario(
+    robot: Robot,
+    *,
+    obstacles: Any = None,
+    spheres: Sequence[tuple[Any, float]] | None = None,
+    targets: Any = None,
+    target_configurations: Any = None,
+    lower: Any = None,
+    upper: Any = None,
+) -> Scenario:
+    """Builds a :class:`Scenario` for ``robot``.
+
+    Args:
+      robot: the robot (gives the segment count n and the default limits).
+      obstacles: obstacle boxes as a sequence of ``(min, max)`` 3-vector pairs or a
+        (n_obs, 2, 3) array [m]; ``None`` for none.
+      spheres: obstacle spheres as a sequence of ``(center (3,), radius)`` [m].
+      targets: tip target boxes, like ``obstacles``.
+      target_configurations: (n_tc, 3n) (or one (3n,)) configurations the box must
+        contain.
+      lower, upper: the limits I_q: ``None`` (the robot's ``q_lower``/``q_upper``),
+        3 per-segment values ``[phi, theta, dL]`` tiled to every segment, or (3n,).
+
+    Returns:
+      The validated scenario; ``ValueError`` on bad input.
+    """
+    n = robot.n_segments
+    obs = _boxes("obstacles", obstacles)
+    tgt = _boxes("targets", targets)
+    if spheres is None or len(spheres) == 0:
+        centers, radii = np.zeros((0, 3)), np.zeros((0,))
+    else:
+        try:
+            centers = np.stack([np.asarray(c, dtype=np.float64) for c, _ in spheres])
+            radii = np.asarray([float(r) for _, r in spheres])
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"spheres: expected a sequence of (center, radius): {e}") from None
+        if centers.shape[1:] != (3,):
+            raise ValueError(f"spheres: each center must have 3 coordinates, got {centers.shape[1:]}")
+    if target_configurations is None:
+        qt = np.zeros((0, 3 * n))
+    else:
+        qt = np.asarray(target_configurations, dtype=np.float64)
+        if qt.ndim == 1 and qt.shape[0] == 3 * n:
+            qt = qt[None]
+        if qt.size == 0:
+            qt = np.zeros((0, 3 * n))
+        if qt.ndim != 2 or qt.shape[1] != 3 * n:
+            raise ValueError(f"target_configurations: expected shape (k, {3 * n}), got {qt.shape}")
+    lo = _limits("lower", lower, np.asarray(robot.q_lower), n)
+    hi = _limits("upper", upper, np.asarray(robot.q_upper), n)
+    return Scenario(
+        obstacles=obs,
+        sphere_centers=centers,
+        sphere_radii=radii,
+        targets=tgt,
+        target_configurations=qt,
+        q_lower=lo,
+        q_upper=hi,
+    )
+
+
+# ---------------------------------------------------------------------------------------
+# TOML files
+# ---------------------------------------------------------------------------------------
+
+_TOP_KEYS = {"name", "description", "robot", "limits", "obstacles", "spheres", "targets", "target_configurations"}
+_ROBOT_KEYS = {"preset", "mass_scale", "length_scale"}
+_PRESETS = {"paper": paper_robot}
+
+
+class _Reader:
+    """Typed access to a parsed TOML document, with errors naming file and key."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, reason: str):
+        raise ValueError(f"{self.path}: {key}: {reason}")
+
+    def table(self, key: str, value: Any, allowed: set[str]) -> dict:
+        if not isinstance(value, dict):
+            self.fail(key, f"expected a table, got {type(value).__name__}")
+        unknown = sorted(set(value) - allowed)
+        if unknown:
+            self.fail(key, f"unknown key(s) {unknown}; allowed: {sorted(allowed)}")
+        return value
+
+    def array_of_tables(self, key: str, value: Any) -> list:
+        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+            self.fail(key, f"expected an array of tables ([[{key}]])")
+        return value
+
+    def number(self, key: str, value: Any, *, positive: bool = False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(key, f"expected a number, got {value!r}")
+        x = float(value)
+        if math.isnan(x):
+            self.fail(key, "is NaN")
+        if positive and not (math.isfinite(x) and x > 0):
+            self.fail(key, f"must be a finite number > 0, got {x}")
+        return x
+
+    def vector(self, key: str, value: Any, lengths: Sequence[int]) -> np.ndarray:
+        if not isinstance(value, list):
+            self.fail(key, f"expected an array of numbers, got {type(value).__name__}")
+        xs = [self.number(f"{key}[{i}]", v) for i, v in enumerate(value)]
+        if len(xs) not in lengths:
+            self.fail(key, f"expected {' or '.join(map(str, lengths))} numbers, got {len(xs)}")
+        return np.asarray(xs, dtype=np.float64)
+
+    def box(self, key: str, entry: dict) -> np.ndarray:
+        self.table(key, entry, {"min", "max"})
+        for k in ("min", "max"):
+            if k not in entry:
+                self.fail(key, f"missing key {k!r}")
+        lo = self.vector(f"{key}.min", entry["min"], (3,))
+        hi = self.vector(f"{key}.max", entry["max"], (3,))
+        for j in range(3):
+            if not (math.isfinite(lo[j]) and math.isfinite(hi[j])):
+                self.fail(key, "corners must be finite")
+            if lo[j] > hi[j]:
+                self.fail(f"{key}.min", f"min[{j}] = {lo[j]} > max[{j}] = {hi[j]}")
+        return np.stack([lo, hi])
+
+
+def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
+    """Reads a robot and a scenario from a TOML file (stdlib ``tomllib``).
+
+    Format (every table optional; lengths in m, angles in rad)::
+
+        name = "..."                 # optional, ignored
+        [robot]                      # default: the paper's robot
+        preset = "paper"             # with optional mass_scale, length_scale
+        [limits]                     # default: the robot's limits
+        lower = [0.0, 0.0, -0.5]     # per segment [phi, theta, dL], tiled, or 3n values
+        upper = [6.283185307179586, 6.283185307179586, 0.0]
+        [[obstacles]]                # axis-aligned box, base frame
+        min = [0.5, -0.2, 0.0]
+        max = [0.9, 0.2, 2.0]
+        [[spheres]]                  # obstacle sphere
+        center = [0.0, 0.8, 1.5]     # (or "centre")
+        radius = 0.2
+        [[targets]]                  # tip target box
+        min = [-1.0, -0.2, 1.5]
+        max = [-0.6, 0.2, 2.0]
+        [[target_configurations]]    # configurations the box must contain
+        q = [0.0, 0.0, -0.3, 0.0, 0.0, -0.3, 0.0, 0.0, -0.3]
+
+    Args:
+      path: the TOML file.
+
+    Returns:
+      ``(robot, scenario)``.
+
+    Raises:
+      ValueError: ``"<file>: <key>: <reason>"`` for a missing or unreadable file,
+        malformed TOML, unknown keys, wrong lengths, NaN, min > max, lower > upper or
+        a target configuration outside the limits.
+    """
+    path = os.fspath(path)
+    r = _Reader(path)
+    try:
+        with open(path, "rb") as fh:
+            doc = tomllib.load(fh)
+    except FileNotFoundError:
+        raise ValueError(f"{path}: file not found") from None
+    except OSError as e:
+        raise ValueError(f"{path}: cannot read: {e}") from None
+    except tomllib.TOMLDecodeError as e:
+        raise ValueError(f"{path}: malformed TOML: {e}") from None
+    r.table("(top level)", doc, _TOP_KEYS)
+
+    robot_t = r.table("robot", doc.get("robot", {}), _ROBOT_KEYS)
+    preset = robot_t.get("preset", "paper")
+    if preset not in _PRESETS:
+        r.fail("robot.preset", f"unknown preset {preset!r}; known: {sorted(_PRESETS)}")
+    scales = {k: r.number(f"robot.{k}", robot_t[k], positive=True) for k in ("mass_scale", "length_scale") if k in robot_t}
+    robot = _PRESETS[preset](**scales)
+    n = robot.n_segments
+
+    limits_t = r.table("limits", doc.get("limits", {}), {"lower", "upper"})
+    lower = r.vector("limits.lower", limits_t["lower"], (3, 3 * n)) if "lower" in limits_t else None
+    upper = r.vector("limits.upper", limits_t["upper"], (3, 3 * n)) if "upper" in limits_t else None
+
+    obstacles = [r.box(f"obstacles[{i}]", e) for i, e in enumerate(r.array_of_tables("obstacles", doc.get("obstacles", [])))]
+    targets = [r.box(f"targets[{i}]", e) for i, e in enumerate(r.array_of_tables("targets", doc.get("targets", [])))]
+    spheres = []
+    for i, e in enumerate(r.array_of_tables("spheres", doc.get("spheres", []))):
+        key = f"spheres[{i}]"
+        r.table(key, e, {"center", "centre", "radius"})
+        if ("center" in e) == ("centre" in e):
+            r.fail(key, "give exactly one of 'center' / 'centre'")
+        ck = "center" if "center" in e else "centre"
+        if "radius" not in e:
+            r.fail(key, "missing key 'radius'")
+        c = r.vector(f"{key}.{ck}", e[ck], (3,))
+        rad = r.number(f"{key}.radius", e["radius"])
+        if not (np.isfinite(c).all() and math.isfinite(rad) and rad >= 0):
+            r.fail(key, f"center must be finite and radius a finite number >= 0, got {rad}")
+        spheres.append((c, rad))
+    configs = []
+    for i, e in enumerate(r.array_of_tables("target_configurations", doc.get("target_configurations", []))):
+        key = f"target_configurations[{i}]"
+        r.table(key, e, {"q"})
+        if "q" not in e:
+            r.fail(key, "missing key 'q'")
+        configs.append(r.vector(f"{key}.q", e["q"], (3 * n,)))
+    try:
+        scenario = make_scenario(
+            robot,
+            obstacles=np.stack(obstacles) if obstacles else None,
+            spheres=spheres,
+            targets=np.stack(targets) if targets else None,
+            target_configurations=np.stack(configs) if configs else None,
+            lower=lower,
+            upper=upper,
+        )
+    except ValueError as e:  # cross-field checks (lower > upper, q outside limits)
+        raise ValueError(f"{path}: {e}") from None
+    return robot, scenario
