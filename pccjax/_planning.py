@@ -1,0 +1,486 @@
+"""Constrained inverse kinematics (paper eq. 20) and trajectories inside a box.
+
+Given the feasible box ``I_ref = I(q_lb, q_ub)`` (paper chart, Alg. 1) and a tip
+target ``x_ref``, the paper takes the configuration ``q_bar`` as the steady state of
+
+    qdot = J_set^+ e_set + (I - J_set^+ J_set) J^+ (x_ref - h(q))         (eq. 20)
+
+where ``J_set`` (rows of the identity) selects the coordinates that violate the box
+and ``e_set`` is +1 for a coordinate below its lower bound, -1 above its upper one
+(design.md section 9). :func:`constrained_ik` integrates it with a fixed number of
+steps (one ``lax.scan``, so it is jittable, vmappable and reverse-differentiable):
+
+- ``J^+`` is the damped least-squares inverse ``J^T (J J^T + lambda^2 I)^-1``
+  (a closed-form 3x3 solve; no SVD), which is well defined at the singular
+  straight pose where the phi columns of ``J`` vanish. Its fixed points are the
+  stationary points of ``||x_ref - h(q)||^2``, so damping changes the path, not
+  the solution.
+- The iterate is projected onto the box (``clip``) as the last operation of every
+  step, so it never leaves the box; the ``J_set^+ e_set`` term of eq. 20 (moving
+  a violating coordinate back at unit rate) is thereby applied at once. A
+  coordinate sitting on a bound whose task-space step points outwards is frozen
+  for that step, and the step is recomputed on the remaining coordinates (the
+  ``(I - J_set^+ J_set)`` projection, applied to the Jacobian's columns as in the
+  saturation-in-the-null-space scheme of the paper's ref. [17], so that the
+  remaining coordinates compensate).
+- Each step is the explicit Euler step ``dt * qdot`` with ``||dq|| <= max_step``,
+  shortened by a fixed backtracking ladder (``dt * 2^-j``) to the candidate with the
+  smallest tip error; a step that would not reduce the error is not taken. The
+  error is therefore non-increasing and the result is the closest point found.
+
+The trajectories between waypoints are convex combinations
+``q(t) = w_k + s(tau) (w_{k+1} - w_k)`` with ``s`` in [0, 1], so they stay inside the
+box (which is convex) whenever the waypoints do. ``s(tau) = tau`` is the paper's
+linear interpolation over ``t_fin``; the quintic ``s = 10 tau^3 - 15 tau^4 + 6 tau^5``
+has zero velocity and acceleration at both ends, which removes the acceleration
+jumps of paper Fig. 10(f).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._kinematics import tip_position
+from ._robot import Robot
+
+# IKResult.status codes
+IK_REACHED = 0
+IK_NOT_REACHED = 1
+IK_NONFINITE = 2
+IK_STATUS_MESSAGES = (
+    "reached: tip error <= tol",
+    "not reached: returned the closest point found inside the box (target unreachable from this start or outside h(box))",
+    "non-finite values",
+)
+
+PROFILES = ("linear", "quintic")
+
+
+class IKResult(NamedTuple):
+    """Result of :func:`constrained_ik` (a pytree; leading batch axes ``(m,)`` when batched).
+
+    Attributes:
+      q: (..., 3n) final configuration, paper chart, inside the box.
+      tip: (..., 3) its tip position ``h(q)`` [m].
+      error: (...,) tip error ``||x_ref - h(q)||`` [m]; for an unreachable target,
+        the distance from the target to the closest point found.
+      status: (...,) int32, :data:`IK_REACHED` (0), :data:`IK_NOT_REACHED` (1) or
+        :data:`IK_NONFINITE` (2); see :data:`IK_STATUS_MESSAGES`.
+      reached: (...,) bool, ``status == IK_REACHED``.
+      last_step: (...,) norm of the last step taken [mixed rad/m]; a small value with
+        ``status == 1`` means the search stopped at a stationary point (a local
+        closest point) rather than running out of steps.
+    """
+
+    q: jax.Array
+    tip: jax.Array
+    error: jax.Array
+    status: jax.Array
+    reached: jax.Array
+    last_step: jax.Array
+
+
+def ik_status_message(status) -> str:
+    """The text of an :class:`IKResult` status code (a Python int or 0-d array)."""
+    return IK_STATUS_MESSAGES[int(status)]
+
+
+def _is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def _check_array(x, shape, name, *, allow_batch=False):
+    """Shape (and, when concrete, finiteness) check; returns a jnp array."""
+    x = jnp.asarray(x)
+    ok = x.shape == shape or (allow_batch and x.ndim == len(shape) + 1 and x.shape[1:] == shape)
+    if not ok:
+        extra = f" or (m, {', '.join(map(str, shape))})" if allow_batch else ""
+        raise ValueError(f"{name}: expected shape {shape}{extra}, got {x.shape}")
+    if _is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+        raise ValueError(f"{name}: contains NaN or inf")
+    return x
+
+
+def check_box(robot: Robot, box, name: str = "box"):
+    """Validates a box ``(q_lb, q_ub)``: shapes (3n,), finite, ``q_lb <= q_ub``.
+
+    Returns:
+      ``(q_lb, q_ub)`` as arrays.
+    """
+    if not isinstance(box, (tuple, list)) or len(box) != 2:
+        raise ValueError(f"{name}: expected a pair (q_lb, q_ub), got {type(box).__name__}")
+    n3 = 3 * robot.n_segments
+    lb = _check_array(box[0], (n3,), f"{name}[0] (q_lb)")
+    ub = _check_array(box[1], (n3,), f"{name}[1] (q_ub)")
+    if _is_concrete(lb) and _is_concrete(ub):
+        bad = np.nonzero(np.asarray(lb) > np.asarray(ub))[0]
+        if bad.size:
+            i = int(bad[0])
+            raise ValueError(f"{name}: q_lb[{i}] = {float(lb[i])} is above q_ub[{i}] = {float(ub[i])}")
+    return lb, ub
+
+
+def _solve_spd3(A, b):
+    """Solves the 3x3 system ``A x = b`` by the adjugate (A symmetric positive definite)."""
+    a, bb, c = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 1], A[1, 2], A[2, 2]
+    c00 = d * f - e * e
+    c01 = c * e - bb * f
+    c02 = bb * e - c * d
+    c11 = a * f - c * c
+    c12 = bb * c - a * e
+    c22 = a * d - bb * bb
+    det = a * c00 + bb * c01 + c * c02
+    adj = jnp.stack(
+        [jnp.stack([c00, c01, c02]), jnp.stack([c01, c11, c12]), jnp.stack([c02, c12, c22])]
+    )
+    return (adj @ b) / det
+
+
+def _dls_step(J, e, free, lam2):
+    """``W J^T (J W J^T + lam2 I)^-1 e`` with ``W = diag(free)``: (3n,)."""
+    Jw = J * free[None, :]
+    A = Jw @ J.T + lam2 * jnp.eye(3, dtype=J.dtype)
+    return Jw.T @ _solve_spd3(A, e)
+
+
+def _ik_single(robot, lb, ub, x_ref, q0, *, steps, dt, damping, max_step, tol, n_backtrack, n_passes):
+    dtype = q0.dtype
+    tip = lambda q: tip_position(robot, q)
+    lam2 = jnp.asarray(damping, dtype) ** 2
+    ladder = jnp.asarray(dt, dtype) * (0.5 ** jnp.arange(n_backtrack, dtype=dtype))
+    eps = 16 * jnp.finfo(dtype).eps  # a coordinate this close to a bound counts as on it
+    edge_lb, edge_ub = eps * jnp.maximum(1.0, jnp.abs(lb)), eps * jnp.maximum(1.0, jnp.abs(ub))
+
+    def body(carry, _):
+        q, err = carry
+        e = x_ref - tip(q)
+        J = jax.jacfwd(tip)(q)
+        free = jnp.ones_like(q)
+        at_lb, at_ub = q <= lb + edge_lb, q >= ub - edge_ub
+        for _ in range(n_passes):  # active set: freeze coordinates pushing out of the box
+            dq = _dls_step(J, e, free, lam2)
+            out = (at_lb & (dq < 0)) | (at_ub & (dq > 0))
+            free = jnp.where(out, jnp.zeros_like(free), free)
+        dq = _dls_step(J, e, free, lam2)
+        norm = jnp.sqrt(jnp.sum(dq * dq))
+        dq = dq * jnp.minimum(1.0, max_step / jnp.maximum(norm, jnp.finfo(dtype).tiny))
+        # largest step that no coordinate leaves the box along (the step to the boundary)
+        room = jnp.where(dq > 0, (ub - q) / jnp.where(dq > 0, dq, 1.0), jnp.where(dq < 0, (lb - q) / jnp.where(dq < 0, dq, 1.0), jnp.inf))
+        a_max = jnp.minimum(jnp.min(room), ladder[0])
+        sizes = jnp.concatenate([ladder, a_max * ladder / ladder[0]])
+        cands = q[None, :] + sizes[:, None] * dq[None, :]
+        cands = jnp.where(cands <= (lb + edge_lb)[None, :], lb[None, :], cands)  # snap round-off onto
+        cands = jnp.where(cands >= (ub - edge_ub)[None, :], ub[None, :], cands)  # the bounds; with the
+        cands = jnp.clip(cands, lb[None, :], ub[None, :])  # projection, the last operation of a step
+        errs = jax.vmap(lambda qc: jnp.sqrt(jnp.sum((x_ref - tip(qc)) ** 2)))(cands)
+        errs = jnp.where(jnp.isfinite(errs), errs, jnp.inf)
+        j = jnp.argmin(errs)
+        better = errs[j] < err
+        q_new = jnp.where(better, cands[j], q)
+        step = jnp.where(better, jnp.sqrt(jnp.sum((cands[j] - q) ** 2)), jnp.zeros((), dtype))
+        return (q_new, jnp.where(better, errs[j], err)), step
+
+    q_start = jnp.clip(q0, lb, ub)
+    err0 = jnp.sqrt(jnp.sum((x_ref - tip(q_start)) ** 2))
+    (q, err), step_hist = jax.lax.scan(body, (q_start, err0), None, length=steps)
+    p = tip(q)
+    finite = jnp.all(jnp.isfinite(q)) & jnp.all(jnp.isfinite(p))
+    status = jnp.where(~finite, IK_NONFINITE, jnp.where(err <= tol, IK_REACHED, IK_NOT_REACHED))
+    status = status.astype(jnp.int32)
+    return IKResult(q, p, err, status, status == IK_REACHED, step_hist[-1] if steps else jnp.zeros((), dtype))
+
+
+@functools.partial(
+    jax.jit, static_argnames=("steps", "n_backtrack", "n_passes", "batch_x", "batch_q")
+)
+def _ik_jit(robot, lb, ub, x_ref, q0, dt, damping, max_step, tol, *, steps, n_backtrack, n_passes, batch_x, batch_q):
+    fn = functools.partial(_ik_single, steps=steps, n_backtrack=n_backtrack, n_passes=n_passes)
+    one = lambda x, q: fn(robot, lb, ub, x, q, dt=dt, damping=damping, max_step=max_step, tol=tol)
+    if batch_x or batch_q:
+        return jax.vmap(one, in_axes=(0 if batch_x else None, 0 if batch_q else None))(x_ref, q0)
+    return one(x_ref, q0)
+
+
+def _check_ik_options(steps, dt, damping, max_step, tol, n_backtrack, n_passes):
+    for name, v, low in (("steps", steps, 1), ("n_backtrack", n_backtrack, 1), ("n_passes", n_passes, 0)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
+            raise ValueError(f"{name}: must be an int >= {low}, got {v!r}")
+    for name, v in (("dt", dt), ("damping", damping), ("max_step", max_step), ("tol", tol)):
+        if _is_concrete(v) and not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}: must be a finite positive number, got {v!r}")
+
+
+def constrained_ik(
+    robot: Robot,
+    box,
+    x_ref,
+    q0,
+    *,
+    steps: int = 100,
+    dt: float = 1.0,
+    damping: float = 1e-2,
+    max_step: float = 0.5,
+    tol: float = 1e-6,
+    n_backtrack: int = 6,
+    n_passes: int = 2,
+) -> IKResult:
+    """Configuration in the box whose tip reaches ``x_ref`` (paper eq. 20).
+
+    A fixed number of projected, damped and backtracked Euler steps of eq. 20 (see
+    the module docstring); every iterate lies inside the box (``q0`` is first
+    clipped into it). Batched over targets (and/or starts) with ``vmap``.
+
+    Args:
+      robot: the robot.
+      box: ``(q_lb, q_ub)``, (3n,) each, paper chart (e.g. from Alg. 1).
+      x_ref: (3,) or (m, 3) tip target(s) [m], base frame.
+      q0: (3n,) or (m, 3n) initial configuration(s), paper chart.
+      steps: number of steps (static).
+      dt: Euler step of eq. 20 (1.0 is a damped Gauss-Newton step).
+      damping: lambda of the damped least-squares inverse [m].
+      max_step: largest step norm [rad and m mixed].
+      tol: tip error [m] below which the target counts as reached.
+      n_backtrack: static length of the step-size ladder ``dt * 2^-j``.
+      n_passes: static number of active-set passes per step.
+
+    Returns:
+      :class:`IKResult`; batched fields have a leading ``(m,)`` axis.
+    """
+    lb, ub = check_box(robot, box)
+    n3 = 3 * robot.n_segments
+    x_ref = _check_array(x_ref, (3,), "x_ref", allow_batch=True)
+    q0 = _check_array(q0, (n3,), "q0", allow_batch=True)
+    _check_ik_options(steps, dt, damping, max_step, tol, n_backtrack, n_passes)
+    batch_x, batch_q = x_ref.ndim == 2, q0.ndim == 2
+    if batch_x and batch_q and x_ref.shape[0] != q0.shape[0]:
+        raise ValueError(f"x_ref and q0: batch sizes differ ({x_ref.shape[0]} vs {q0.shape[0]})")
+    dtype = jnp.result_type(float)
+    lb, ub, x_ref, q0 = (jnp.asarray(a, dtype) for a in (lb, ub, x_ref, q0))
+    return _ik_jit(
+        robot, lb, ub, x_ref, q0, dt, damping, max_step, tol,
+        steps=int(steps), n_backtrack=int(n_backtrack), n_passes=int(n_passes), batch_x=batch_x, batch_q=batch_q,
+    )
+
+
+# --------------------------------------------------------------------------- trajectories
+
+
+def _profile(tau, profile: str):
+    if profile == "linear":
+        return tau
+    return tau * tau * tau * (10.0 + tau * (-15.0 + 6.0 * tau))
+
+
+class WaypointPath:
+    """Piecewise trajectory ``t -> q(t)`` through waypoints, with dwell (a static callable).
+
+    Timeline (``P = dwell_time + move_time``): hold ``w_0`` on
+    ``[t_start, t_start + dwell_time)``, move to ``w_1`` in ``move_time``, hold
+    ``w_1`` for ``dwell_time``, ..., then hold the last waypoint for ever (and the
+    first before ``t_start``). During move ``k``, ``q = w_k + s(tau) (w_{k+1} - w_k)``,
+    ``tau = (t - t_start - dwell_time - k P) / move_time``, with ``s`` the linear
+    (paper Sec. VI-B) or the quintic profile. The value is further clamped, with a
+    zero-derivative correction, to the segment's bounding box ``[min(w_k, w_{k+1}),
+    max(w_k, w_{k+1})]``, so round-off cannot leave the box.
+
+    Use it as ``fn`` in :func:`pccjax.trajectory_reference` (``chart="paper"``): it
+    is pure and jittable in ``t``; pass the same object to avoid recompiling.
+
+    Attributes:
+      waypoints: (m, 3n) configurations, paper chart.
+      move_time, dwell_time, t_start: floats [s].
+      profile: ``"linear"`` or ``"quintic"``.
+      duration: time from ``t_start`` to the arrival at the last waypoint plus its dwell.
+      arrival_times: (m,) times at which each waypoint is reached.
+    """
+
+    def __init__(self, waypoints, move_time, dwell_time, profile, t_start):
+        self.waypoints = waypoints
+        self.move_time = float(move_time)
+        self.dwell_time = float(dwell_time)
+        self.profile = profile
+        self.t_start = float(t_start)
+
+    @property
+    def period(self) -> float:
+        return self.dwell_time + self.move_time
+
+    @property
+    def duration(self) -> float:
+        return self.dwell_time + (self.waypoints.shape[0] - 1) * self.period + self.dwell_time
+
+    @property
+    def arrival_times(self) -> np.ndarray:
+        return self.t_start + np.arange(self.waypoints.shape[0]) * self.period
+
+    def __call__(self, t):
+        w = jnp.asarray(self.waypoints)
+        t = jnp.asarray(t, dtype=w.dtype)
+        u = t - self.t_start - self.dwell_time
+        k = jnp.clip(jnp.floor(u / self.period), 0, w.shape[0] - 2).astype(jnp.int32)
+        tau = (u - k.astype(w.dtype) * self.period) / self.move_time
+        tau = jnp.where(tau < 0, jnp.zeros_like(tau), jnp.where(tau > 1, jnp.ones_like(tau), tau))
+        a, b = w[k], w[k + 1]
+        s = _profile(tau, self.profile)
+        # exact at both ends: a + s (b - a) for s < 1/2, b - (1 - s) (b - a) above
+        q = jnp.where(s < 0.5, a + s * (b - a), b - (1.0 - s) * (b - a))
+        safe = jnp.clip(q, jnp.minimum(a, b), jnp.maximum(a, b))
+        return q + jax.lax.stop_gradient(safe - q)
+
+
+def _check_inside(w, box, name):
+    lb, ub = (np.asarray(b) for b in box)
+    wn = np.asarray(w)
+    bad = np.argwhere((wn < lb[None, :]) | (wn > ub[None, :]))
+    if bad.size:
+        k, i = (int(v) for v in bad[0])
+        raise ValueError(f"{name}: waypoint {k}, coordinate {i} = {wn[k, i]} is outside the box [{lb[i]}, {ub[i]}]")
+
+
+def waypoint_trajectory(
+    waypoints,
+    *,
+    move_time: float,
+    dwell_time: float = 0.0,
+    profile: str = "quintic",
+    t_start: float = 0.0,
+    box=None,
+) -> WaypointPath:
+    """Trajectory through waypoints with a dwell at each (see :class:`WaypointPath`).
+
+    For the paper's tasks: five waypoints along a square (Fig. 8), or
+    ``[a, b, a, b, ...]`` to go back and forth between two points (Fig. 9).
+
+    Args:
+      waypoints: (m, 3n) configurations, m >= 2, paper chart.
+      move_time: time of each move [s] (> 0).
+      dwell_time: time spent at each waypoint [s] (>= 0).
+      profile: ``"quintic"`` (zero velocity and acceleration at both ends of every
+        move) or ``"linear"`` (the paper's constant-velocity interpolation).
+      t_start: start time [s].
+      box: optional ``(q_lb, q_ub)``; if given, every waypoint must lie inside it
+        (then the whole trajectory does, by convexity).
+
+    Returns:
+      A :class:`WaypointPath` ``t -> (3n,)``.
+    """
+    w = jnp.asarray(waypoints, dtype=jnp.result_type(float))
+    if w.ndim != 2 or w.shape[0] < 2:
+        raise ValueError(f"waypoints: expected shape (m, 3n) with m >= 2, got {w.shape}")
+    if w.shape[1] % 3:
+        raise ValueError(f"waypoints: the last axis must be 3n, got {w.shape[1]}")
+    if not np.all(np.isfinite(np.asarray(w))):
+        raise ValueError("waypoints: contains NaN or inf")
+    if profile not in PROFILES:
+        raise ValueError(f"profile: must be one of {PROFILES}, got {profile!r}")
+    if not (np.isfinite(move_time) and move_time > 0):
+        raise ValueError(f"move_time: must be a finite positive number, got {move_time!r}")
+    if not (np.isfinite(dwell_time) and dwell_time >= 0):
+        raise ValueError(f"dwell_time: must be finite and >= 0, got {dwell_time!r}")
+    if not np.isfinite(t_start):
+        raise ValueError(f"t_start: must be finite, got {t_start!r}")
+    if box is not None:
+        if not isinstance(box, (tuple, list)) or len(box) != 2:
+            raise ValueError("box: expected a pair (q_lb, q_ub)")
+        for j, b in enumerate(box):
+            if np.shape(b) != (w.shape[1],):
+                raise ValueError(f"box[{j}]: expected shape ({w.shape[1]},), got {np.shape(b)}")
+        _check_inside(w, box, "waypoints")
+    return WaypointPath(w, move_time, dwell_time, profile, t_start)
+
+
+def linear_trajectory(q_start, q_end, t_fin: float, *, t_start: float = 0.0, box=None) -> WaypointPath:
+    """The paper's ``q_ref(t) = (t_fin - t)/t_fin q_start + t/t_fin q_end`` (Sec. VI-B).
+
+    Constant velocity ``(q_end - q_start) / t_fin`` on ``[t_start, t_start + t_fin]``;
+    holds ``q_start`` before and ``q_end`` after.
+
+    Args:
+      q_start, q_end: (3n,) configurations, paper chart.
+      t_fin: duration [s].
+      box: optional ``(q_lb, q_ub)`` that both ends must lie in.
+    """
+    w = jnp.stack([jnp.asarray(q_start, dtype=jnp.result_type(float)), jnp.asarray(q_end, dtype=jnp.result_type(float))])
+    return waypoint_trajectory(w, move_time=t_fin, dwell_time=0.0, profile="linear", t_start=t_start, box=box)
+
+
+def quintic_trajectory(q_start, q_end, t_fin: float, *, t_start: float = 0.0, box=None) -> WaypointPath:
+    """Quintic time scaling ``s = 10 tau^3 - 15 tau^4 + 6 tau^5`` of the paper's segment.
+
+    Same path as :func:`linear_trajectory`, with zero velocity and acceleration at
+    ``t_start`` and ``t_start + t_fin``.
+    """
+    w = jnp.stack([jnp.asarray(q_start, dtype=jnp.result_type(float)), jnp.asarray(q_end, dtype=jnp.result_type(float))])
+    return waypoint_trajectory(w, move_time=t_fin, dwell_time=0.0, profile="quintic", t_start=t_start, box=box)
+
+
+@functools.partial(jax.jit, static_argnames=("steps", "n_backtrack", "n_passes"))
+def _sequential_ik(robot, lb, ub, x_targets, q0, dt, damping, max_step, tol, *, steps, n_backtrack, n_passes):
+    fn = functools.partial(_ik_single, steps=steps, n_backtrack=n_backtrack, n_passes=n_passes)
+
+    def body(q, x):
+        r = fn(robot, lb, ub, x, q, dt=dt, damping=damping, max_step=max_step, tol=tol)
+        return r.q, r
+
+    _, res = jax.lax.scan(body, q0, x_targets)
+    return res
+
+
+def plan_waypoints(
+    robot: Robot,
+    box,
+    x_targets,
+    q0,
+    *,
+    move_time: float,
+    dwell_time: float = 0.0,
+    profile: str = "quintic",
+    t_start: float = 0.0,
+    steps: int = 100,
+    dt: float = 1.0,
+    damping: float = 1e-2,
+    max_step: float = 0.5,
+    tol: float = 1e-6,
+    n_backtrack: int = 6,
+    n_passes: int = 2,
+) -> tuple[WaypointPath, IKResult]:
+    """Plans a tip path through targets: eq. 20 for each target, then a waypoint trajectory.
+
+    Each target's IK starts from the previous target's solution (the first from
+    ``q0``), as the paper's steady state of eq. 20 does when the reference moves.
+    The trajectory starts at ``clip(q0)`` and visits every IK solution (for an
+    unreachable target, the closest point found; see the result's ``status``).
+
+    Args:
+      robot, box: as in :func:`constrained_ik`.
+      x_targets: (m, 3) tip targets [m].
+      q0: (3n,) start configuration (clipped into the box).
+      move_time, dwell_time, profile, t_start: as in :func:`waypoint_trajectory`.
+      steps, ...: as in :func:`constrained_ik`.
+
+    Returns:
+      ``(path, ik)``: a :class:`WaypointPath` with ``m + 1`` waypoints and the
+      :class:`IKResult` of every target (leading axis m).
+    """
+    lb, ub = check_box(robot, box)
+    n3 = 3 * robot.n_segments
+    x_targets = _check_array(x_targets, (3,), "x_targets", allow_batch=True)
+    if x_targets.ndim != 2:
+        raise ValueError(f"x_targets: expected shape (m, 3), got {x_targets.shape}")
+    q0 = _check_array(q0, (n3,), "q0")
+    _check_ik_options(steps, dt, damping, max_step, tol, n_backtrack, n_passes)
+    dtype = jnp.result_type(float)
+    lb, ub, x_targets, q0 = (jnp.asarray(a, dtype) for a in (lb, ub, x_targets, q0))
+    q_start = jnp.clip(q0, lb, ub)
+    ik = _sequential_ik(robot, lb, ub, x_targets, q_start, dt, damping, max_step, tol,
+                        steps=int(steps), n_backtrack=int(n_backtrack), n_passes=int(n_passes))
+    w = jnp.concatenate([q_start[None, :], ik.q], axis=0)
+    path = waypoint_trajectory(w, move_time=move_time, dwell_time=dwell_time, profile=profile,
+                               t_start=t_start, box=(lb, ub))
+    return path, ik
