@@ -39,8 +39,9 @@ import numpy as np
 
 from ._actuation import _alpha_inv_curvature, _alpha_inv_paper
 from ._allocation import admissible_margin
-from ._dynamics import gravity_vector, stiffness_matrix
-from ._kinematics import check_points, to_curvature
+from . import _chain
+from ._dynamics import _stiffness_diag
+from ._kinematics import _segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario
 from ._special import sinc_sq
@@ -118,26 +119,72 @@ def _clearance(scenario: Scenario, pts):
     return jnp.concatenate([boxes, spheres], axis=0)
 
 
-def _actuation_margin(robot: Robot, q, variant: str, singular_tol: float):
+def _actuation_margin(robot: Robot, q, x, tau, variant: str, singular_tol: float):
+    """Admissible margins (n,) of ``alpha^-1 tau`` per segment, x in the variant's chart."""
     n = robot.n_segments
     qs = q.reshape(n, 3)
     th = qs[:, 1]
     singular = jnp.abs(sinc_sq(th * th)) <= singular_tol
+    xs = x.reshape(n, 3)
     if variant == "curvature":
-        x = to_curvature(q)
-        xs = x.reshape(n, 3)
         safe = jnp.stack([jnp.full_like(th, 0.5 * math.pi), jnp.zeros_like(th), xs[:, 2]], axis=-1)
         inv = _alpha_inv_curvature
     else:
-        x, xs = q, qs
         safe = jnp.stack([qs[:, 0], jnp.full_like(th, 0.5 * math.pi), qs[:, 2]], axis=-1)
         inv = _alpha_inv_paper
-    tau = stiffness_matrix(robot, chart=variant) @ x + gravity_vector(robot, x, chart=variant)
     ts = tau.reshape(n, 3)
     xs_safe = jnp.where(singular[:, None], safe, xs)
     wrench = jnp.stack([inv(xs_safe[i], robot.rest_length[i]) @ ts[i] for i in range(n)])
     margin = admissible_margin(robot, wrench)
     return jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+
+
+def _potential_and_points(robot: Robot, k):
+    """Gravitational energy U (exact arc centroids) and the check points (2n, 3).
+
+    k: (n, 3) curvature coordinates. One pass over the chain of frames serves both.
+    """
+    n = robot.n_segments
+    L0 = robot.rest_length
+    R, t_end = jax.vmap(lambda ki, length: _segment_rt(ki, length, 1.0))(k, L0)
+    _, t_mid = jax.vmap(lambda ki, length: _segment_rt(ki, length, 0.5))(k, L0)
+    cen = jax.vmap(_chain.arc_centroid)(k, L0)
+    Rw, ow = jnp.eye(3, dtype=k.dtype), jnp.zeros(3, dtype=k.dtype)
+    U = jnp.zeros((), dtype=k.dtype)
+    pts = []
+    for i in range(n):
+        U = U - robot.mass[i] * jnp.dot(robot.gravity, ow + Rw @ cen[i])
+        pts.append(ow + Rw @ t_mid[i])
+        ow = ow + Rw @ t_end[i]
+        pts.append(ow)
+        if i + 1 < n:
+            Rw = Rw @ R[i]
+    return U, jnp.stack(pts)
+
+
+def _margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: float) -> Margins:
+    """Unchecked :func:`config_margins` for one configuration (the batched kernel).
+
+    The gravity force ``G = dU/dk`` (reverse mode) and the check points come from one
+    pass over the chain of frames, in the curvature chart; the paper's variant maps
+    ``G`` to its chart with ``(dk/dq)^T``.
+    """
+    n = robot.n_segments
+    k = to_curvature(q)
+    (G, pts) = jax.grad(lambda x: _potential_and_points(robot, x.reshape(n, 3)), has_aux=True)(k)
+    if variant == "curvature":
+        x = k
+    else:
+        x = q
+        E = jax.vmap(_chain._dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq per segment
+        G = jnp.einsum("nab,na->nb", E, G.reshape(n, 3)).reshape(-1)
+    tau = G + _stiffness_diag(robot, variant) * x
+    return Margins(
+        actuation=_actuation_margin(robot, q, x, tau, variant, singular_tol),
+        clearance=_clearance(scenario, pts),
+        target=-jax.vmap(lambda b: box_signed_distance(pts[2 * n - 1], b))(scenario.targets),
+        limits=jnp.minimum(q - scenario.q_lower, scenario.q_upper - q),
+    )
 
 
 @functools.partial(jax.jit, static_argnames=("variant", "singular_tol"))
@@ -173,13 +220,7 @@ def config_margins(
     if q.shape != (3 * n,):
         raise ValueError(f"q: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
     tol = _default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
-    pts = check_points(robot, q)  # (2n, 3), the tip is the last one
-    return Margins(
-        actuation=_actuation_margin(robot, q, variant, tol),
-        clearance=_clearance(scenario, pts),
-        target=-jax.vmap(lambda b: box_signed_distance(pts[-1], b))(scenario.targets),
-        limits=jnp.minimum(q - scenario.q_lower, scenario.q_upper - q),
-    )
+    return _margins(robot, scenario, q, variant, tol)
 
 
 def _min_last(x, k):
@@ -221,3 +262,410 @@ def min_margin(margins: Margins):
 def targets_reached(margins: Margins):
     """Which tip target boxes contain the tip (closed boxes): bool (..., n_t)."""
     return margins.target >= 0
+
+
+# ---------------------------------------------------------------------------------------
+# Algorithm 2: CheckInclusion
+# ---------------------------------------------------------------------------------------
+
+
+class Inclusion(NamedTuple):
+    """Result of Algorithm 2 for one box.
+
+    Attributes:
+      included: bool, the box passed: inside the limits, contains every target
+        configuration, every sample feasible and every target reached.
+      all_feasible: bool, every sample satisfied the actuation (eq. 18), obstacle
+        and limit constraints (non-strict, see :func:`is_feasible`).
+      reached: (n_t,) bool, some sample's tip lies in target box j.
+      contains: bool, every target configuration lies in the box (closed).
+      within_limits: bool, the box lies inside the scenario's limits.
+      worst_margin: scalar, the smallest :func:`min_margin` over the samples.
+    """
+
+    included: jax.Array
+    all_feasible: jax.Array
+    reached: jax.Array
+    contains: jax.Array
+    within_limits: jax.Array
+    worst_margin: jax.Array
+
+
+def _raw_key(key):
+    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
+    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        return jax.random.key_data(key)
+    return key
+
+
+def _sample(check_key, j, q_lb, q_ub):
+    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) U(0, 1)^{3n}`` (3n,)."""
+    u = jax.random.uniform(jax.random.fold_in(check_key, j), q_lb.shape, dtype=q_lb.dtype)
+    return q_lb + (q_ub - q_lb) * u
+
+
+def _sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
+    """(feasible bool, reached (n_t,) bool, min margin) of sample j of a box."""
+    q = _sample(check_key, j, q_lb, q_ub)
+    m = _margins(robot, scenario, q, variant, _default_singular_tol(q.dtype))
+    worst = min_margin(m)
+    return worst >= 0, targets_reached(m), worst
+
+
+def _box_checks(scenario, q_lb, q_ub):
+    """(contains the target configurations, within the limits) of a box."""
+    qt = scenario.target_configurations
+    contains = jnp.all((qt >= q_lb[None, :]) & (qt <= q_ub[None, :]))
+    within = jnp.all((q_lb >= scenario.q_lower) & (q_ub <= scenario.q_upper) & (q_lb <= q_ub))
+    return contains, within
+
+
+@functools.lru_cache(maxsize=64)
+def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None):
+    """Batched (over samples, sharded over devices) verdict function:
+    (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample verdicts."""
+    from ._batching import batched
+
+    def one(robot, scenario, check_key, j, q_lb, q_ub):
+        feasible, reached, worst = _sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
+        # one extra always-True column: lax.map(batch_size=...) fails on zero-size outputs
+        return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst
+
+    run = batched(one, in_axes=(None, None, 0, 0, 0, 0), chunk_size=chunk_size, devices=devices)
+
+    def evaluate(*args):
+        feasible, reached, worst = run(*args)
+        return feasible, reached[:, :-1], worst
+
+    return evaluate
+
+
+def _validate_box(robot, name_lb, q_lb, name_ub, q_ub):
+    m = 3 * robot.n_segments
+    for name, x in ((name_lb, q_lb), (name_ub, q_ub)):
+        if np.shape(x) != (m,):
+            raise ValueError(f"{name}: expected shape ({m},), got {np.shape(x)}")
+    if not isinstance(q_lb, jax.core.Tracer) and not isinstance(q_ub, jax.core.Tracer):
+        lb, ub = np.asarray(q_lb, dtype=np.float64), np.asarray(q_ub, dtype=np.float64)
+        if np.isnan(lb).any() or np.isnan(ub).any():
+            raise ValueError(f"{name_lb}/{name_ub}: contain NaN")
+        if (lb > ub).any():
+            i = int(np.argmax(lb > ub))
+            raise ValueError(f"{name_lb}: {name_lb}[{i}] = {lb[i]} is above {name_ub}[{i}] = {ub[i]}")
+
+
+def check_inclusion(
+    key,
+    robot: Robot,
+    scenario: Scenario,
+    q_lb,
+    q_ub,
+    n_check: int,
+    *,
+    variant: str = "curvature",
+    chunk_size: int = 1024,
+    devices=None,
+) -> Inclusion:
+    """Algorithm 2 (corrected, design.md section 8): is the box I(q_lb, q_ub) feasible?
+
+    Draws ``n_check`` configurations uniformly in the box (sample ``j`` from
+    ``jax.random.fold_in(key, j)``) and accepts the box iff every sample satisfies the
+    actuation constraint (eq. 18, non-strict: the cone boundary is admissible) and
+    keeps every check point out of every obstacle (line 11: *any* point in *any*
+    obstacle rejects), every target box is reached by some sample (one flag per
+    target, all starting False), the box contains every target configuration and lies
+    inside the limits. All samples are evaluated (batched with ``vmap`` in chunks,
+    sharded over ``devices``); the result equals the printed loop's early exit.
+
+    Args:
+      key: a PRNG key.
+      robot, scenario: the robot and the scenario.
+      q_lb, q_ub: (3n,) the box's corners (paper chart).
+      n_check: number of samples N_check (static int >= 1).
+      variant: steady-state wrench variant (see :func:`config_margins`).
+      chunk_size: samples per ``vmap`` chunk on each device.
+      devices: devices to shard the samples over (default ``jax.devices()``).
+
+    Returns:
+      :class:`Inclusion`.
+    """
+    if not isinstance(n_check, (int, np.integer)) or n_check < 1:
+        raise ValueError(f"n_check: must be a positive int, got {n_check!r}")
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
+    _check_scenario(robot, scenario)
+    _validate_box(robot, "q_lb", q_lb, "q_ub", q_ub)
+    dtype = robot.dtype
+    q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
+    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    key = _raw_key(key)
+    evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices))
+    # not wrapped in one jit: the compiled sample evaluator is shared with
+    # find_feasible_box whenever n_check equals its samples_per_call
+    n_check = int(n_check)
+    j = jnp.arange(n_check, dtype=jnp.uint32)
+    keys = jnp.broadcast_to(key, (n_check,) + key.shape)
+    lbs = jnp.broadcast_to(q_lb, (n_check,) + q_lb.shape)
+    ubs = jnp.broadcast_to(q_ub, (n_check,) + q_ub.shape)
+    feasible, reached, worst = evaluate(robot, scenario, keys, j, lbs, ubs)
+    contains, within = _box_checks(scenario, q_lb, q_ub)
+    all_feasible = jnp.all(feasible)
+    reached_any = jnp.any(reached, axis=0)
+    included = all_feasible & jnp.all(reached_any) & contains & within
+    return Inclusion(included, all_feasible, reached_any, contains, within, jnp.min(worst))
+
+
+# ---------------------------------------------------------------------------------------
+# Algorithm 1: FindFeasibleBox
+# ---------------------------------------------------------------------------------------
+
+MODES = ("paper", "anchored")
+STATUS_FOUND = "found"
+STATUS_NONE = "no candidate passed"
+
+
+class BoxResult(NamedTuple):
+    """Result of :func:`find_feasible_box` (Algorithm 1).
+
+    Attributes:
+      q_lb, q_ub: (3n,) the largest accepted box; NaN-filled when no candidate passed
+        (the corrected initialization: there is no box to return).
+      objective: ``1/2 ||q_ub - q_lb||^2`` of that box, ``-inf`` when none passed.
+      n_checked: candidate boxes that the sequential algorithm passes to Alg. 2
+        (those larger than the optimum so far, line 6).
+      n_accepted: of those, how many passed (each became the new optimum).
+      status: ``"found"`` or ``"no candidate passed"``.
+      n_evaluated: configurations actually evaluated (the work done: candidates that
+        cannot beat the optimum are skipped and a candidate is dropped at its first
+        infeasible sample, which changes no result).
+      index: the trial index of the returned box (-1 when none).
+    """
+
+    q_lb: np.ndarray
+    q_ub: np.ndarray
+    objective: float
+    n_checked: int
+    n_accepted: int
+    status: str
+    n_evaluated: int
+    index: int
+
+
+def _trial_box(key, trial, q_lower, q_upper, anchor, mode: str):
+    """Candidate box of trial ``trial`` (Alg. 1 lines 4-5 or anchored) and its check key.
+
+    The trial key ``fold_in(key, trial)`` is split into a box key and a check key;
+    ``u = uniform(box key, (2, 3n))``. Paper: ``lb = qlo + (qhi - qlo) u0``,
+    ``ub = lb + (qhi - lb) u1``; anchored: ``lb = qlo + (qT - qlo) u0``,
+    ``ub = qT + (qhi - qT) u1``.
+    """
+    box_key, check_key = jax.random.split(jax.random.fold_in(key, trial))
+    u = jax.random.uniform(box_key, (2,) + q_lower.shape, dtype=q_lower.dtype)
+    if mode == "paper":
+        lb = q_lower + (q_upper - q_lower) * u[0]
+        ub = lb + (q_upper - lb) * u[1]
+    else:
+        lb = q_lower + (anchor - q_lower) * u[0]
+        ub = anchor + (q_upper - anchor) * u[1]
+    return lb, ub, check_key
+
+
+def _objective(q_lb, q_ub):
+    d = q_ub - q_lb
+    return 0.5 * jnp.sum(d * d, axis=-1)
+
+
+@functools.partial(jax.jit, static_argnames=("mode",))
+def _trial_boxes(key, trials, scenario: Scenario, anchor, mode: str):
+    """Boxes (T, 3n) x 2, check keys (T, 2), objectives (T,), contain flags (T,)."""
+    lb, ub, ck = jax.vmap(lambda t: _trial_box(key, t, scenario.q_lower, scenario.q_upper, anchor, mode))(trials)
+    contains = jax.vmap(lambda a, b: _box_checks(scenario, a, b)[0])(lb, ub)
+    return lb, ub, ck, _objective(lb, ub), contains
+
+
+def trial_box(key, scenario: Scenario, trial: int, *, mode: str = "paper", anchor=None):
+    """The candidate box and check key of one trial of :func:`find_feasible_box`.
+
+    ``check_inclusion(check_key, robot, scenario, q_lb, q_ub, n_check)`` then gives that
+    trial's Alg. 2 verdict; this is how the sequential reference reproduces the draws.
+
+    Returns:
+      ``(q_lb (3n,), q_ub (3n,), check_key)``.
+    """
+    anchor = _resolve_anchor(scenario, mode, anchor)
+    lb, ub, ck, _, _ = _trial_boxes(_raw_key(key), jnp.array([trial], dtype=jnp.uint32), scenario, anchor, mode)
+    return lb[0], ub[0], ck[0]
+
+
+def _resolve_anchor(scenario: Scenario, mode: str, anchor):
+    if mode not in MODES:
+        raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
+    m = jnp.shape(scenario.q_lower)[0]
+    dtype = jnp.asarray(scenario.q_lower).dtype
+    if mode == "paper":
+        return jnp.zeros((m,), dtype=dtype)
+    if anchor is None:
+        if scenario.n_target_configurations == 0:
+            raise ValueError("anchor: mode 'anchored' needs an anchor or a scenario target configuration")
+        anchor = scenario.target_configurations[0]
+    a = np.asarray(anchor, dtype=np.float64)
+    if a.shape != (m,):
+        raise ValueError(f"anchor: expected shape ({m},), got {a.shape}")
+    lo, hi = np.asarray(scenario.q_lower), np.asarray(scenario.q_upper)
+    if np.isnan(a).any() or (a < lo).any() or (a > hi).any():
+        raise ValueError("anchor: must lie inside the scenario's limits (and not be NaN)")
+    return jnp.asarray(a, dtype=dtype)
+
+
+def _rounds(n_check: int, first: int = 8, growth: int = 8):
+    """Sample ranges [a, b) evaluated in turn, so a candidate is dropped early."""
+    out, a, size = [], 0, first
+    while a < n_check:
+        b = min(n_check, a + size)
+        out.append((a, b))
+        a, size = b, size * growth
+    return out
+
+
+class _Progress:
+    def __init__(self, enabled, total, label="find_feasible_box"):
+        import sys
+        import time
+
+        self.enabled, self.total, self.label = enabled, total, label
+        self.t0, self.time, self.stream = time.perf_counter(), time.perf_counter, sys.stderr
+        self.shown = False
+
+    def update(self, done, best, n_checked):
+        elapsed = self.time() - self.t0
+        if self.enabled is False or (self.enabled is None and elapsed < 2.0):
+            return
+        pct = 100.0 * done / max(self.total, 1)
+        self.stream.write(
+            f"\r{self.label}: trial {done}/{self.total} ({pct:5.1f}%), "
+            f"checked {n_checked}, best {best:.4g}, {elapsed:.1f} s"
+        )
+        self.stream.flush()
+        self.shown = True
+
+    def close(self):
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+
+
+def find_feasible_box(
+    key,
+    robot: Robot,
+    scenario: Scenario,
+    *,
+    n_trials: int,
+    n_check: int,
+    mode: str = "paper",
+    anchor=None,
+    variant: str = "curvature",
+    chunk_size: int = 1024,
+    trials_per_step: int = 4096,
+    samples_per_call: int = 32768,
+    progress: bool | None = None,
+    devices=None,
+) -> BoxResult:
+    """Algorithm 1 (corrected, design.md section 8): a large feasible box.
+
+    For trial ``t = 0 .. n_trials - 1`` a candidate box is drawn (:func:`trial_box`;
+    ``mode="paper"``: lines 4-5, ``lb ~ U(q_lower, q_upper)``, ``ub ~ U(lb, q_upper)``;
+    ``mode="anchored"``: ``lb ~ U(q_lower, q_T)``, ``ub ~ U(q_T, q_upper)`` around the
+    anchor ``q_T``); if it is larger than the optimum so far (line 6) it is checked by
+    Algorithm 2 (:func:`check_inclusion` with the trial's check key) and, if included,
+    becomes the optimum (lines 9-10, with the erratum ``q_ub^opt <- q~_ub``). The
+    optimum starts as "no box" (objective ``-inf``), not as the limits.
+
+    The result equals that sequential loop for the same key (tested), but the work is
+    batched: trials are drawn ``trials_per_step`` at a time; a trial that cannot beat
+    the optimum of the previous steps is skipped (it would be skipped by line 6), and
+    the samples of the others are evaluated in rounds (8, 64, 512, ... samples) in
+    fixed-size device calls (``samples_per_call``, ``vmap`` in chunks of ``chunk_size``,
+    sharded over ``devices``), dropping a trial at its first infeasible round; the
+    sequential bookkeeping (line 6, counts) is then replayed on the host. Memory does
+    not grow with ``n_trials``. Host loop: not jit-able.
+
+    Args:
+      key: a PRNG key.
+      robot, scenario: the robot and the scenario.
+      n_trials: N_trials (>= 1).
+      n_check: N_check per box (>= 1).
+      mode: ``"paper"`` or ``"anchored"``.
+      anchor: (3n,) q_T for ``"anchored"``; default the scenario's first target
+        configuration.
+      variant: steady-state wrench variant (see :func:`config_margins`).
+      chunk_size: samples per ``vmap`` chunk on each device.
+      trials_per_step: trials drawn per host step.
+      samples_per_call: samples per device call (one compiled shape).
+      progress: print a progress line to stderr after each step: ``True``, ``False``,
+        or ``None`` (default: only once the run has taken 2 s).
+      devices: devices to shard over (default ``jax.devices()``).
+
+    Returns:
+      :class:`BoxResult` (NumPy arrays and Python numbers).
+    """
+    for name, v in (("n_trials", n_trials), ("n_check", n_check), ("chunk_size", chunk_size),
+                    ("trials_per_step", trials_per_step), ("samples_per_call", samples_per_call)):
+        if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+            raise ValueError(f"{name}: must be a positive int, got {v!r}")
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
+    _check_scenario(robot, scenario)
+    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)
+    anchor = _resolve_anchor(scenario, mode, anchor)
+    key = _raw_key(key)
+    evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices))
+    n_t = scenario.n_targets
+    m = jnp.shape(scenario.q_lower)[0]
+    S = int(samples_per_call)
+    T = int(trials_per_step)
+    rounds = _rounds(int(n_check))
+
+    best, best_lb, best_ub, best_index = -np.inf, None, None, -1
+    n_checked = n_accepted = n_evaluated = 0
+    bar = _Progress(progress, n_trials)
+    for t0 in range(0, n_trials, T):
+        count = min(T, n_trials - t0)
+        trials = jnp.arange(t0, t0 + T, dtype=jnp.uint32)  # fixed shape; extra trials ignored
+        lb, ub, ck, obj, contains = (np.asarray(x) for x in _trial_boxes(key, trials, scenario, anchor, mode))
+        lb, ub, ck, obj, contains = lb[:count], ub[:count], ck[:count], obj[:count].astype(np.float64), contains[:count]
+        alive = (obj > best) & contains  # others are skipped by line 6 or fail for sure
+        reached = np.zeros((count, n_t), dtype=bool)
+        for a, b in rounds:
+            idx = np.nonzero(alive)[0]
+            if idx.size == 0:
+                break
+            r = b - a
+            tr = np.repeat(idx, r)  # sample tasks, trial-major
+            js = np.tile(np.arange(a, b, dtype=np.uint32), idx.size)
+            feas = np.empty(tr.size, dtype=bool)
+            reach = np.empty((tr.size, n_t), dtype=bool)
+            for c0 in range(0, tr.size, S):
+                sl = slice(c0, min(c0 + S, tr.size))
+                tt, jj = tr[sl], js[sl]
+                pad = S - tt.size
+                if pad:
+                    tt, jj = np.concatenate([tt, np.repeat(tt[-1:], pad)]), np.concatenate([jj, np.repeat(jj[-1:], pad)])
+                f, rch, _ = evaluate(robot, scenario, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
+                n_evaluated += S - pad
+                feas[sl] = np.asarray(f)[: S - pad]
+                reach[sl] = np.asarray(rch)[: S - pad]
+            alive[idx] = feas.reshape(idx.size, r).all(axis=1)
+            reached[idx] |= reach.reshape(idx.size, r, n_t).any(axis=1)
+        included = alive & reached.all(axis=1)
+        for i in range(count):  # replay lines 6-10 in order
+            if obj[i] > best:
+                n_checked += 1
+                if included[i]:
+                    n_accepted += 1
+                    best, best_lb, best_ub, best_index = float(obj[i]), lb[i], ub[i], t0 + i
+        bar.update(t0 + count, best, n_checked)
+    bar.close()
+    if best_index < 0:
+        nan = np.full((m,), np.nan)
+        return BoxResult(nan, nan.copy(), -np.inf, n_checked, n_accepted, STATUS_NONE, n_evaluated, -1)
+    return BoxResult(best_lb, best_ub, best, n_checked, n_accepted, STATUS_FOUND, n_evaluated, best_index)

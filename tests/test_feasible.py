@@ -184,3 +184,159 @@ def test_empty_scenario_shapes_and_bad_input():
         config_margins(robot, SCENARIO, jnp.zeros(3))
     with pytest.raises(ValueError, match="variant"):
         config_margins(robot, sc, jnp.zeros(3), variant="exact")
+
+
+# ---------------------------------------------------------------------------------------
+# Algorithms 1 and 2
+# ---------------------------------------------------------------------------------------
+
+from pccjax._feasible import (  # noqa: E402
+    STATUS_FOUND,
+    STATUS_NONE,
+    _rounds,
+    check_inclusion,
+    find_feasible_box,
+    trial_box,
+)
+
+ONE = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+ONE_OBSTACLE = ([0.3, -1.0, 0.0], [1.0, 1.0, 0.4])
+ONE_TARGET = ([-1.0, -1.0, 0.0], [1.0, 1.0, 0.95])
+# anchored scenario: the box must contain the compressed straight pose
+ONE_ANCHORED = make_scenario(ONE, obstacles=[ONE_OBSTACLE], targets=[ONE_TARGET], target_configurations=[[0.0, 0.0, -0.2]])
+# paper-mode scenario: no target configuration (theta = 0 is the lower limit: a box
+# drawn by lines 4-5 never contains it)
+ONE_PAPER = make_scenario(ONE, obstacles=[ONE_OBSTACLE], targets=[ONE_TARGET])
+N_CHECK = 128  # = samples_per_call below: one compiled sample evaluator for everything
+SMALL = dict(n_check=N_CHECK, trials_per_step=48, samples_per_call=N_CHECK, chunk_size=64)
+
+
+def sequential_alg1(key, robot, scenario, n_trials, n_check, mode, anchor=None):
+    """Algorithm 1 as printed, with the errata of design.md section 8, one trial at a
+    time: optimum starts as "no box", line 6 skips boxes not larger, line 10 sets
+    q_ub^opt, Alg. 2 (check_inclusion) decides."""
+    best, opt, checked, accepted = -np.inf, None, 0, 0
+    for t in range(n_trials):
+        lb, ub, ck = trial_box(key, scenario, t, mode=mode, anchor=anchor)
+        lb, ub = np.asarray(lb), np.asarray(ub)
+        obj = 0.5 * float(np.sum((ub - lb) ** 2))
+        if best < obj:  # line 6
+            checked += 1
+            inc = check_inclusion(ck, robot, scenario, lb, ub, n_check, chunk_size=SMALL["chunk_size"])
+            if bool(inc.included):  # lines 8-10 (q_ub^opt <- q~_ub)
+                best, opt, accepted = obj, (lb, ub, t), accepted + 1
+    return best, opt, checked, accepted
+
+
+def test_rounds_cover_every_sample_once():
+    assert _rounds(1000) == [(0, 8), (8, 72), (72, 584), (584, 1000)]
+    assert _rounds(5) == [(0, 5)]
+
+
+@pytest.mark.parametrize("mode, scenario", [("paper", ONE_PAPER), ("anchored", ONE_ANCHORED)])
+def test_parallel_alg1_equals_sequential(mode, scenario):
+    key = jax.random.PRNGKey(3)
+    n_trials = 150
+    got = find_feasible_box(key, ONE, scenario, n_trials=n_trials, mode=mode, progress=False, **SMALL)
+    best, opt, checked, accepted = sequential_alg1(key, ONE, scenario, n_trials, N_CHECK, mode)
+    assert got.status == STATUS_FOUND and opt is not None
+    assert accepted >= 2  # the optimum moved at least once after the first acceptance
+    assert (got.n_checked, got.n_accepted, got.index) == (checked, accepted, opt[2])
+    np.testing.assert_array_equal(got.q_lb, opt[0])
+    np.testing.assert_array_equal(got.q_ub, opt[1])
+    np.testing.assert_allclose(got.objective, best, rtol=1e-15)
+    assert got.n_evaluated < n_trials * N_CHECK  # early rejection did skip work
+    # the returned box is what check_inclusion accepts, and it contains the target configurations
+    _, _, ck = trial_box(key, scenario, got.index, mode=mode)
+    assert bool(check_inclusion(ck, ONE, scenario, got.q_lb, got.q_ub, N_CHECK, chunk_size=64).included)
+    qt = np.asarray(scenario.target_configurations)
+    assert ((qt >= got.q_lb) & (qt <= got.q_ub)).all()
+
+
+def test_check_inclusion_agrees_with_numpy_reference():
+    key = jax.random.PRNGKey(7)
+    lb, ub = np.array([0.0, 0.0, -0.45]), np.array([6.0, 1.5, 0.0])
+    inc = check_inclusion(key, ONE, ONE_ANCHORED, lb, ub, N_CHECK, chunk_size=64)
+    # the same samples, drawn as documented, through the independent NumPy margins
+    u = np.stack([np.asarray(jax.random.uniform(jax.random.fold_in(key, j), (3,))) for j in range(N_CHECK)])
+    q = lb + (ub - lb) * u
+    ref = nf.margins(q, **_ref_kwargs(ONE, ([ONE_OBSTACLE], [], [ONE_TARGET])))
+    feasible = nf.is_feasible(ref)
+    worst = min(ref["actuation"].min(), ref["clearance"].min(), ref["limits"].min())
+    assert bool(inc.all_feasible) == bool(feasible.all())
+    np.testing.assert_array_equal(inc.reached, (ref["target"] >= 0).any(0))
+    np.testing.assert_allclose(inc.worst_margin, worst, rtol=1e-9, atol=1e-12)
+    assert bool(inc.contains) and bool(inc.within_limits)
+    assert bool(inc.included) == bool(feasible.all() and (ref["target"] >= 0).any(0).all())
+    assert not feasible.all() and worst < 0  # this box has infeasible samples: a real test
+
+
+def test_check_inclusion_box_conditions():
+    key = jax.random.PRNGKey(0)
+    # a tiny box around a feasible pose that misses the target configuration
+    inc = check_inclusion(key, ONE, ONE_ANCHORED, [1.0, 0.3, -0.3], [1.1, 0.35, -0.25], N_CHECK, chunk_size=64)
+    assert bool(inc.all_feasible) and bool(inc.within_limits) and not bool(inc.contains)
+    assert not bool(inc.included)
+    # outside the limits (theta above 1.5)
+    inc = check_inclusion(key, ONE, ONE_PAPER, [1.0, 0.3, -0.3], [1.1, 1.6, -0.25], N_CHECK, chunk_size=64)
+    assert not bool(inc.within_limits) and not bool(inc.included)
+    with pytest.raises(ValueError, match=r"q_lb: q_lb\[1\] = 0.5 is above q_ub\[1\]"):
+        check_inclusion(key, ONE, ONE_PAPER, [0.0, 0.5, -0.3], [1.0, 0.4, -0.2], N_CHECK)
+    with pytest.raises(ValueError, match="n_check"):
+        check_inclusion(key, ONE, ONE_PAPER, [0.0, 0.1, -0.3], [1.0, 0.4, -0.2], 0)
+
+
+def test_no_candidate_passed_returns_no_box():
+    # an obstacle around the whole workspace: every sample collides. The printed
+    # initialization (optimum = the limits) would return the unchecked limits.
+    sc = make_scenario(ONE, obstacles=[([-5.0, -5.0, -5.0], [5.0, 5.0, 5.0])], targets=[ONE_TARGET])
+    r = find_feasible_box(jax.random.PRNGKey(0), ONE, sc, n_trials=40, mode="paper", progress=False, **SMALL)
+    assert r.status == STATUS_NONE and r.objective == -np.inf and r.index == -1
+    assert np.isnan(r.q_lb).all() and np.isnan(r.q_ub).all() and r.q_lb.shape == (3,)
+    assert r.n_accepted == 0 and r.n_checked == 40  # every candidate beats "no box"
+    # paper-mode boxes never contain the straight pose at the theta lower limit
+    r = find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_ANCHORED, n_trials=40, mode="paper", progress=False, **SMALL)
+    assert r.status == STATUS_NONE and r.n_evaluated == 0
+
+
+def test_find_feasible_box_validates_arguments():
+    key = jax.random.PRNGKey(0)
+    with pytest.raises(ValueError, match="n_trials"):
+        find_feasible_box(key, ONE, ONE_PAPER, n_trials=0, n_check=10)
+    with pytest.raises(ValueError, match="mode"):
+        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="grow")
+    with pytest.raises(ValueError, match="anchor: mode 'anchored' needs"):
+        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="anchored")
+    with pytest.raises(ValueError, match="anchor: must lie inside"):
+        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="anchored", anchor=[0.0, 2.0, -0.1])
+    with pytest.raises(ValueError, match="scenario: limits have 9 entries"):
+        find_feasible_box(key, ONE, SCENARIO, n_trials=1, n_check=10)
+
+
+def test_two_host_devices_give_the_same_box():
+    code = textwrap.dedent(
+        """
+        import sys, json, math
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        import pccjax as p
+        from pccjax._scenario import make_scenario
+        from pccjax._feasible import find_feasible_box
+        assert len(jax.devices()) == 2, jax.devices()
+        one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+        sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
+        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, n_trials=150, mode="anchored", progress=False, **SMALL)
+        print(json.dumps(dict(lb=r.q_lb.tolist(), ub=r.q_ub.tolist(), obj=r.objective, c=r.n_checked, a=r.n_accepted, i=r.index)))
+        """
+    ).replace("OBST", repr(ONE_OBSTACLE)).replace("TARGET", repr(ONE_TARGET)).replace("SMALL", repr(SMALL))
+    flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
+    env = dict(os.environ, XLA_FLAGS=flags.strip())
+    out = subprocess.run([sys.executable, "-c", code], check=True, env=env, timeout=300, capture_output=True, text=True)
+    import json
+
+    two = json.loads(out.stdout.strip().splitlines()[-1])
+    one = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, n_trials=150, mode="anchored", progress=False, **SMALL)
+    assert (two["c"], two["a"], two["i"]) == (one.n_checked, one.n_accepted, one.index)
+    np.testing.assert_array_equal(two["lb"], one.q_lb)
+    np.testing.assert_array_equal(two["ub"], one.q_ub)
+    assert two["obj"] == one.objective
