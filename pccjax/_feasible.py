@@ -15,13 +15,14 @@ configuration of a box) over trailing axes, so they also take batched margins.
 mode, ...)`` is Algorithm 1 (a :class:`BoxResult` with ``q_lb, q_ub, objective,
 n_checked, n_accepted, status, n_evaluated``). Random draws: trial ``t`` of Alg. 1 uses
 ``jax.random.fold_in(key, t)``, split into a box key and a check key; sample ``j`` of
-Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * uniform(fold_in(c, j), (3n,))``.
+Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * u`` with ``u = bits(fold_in(c, j),
+(3n,), uint32) * 2^-32`` (32 random bits per coordinate; float32 keeps the top 24).
 Everything is pure and jit/vmap-able except the two search drivers, which loop over
 fixed-size device batches on the host.
 
 Singular configurations: alpha is singular where ``sin(theta_i) = 0`` with
 ``theta_i != 0`` (theta = pi, 2 pi). A segment with ``|sin(theta_i) / theta_i| <=
-singular_tol`` (default ``sqrt(eps)`` of the dtype) has actuation margin
+singular_tol`` and ``theta_i > 1`` (default ``sqrt(eps)`` of the dtype) has actuation margin
 :data:`SINGULAR_MARGIN` (= -1 N m, finite): the configuration is infeasible, never NaN;
 its wrench is evaluated at a substitute angle so that no inf or NaN enters values or
 gradients, and the margins of the other segments are exact.
@@ -44,7 +45,7 @@ from ._dynamics import _stiffness_diag
 from ._kinematics import _segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario
-from ._special import sinc_sq
+from ._trig import sincos
 
 SINGULAR_MARGIN = -1.0
 """Actuation margin [N m] reported for a segment at a singularity of alpha (theta = pi, 2 pi)."""
@@ -119,12 +120,18 @@ def _clearance(scenario: Scenario, pts):
     return jnp.concatenate([boxes, spheres], axis=0)
 
 
+def _singular(theta, singular_tol: float):
+    """(n,) bool: ``|sin(theta) / theta| <= singular_tol`` away from theta = 0."""
+    s, _ = sincos(theta)
+    return (jnp.abs(s) <= singular_tol * jnp.abs(theta)) & (theta * theta > 1.0)
+
+
 def _actuation_margin(robot: Robot, q, x, tau, variant: str, singular_tol: float):
     """Admissible margins (n,) of ``alpha^-1 tau`` per segment, x in the variant's chart."""
     n = robot.n_segments
     qs = q.reshape(n, 3)
     th = qs[:, 1]
-    singular = jnp.abs(sinc_sq(th * th)) <= singular_tol
+    singular = _singular(th, singular_tol)
     xs = x.reshape(n, 3)
     if variant == "curvature":
         safe = jnp.stack([jnp.full_like(th, 0.5 * math.pi), jnp.zeros_like(th), xs[:, 2]], axis=-1)
@@ -132,9 +139,8 @@ def _actuation_margin(robot: Robot, q, x, tau, variant: str, singular_tol: float
     else:
         safe = jnp.stack([qs[:, 0], jnp.full_like(th, 0.5 * math.pi), qs[:, 2]], axis=-1)
         inv = _alpha_inv_paper
-    ts = tau.reshape(n, 3)
     xs_safe = jnp.where(singular[:, None], safe, xs)
-    wrench = jnp.stack([inv(xs_safe[i], robot.rest_length[i]) @ ts[i] for i in range(n)])
+    wrench = jax.vmap(lambda xi, length, ti: inv(xi, length) @ ti)(xs_safe, robot.rest_length, tau.reshape(n, 3))
     margin = admissible_margin(robot, wrench)
     return jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
 
@@ -205,7 +211,7 @@ def config_margins(
       variant: steady-state wrench (:func:`pccjax.steady_state_wrench`):
         ``"curvature"`` (default, continuous at theta = 0) or ``"paper"`` (the paper's
         generalized inverse, eq. 7, discontinuous at theta = 0; design.md section 5).
-      singular_tol: segments with ``|sin(theta)/theta| <= singular_tol`` are singular
+      singular_tol: segments with ``|sin(theta)/theta| <= singular_tol`` (theta > 1) are singular
         (actuation margin :data:`SINGULAR_MARGIN`); default ``sqrt(eps)`` of q's dtype
         (static).
 
@@ -298,9 +304,19 @@ def _raw_key(key):
     return key
 
 
+def _uniform32(key, shape, dtype):
+    """U[0, 1) from 32 random bits per number (``bits * 2^-32``; float32: the top 24
+    bits), half the generator work of ``jax.random.uniform`` in float64."""
+    bits = jax.random.bits(key, shape, dtype=jnp.uint32)
+    if jnp.dtype(dtype) == jnp.float32:
+        return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
+    return bits.astype(dtype) * jnp.asarray(2.0**-32, dtype)
+
+
 def _sample(check_key, j, q_lb, q_ub):
-    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) U(0, 1)^{3n}`` (3n,)."""
-    u = jax.random.uniform(jax.random.fold_in(check_key, j), q_lb.shape, dtype=q_lb.dtype)
+    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) u`` (3n,), with
+    ``u = bits(fold_in(check_key, j), (3n,), uint32) * 2^-32`` (float32: top 24 bits)."""
+    u = _uniform32(jax.random.fold_in(check_key, j), q_lb.shape, q_lb.dtype)
     return q_lb + (q_ub - q_lb) * u
 
 

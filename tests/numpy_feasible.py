@@ -7,7 +7,8 @@ unbounded chamber forces only (the paper's case): the admissible set is the cone
 
 Conventions follow ``pccjax._feasible``: clearance rows are boxes then spheres,
 columns the check points ``[mid_1, end_1, ...]``; a segment with
-``|sin(theta)/theta| <= singular_tol`` has actuation margin ``SINGULAR_MARGIN``.
+``|sin(theta)/theta| <= singular_tol`` (and ``|theta| > 1``) has actuation margin
+``SINGULAR_MARGIN``.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ def margins(q, *, rest_length, mass, k_bend, k_axial, delta, q_lower, q_upper,
     n = m // 3
     th = q[:, 1::3]
     S = np.sinc(th / np.pi)  # sin(theta)/theta
-    singular = np.abs(S) <= singular_tol
+    singular = (np.abs(S) <= singular_tol) & (np.abs(th) > 1.0)
     # evaluate the wrench where it is defined; singular segments are overwritten below
     q_eval = q.copy()
     fn = ref.steady_state_wrench_curvature if variant == "curvature" else ref.steady_state_wrench_paper

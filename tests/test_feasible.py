@@ -258,7 +258,8 @@ def test_check_inclusion_agrees_with_numpy_reference():
     lb, ub = np.array([0.0, 0.0, -0.45]), np.array([6.0, 1.5, 0.0])
     inc = check_inclusion(key, ONE, ONE_ANCHORED, lb, ub, N_CHECK, chunk_size=64)
     # the same samples, drawn as documented, through the independent NumPy margins
-    u = np.stack([np.asarray(jax.random.uniform(jax.random.fold_in(key, j), (3,))) for j in range(N_CHECK)])
+    bits = [np.asarray(jax.random.bits(jax.random.fold_in(key, j), (3,), jnp.uint32)) for j in range(N_CHECK)]
+    u = np.stack(bits).astype(np.float64) * 2.0**-32
     q = lb + (ub - lb) * u
     ref = nf.margins(q, **_ref_kwargs(ONE, ([ONE_OBSTACLE], [], [ONE_TARGET])))
     feasible = nf.is_feasible(ref)
