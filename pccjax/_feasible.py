@@ -15,8 +15,9 @@ configuration of a box) over trailing axes, so they also take batched margins.
 mode, ...)`` is Algorithm 1 (a :class:`BoxResult` with ``q_lb, q_ub, objective,
 n_checked, n_accepted, status, n_evaluated``). Random draws: trial ``t`` of Alg. 1 uses
 ``jax.random.fold_in(key, t)``, split into a box key and a check key; sample ``j`` of
-Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * u`` with ``u = bits(fold_in(c, j),
-(3n,), uint32) * 2^-32`` (32 random bits per coordinate; float32 keeps the top 24).
+Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * u``, ``u = threefry_2x32(c, j m2 +
+arange(m2))[:3n] * 2^-32`` (``m2`` = 3n rounded up to even; 32 random bits per coordinate,
+float32 keeps the top 24), so ``n_check * m2`` must stay below 2^32.
 Everything is pure and jit/vmap-able except the two search drivers, which loop over
 fixed-size device batches on the host.
 
@@ -37,6 +38,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax.extend.random import threefry_2x32
 
 from ._actuation import _alpha_inv_curvature, _alpha_inv_paper
 from ._allocation import admissible_margin
@@ -193,6 +195,166 @@ def _margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: fl
     )
 
 
+# ---------------------------------------------------------------------------------------
+# Fast kernel for the batched checks (same quantities, shared trigonometry)
+# ---------------------------------------------------------------------------------------
+#
+# design.md section 11: XLA recomputes transcendental functions in every consumer, so
+# the sample check computes S, C, A (and the derivative functions D, E) of every
+# segment once, from one sincos(theta / 2), and gets the gravity force from the chain
+# recursion below instead of reverse mode over the whole chain.
+#
+# With the frames (R_j, o_j) of the segment bases, the local end rotation rho_j, end
+# offset t_j and arc centroid a_j of segment j (all functions of its own k_j), and
+# g_j = R_j^T g, the gravitational energy's dependence on k_j is
+#     U_j(k_j) = -g_j . (m_j a_j + M_{>j} t_j + rho_j P_{>j}),
+# where M_{>j} is the mass beyond segment j and P_{>j} its first moment in frame j+1,
+# P_{>j-1} = m_j a_j + M_{>j} t_j + rho_j P_{>j}, P_{>n-1} = 0. So G_j = dU_j/dk_j needs
+# only the local Jacobians of a, t, rho (forward mode, 3 tangents, all segments at once).
+
+_N_SERIES = 10
+
+
+def _series_coeffs(fn):
+    return [fn(k) for k in range(_N_SERIES)]
+
+
+# Maclaurin coefficients in u = theta^2 (k-th term (-u)^k ...)
+_CS = _series_coeffs(lambda k: (-1) ** k / math.factorial(2 * k + 1))  # S
+_CC = _series_coeffs(lambda k: (-1) ** k / math.factorial(2 * k + 2))  # C
+_CA = _series_coeffs(lambda k: (-1) ** k / math.factorial(2 * k + 3))  # A
+# D = (S - 2C)/u = 2 C'(u), E = (C - 3A)/u = 2 A'(u)
+_CD = _series_coeffs(lambda k: (-1) ** (k + 1) * (1 / math.factorial(2 * k + 3) - 2 / math.factorial(2 * k + 4)))
+_CE = _series_coeffs(lambda k: (-1) ** (k + 1) * (1 / math.factorial(2 * k + 4) - 3 / math.factorial(2 * k + 5)))
+
+
+def _horner(u, coeffs):
+    acc = jnp.full_like(u, coeffs[-1])
+    for c in reversed(coeffs[:-1]):
+        acc = acc * u + c
+    return acc
+
+
+def _sca_values(u):
+    """S, C, A, D, E of u = theta^2 (entire), series below u = 1, closed forms above."""
+    small = u < 1.0
+    us = jnp.where(u < 2.0, u, 0.0)
+    ul = jnp.where(u > 0.5, u, 1.0)
+    t = jnp.sqrt(ul)
+    sh, ch = sincos(0.5 * t)
+    S_l = 2.0 * sh * ch / t
+    C_l = 2.0 * sh * sh / ul
+    A_l = (t - 2.0 * sh * ch) / (ul * t)
+    pick = lambda series, closed: jnp.where(small, series, closed)
+    S = pick(_horner(us, _CS), S_l)
+    C = pick(_horner(us, _CC), C_l)
+    A = pick(_horner(us, _CA), A_l)
+    D = pick(_horner(us, _CD), (S_l - 2.0 * C_l) / ul)
+    E = pick(_horner(us, _CE), (C_l - 3.0 * A_l) / ul)
+    return S, C, A, D, E
+
+
+@jax.custom_jvp
+def _sca(u):
+    """(S, C, A) with derivatives S' = -(C - A)/2, C' = D/2, A' = E/2 from one pass."""
+    S, C, A, _, _ = _sca_values(u)
+    return S, C, A
+
+
+@_sca.defjvp
+def _sca_jvp(primals, tangents):
+    (u,), (du,) = primals, tangents
+    S, C, A, D, E = _sca_values(u)
+    return (S, C, A), (-0.5 * (C - A) * du, 0.5 * D * du, 0.5 * E * du)
+
+
+def _local_parts(k_i, length):
+    """rho (3, 3), t (3,), a (3,) of one segment, and (S, A) for the actuation map."""
+    kx, ky, dl = k_i[0], k_i[1], k_i[2]
+    L = length + dl
+    u = kx * kx + ky * ky
+    S, C, A = _sca(u)
+    rho = jnp.stack(
+        [
+            jnp.stack([1 - kx * kx * C, -kx * ky * C, -kx * S]),
+            jnp.stack([-kx * ky * C, 1 - ky * ky * C, -ky * S]),
+            jnp.stack([kx * S, ky * S, 1 - u * C]),
+        ]
+    )
+    t = L * jnp.stack([-kx * C, -ky * C, S])
+    a = L * jnp.stack([-kx * A, -ky * A, C])
+    return (rho, t, a), (S, A)
+
+
+def _fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: float) -> Margins:
+    """:func:`config_margins` for one configuration, fused (the Alg. 2 kernel)."""
+    n = robot.n_segments
+    dtype = q.dtype
+    qs = q.reshape(n, 3)
+    k = to_curvature(q).reshape(n, 3)
+    L0 = robot.rest_length
+    eye = jnp.eye(3, dtype=dtype)
+
+    def parts_and_jac(k_i, length):
+        f = lambda x: _local_parts(x, length)[0]
+        primal, tang = jax.vmap(lambda v: jax.jvp(f, (k_i,), (v,)), out_axes=(None, -1))(eye)
+        _, (S, A) = _local_parts(k_i, length)
+        return primal, tang, S, A
+
+    (rho, t, a), (drho, dt, da), S, A = jax.vmap(parts_and_jac)(k, L0)
+    # mid points: the same arc with theta/2, L/2
+    Sm, Cm, _ = _sca(0.25 * (k[:, 0] ** 2 + k[:, 1] ** 2))
+    Lh = 0.5 * (L0 + k[:, 2])
+    t_mid = Lh[:, None] * jnp.stack([-0.5 * k[:, 0] * Cm, -0.5 * k[:, 1] * Cm, Sm], axis=-1)
+    # forward chain: frames, check points, gravity in each base frame
+    Rw, ow = eye, jnp.zeros(3, dtype=dtype)
+    pts, gs = [], []
+    for j in range(n):
+        gs.append(Rw.T @ robot.gravity)
+        pts.append(ow + Rw @ t_mid[j])
+        ow = ow + Rw @ t[j]
+        pts.append(ow)
+        if j + 1 < n:
+            Rw = Rw @ rho[j]
+    pts = jnp.stack(pts)
+    # backward recursion for the gravity force in the curvature chart
+    m = robot.mass
+    P = jnp.zeros(3, dtype=dtype)
+    M = jnp.zeros((), dtype=dtype)
+    G = [None] * n
+    for j in reversed(range(n)):
+        dW = m[j] * da[j] + M * dt[j] + jnp.einsum("abc,b->ac", drho[j], P)  # (3, 3 coords)
+        G[j] = -(gs[j] @ dW)
+        P = m[j] * a[j] + M * t[j] + rho[j] @ P
+        M = M + m[j]
+    Gk = jnp.concatenate(G)
+    if variant == "curvature":
+        x = k.reshape(-1)
+        tau = (Gk + _stiffness_diag(robot, "curvature") * x).reshape(n, 3)
+        singular = _singular(qs[:, 1], singular_tol)
+        S_safe = jnp.where(singular, 1.0, S)
+        kx, ky = k[:, 0], k[:, 1]
+        L = L0 + k[:, 2]
+        r = 1.0 / S_safe
+        tx, ty, tz = tau[:, 0], tau[:, 1], tau[:, 2]
+        wx = (kx * ky * A * tx - (1 - ky * ky * A) * ty + L * A * ky * tz) * r
+        wy = ((1 - kx * kx * A) * tx - kx * ky * A * ty - L * A * kx * tz) * r
+        wz = tz * r
+        margin = admissible_margin(robot, jnp.stack([wx, wy, wz], axis=-1))
+        actuation = jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+    else:
+        E = jax.vmap(_chain._dk_dq)(qs)
+        Gq = jnp.einsum("nab,na->nb", E, Gk.reshape(n, 3)).reshape(-1)
+        tau = Gq + _stiffness_diag(robot, "paper") * q
+        actuation = _actuation_margin(robot, q, q, tau, "paper", singular_tol)
+    return Margins(
+        actuation=actuation,
+        clearance=_clearance(scenario, pts),
+        target=-jax.vmap(lambda b: box_signed_distance(pts[2 * n - 1], b))(scenario.targets),
+        limits=jnp.minimum(q - scenario.q_lower, scenario.q_upper - q),
+    )
+
+
 @functools.partial(jax.jit, static_argnames=("variant", "singular_tol"))
 def config_margins(
     robot: Robot,
@@ -304,26 +466,38 @@ def _raw_key(key):
     return key
 
 
-def _uniform32(key, shape, dtype):
-    """U[0, 1) from 32 random bits per number (``bits * 2^-32``; float32: the top 24
-    bits), half the generator work of ``jax.random.uniform`` in float64."""
-    bits = jax.random.bits(key, shape, dtype=jnp.uint32)
+def _bits_to_uniform(bits, dtype):
+    """uint32 -> U[0, 1): ``bits * 2^-32`` (float32: the top 24 bits times 2^-24)."""
     if jnp.dtype(dtype) == jnp.float32:
         return (bits >> 8).astype(jnp.float32) * jnp.float32(2.0**-24)
     return bits.astype(dtype) * jnp.asarray(2.0**-32, dtype)
 
 
 def _sample(check_key, j, q_lb, q_ub):
-    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) u`` (3n,), with
-    ``u = bits(fold_in(check_key, j), (3n,), uint32) * 2^-32`` (float32: top 24 bits)."""
-    u = _uniform32(jax.random.fold_in(check_key, j), q_lb.shape, q_lb.dtype)
-    return q_lb + (q_ub - q_lb) * u
+    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) u`` (3n,).
+
+    ``u = threefry_2x32(check_key, j m2 + [0, ..., m2 - 1])[:3n] * 2^-32`` with
+    ``m2 = 3n`` rounded up to even: one counter-mode Threefry hash per sample (as
+    ``jax.random.bits`` does internally, without its key derivation), 32 random bits
+    per coordinate (float32 keeps the top 24).
+    """
+    m = q_lb.shape[0]
+    m2 = m + (m % 2)
+    counters = jnp.asarray(j, jnp.uint32) * jnp.uint32(m2) + jnp.arange(m2, dtype=jnp.uint32)
+    bits = threefry_2x32(check_key, counters)[:m]
+    return q_lb + (q_ub - q_lb) * _bits_to_uniform(bits, q_lb.dtype)
+
+
+def _check_counter_range(robot: Robot, n_check: int):
+    m = 3 * robot.n_segments
+    if int(n_check) * (m + m % 2) >= 2**32:
+        raise ValueError(f"n_check: at most {(2**32 - 1) // (m + m % 2)} samples per box for {robot.n_segments} segments")
 
 
 def _sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
     """(feasible bool, reached (n_t,) bool, min margin) of sample j of a box."""
     q = _sample(check_key, j, q_lb, q_ub)
-    m = _margins(robot, scenario, q, variant, _default_singular_tol(q.dtype))
+    m = _fast_margins(robot, scenario, q, variant, _default_singular_tol(q.dtype))
     worst = min_margin(m)
     return worst >= 0, targets_reached(m), worst
 
@@ -337,9 +511,11 @@ def _box_checks(scenario, q_lb, q_ub):
 
 
 @functools.lru_cache(maxsize=64)
-def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None):
+def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_box: bool = False):
     """Batched (over samples, sharded over devices) verdict function:
-    (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample verdicts."""
+    (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample
+    (feasible (S,), reached (S, n_t), worst (S,)). With ``one_box`` the key and the box
+    are shared by all samples (not batched): memory is O(S) bytes, not O(S n)."""
     from ._batching import batched
 
     def one(robot, scenario, check_key, j, q_lb, q_ub):
@@ -347,7 +523,8 @@ def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None):
         # one extra always-True column: lax.map(batch_size=...) fails on zero-size outputs
         return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst
 
-    run = batched(one, in_axes=(None, None, 0, 0, 0, 0), chunk_size=chunk_size, devices=devices)
+    axes = (None, None, None, 0, None, None) if one_box else (None, None, 0, 0, 0, 0)
+    run = batched(one, in_axes=axes, chunk_size=chunk_size, devices=devices)
 
     def evaluate(*args):
         feasible, reached, worst = run(*args)
@@ -407,6 +584,7 @@ def check_inclusion(
     """
     if not isinstance(n_check, (int, np.integer)) or n_check < 1:
         raise ValueError(f"n_check: must be a positive int, got {n_check!r}")
+    _check_counter_range(robot, n_check)
     if variant not in VARIANTS:
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
     _check_scenario(robot, scenario)
@@ -415,15 +593,9 @@ def check_inclusion(
     q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
     scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
     key = _raw_key(key)
-    evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices))
-    # not wrapped in one jit: the compiled sample evaluator is shared with
-    # find_feasible_box whenever n_check equals its samples_per_call
-    n_check = int(n_check)
-    j = jnp.arange(n_check, dtype=jnp.uint32)
-    keys = jnp.broadcast_to(key, (n_check,) + key.shape)
-    lbs = jnp.broadcast_to(q_lb, (n_check,) + q_lb.shape)
-    ubs = jnp.broadcast_to(q_ub, (n_check,) + q_ub.shape)
-    feasible, reached, worst = evaluate(robot, scenario, keys, j, lbs, ubs)
+    evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices), True)
+    j = jnp.arange(int(n_check), dtype=jnp.uint32)
+    feasible, reached, worst = evaluate(robot, scenario, key, j, q_lb, q_ub)
     contains, within = _box_checks(scenario, q_lb, q_ub)
     all_feasible = jnp.all(feasible)
     reached_any = jnp.any(reached, axis=0)
@@ -630,6 +802,7 @@ def find_feasible_box(
             raise ValueError(f"{name}: must be a positive int, got {v!r}")
     if variant not in VARIANTS:
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
+    _check_counter_range(robot, n_check)
     _check_scenario(robot, scenario)
     scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)
     anchor = _resolve_anchor(scenario, mode, anchor)
@@ -652,26 +825,28 @@ def find_feasible_box(
         alive = (obj > best) & contains  # others are skipped by line 6 or fail for sure
         reached = np.zeros((count, n_t), dtype=bool)
         for a, b in rounds:
-            idx = np.nonzero(alive)[0]
-            if idx.size == 0:
-                break
+            live = np.nonzero(alive)[0]
             r = b - a
-            tr = np.repeat(idx, r)  # sample tasks, trial-major
-            js = np.tile(np.arange(a, b, dtype=np.uint32), idx.size)
-            feas = np.empty(tr.size, dtype=bool)
-            reach = np.empty((tr.size, n_t), dtype=bool)
-            for c0 in range(0, tr.size, S):
-                sl = slice(c0, min(c0 + S, tr.size))
-                tt, jj = tr[sl], js[sl]
-                pad = S - tt.size
-                if pad:
-                    tt, jj = np.concatenate([tt, np.repeat(tt[-1:], pad)]), np.concatenate([jj, np.repeat(jj[-1:], pad)])
-                f, rch, _ = evaluate(robot, scenario, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
-                n_evaluated += S - pad
-                feas[sl] = np.asarray(f)[: S - pad]
-                reach[sl] = np.asarray(rch)[: S - pad]
-            alive[idx] = feas.reshape(idx.size, r).all(axis=1)
-            reached[idx] |= reach.reshape(idx.size, r, n_t).any(axis=1)
+            per_group = max(1, S // r)  # trials per group: about S sample tasks at a time
+            for g0 in range(0, live.size, per_group):
+                idx = live[g0:g0 + per_group]
+                tr = np.repeat(idx, r)  # sample tasks, trial-major
+                js = np.tile(np.arange(a, b, dtype=np.uint32), idx.size)
+                feas = np.empty(tr.size, dtype=bool)
+                reach = np.empty((tr.size, n_t), dtype=bool)
+                for c0 in range(0, tr.size, S):
+                    sl = slice(c0, min(c0 + S, tr.size))
+                    tt, jj = tr[sl], js[sl]
+                    pad = S - tt.size
+                    if pad:
+                        tt = np.concatenate([tt, np.repeat(tt[-1:], pad)])
+                        jj = np.concatenate([jj, np.repeat(jj[-1:], pad)])
+                    f, rch, _ = evaluate(robot, scenario, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
+                    n_evaluated += S - pad
+                    feas[sl] = np.asarray(f)[: S - pad]
+                    reach[sl] = np.asarray(rch)[: S - pad]
+                alive[idx] = feas.reshape(idx.size, r).all(axis=1)
+                reached[idx] |= reach.reshape(idx.size, r, n_t).any(axis=1)
         included = alive & reached.all(axis=1)
         for i in range(count):  # replay lines 6-10 in order
             if obj[i] > best:

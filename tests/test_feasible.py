@@ -18,6 +18,7 @@ import numpy_feasible as nf
 import pccjax as p
 from pccjax._feasible import (
     SINGULAR_MARGIN,
+    _fast_margins,
     Margins,
     box_signed_distance,
     config_margins,
@@ -61,6 +62,12 @@ def _batch_margins_jit(scenario, q, variant):
 _PAD = 64  # one batch shape for every call: one compile per variant
 
 
+@functools.partial(jax.jit, static_argnames=("variant",))
+def _batch_fast(q, variant):
+    # the fused kernel of the batched checks (Alg. 2), same quantities
+    return jax.vmap(lambda x: _fast_margins(ROBOT, SCENARIO, x, variant, 1.4901161193847656e-08))(q)
+
+
 def _batch_margins(q, variant="curvature", scenario=SCENARIO):
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     padded = np.concatenate([q, np.repeat(q[-1:], _PAD - q.shape[0], axis=0)])
@@ -94,6 +101,7 @@ def test_margins_match_numpy_reference_on_random_configurations(variant):
     got = _batch_margins(q, variant)
     want = nf.margins(q, variant=variant, **REF_KW)
     _assert_margins_close(got, want)
+    _assert_margins_close(_batch_fast(jnp.asarray(q), variant), want)
     np.testing.assert_array_equal(is_feasible(got), nf.is_feasible(want))
     assert got.actuation[0, 0] == SINGULAR_MARGIN and got.actuation[2, 2] == SINGULAR_MARGIN
 
@@ -207,7 +215,7 @@ ONE_ANCHORED = make_scenario(ONE, obstacles=[ONE_OBSTACLE], targets=[ONE_TARGET]
 # paper-mode scenario: no target configuration (theta = 0 is the lower limit: a box
 # drawn by lines 4-5 never contains it)
 ONE_PAPER = make_scenario(ONE, obstacles=[ONE_OBSTACLE], targets=[ONE_TARGET])
-N_CHECK = 128  # = samples_per_call below: one compiled sample evaluator for everything
+N_CHECK = 128
 SMALL = dict(n_check=N_CHECK, trials_per_step=48, samples_per_call=N_CHECK, chunk_size=64)
 
 
@@ -258,7 +266,9 @@ def test_check_inclusion_agrees_with_numpy_reference():
     lb, ub = np.array([0.0, 0.0, -0.45]), np.array([6.0, 1.5, 0.0])
     inc = check_inclusion(key, ONE, ONE_ANCHORED, lb, ub, N_CHECK, chunk_size=64)
     # the same samples, drawn as documented, through the independent NumPy margins
-    bits = [np.asarray(jax.random.bits(jax.random.fold_in(key, j), (3,), jnp.uint32)) for j in range(N_CHECK)]
+    from jax.extend.random import threefry_2x32
+
+    bits = [np.asarray(threefry_2x32(key, jnp.arange(4 * j, 4 * j + 4, dtype=jnp.uint32)))[:3] for j in range(N_CHECK)]
     u = np.stack(bits).astype(np.float64) * 2.0**-32
     q = lb + (ub - lb) * u
     ref = nf.margins(q, **_ref_kwargs(ONE, ([ONE_OBSTACLE], [], [ONE_TARGET])))
