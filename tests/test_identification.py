@@ -1,0 +1,310 @@
+"""Parameter identification (pccjax.identification): recovery, gradients, inputs.
+
+Data: a one-segment "true" robot whose parameters are 20-40 % off the nominal guess,
+driven by the closed-loop PD controller (eq. 17 + allocation, with the nominal
+model) along a sum-of-sines reference, simulated by pccjax.simulate (RK4, 1 ms,
+zero-order hold, 3 s). The true parameters are the independent reference: the
+recovered values are compared with them. The held-out record is a second motion
+(another reference, another start) of the same robot.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+import pccjax as p
+from pccjax._control import PDController, Reference, State, default_gains
+from pccjax._simulation import simulate, trajectory_reference
+from pccjax.identification import (
+    DEFAULT_PARAMETERS,
+    ForcePlayback,
+    MotionData,
+    check_motion_data,
+    equation_error_lstsq,
+    fit_parameters,
+    make_loss,
+    motion_data_from_trajectory,
+    savgol,
+)
+
+NOMINAL = p.make_robot(
+    1, mass=0.4, bend_stiffness=0.1, axial_stiffness=100.0, bend_damping=0.02, axial_damping=0.2
+)
+# +25 %, +30 %, -20 %, +40 %, +35 % off the nominal
+TRUE = p.make_robot(
+    1, mass=0.5, bend_stiffness=0.13, axial_stiffness=80.0, bend_damping=0.028, axial_damping=0.27
+)
+NAMES = DEFAULT_PARAMETERS
+DT = 1e-3
+STEPS = 3000  # 3 s
+NOISE = 1e-3  # 1 mm on dL, 1 mrad on kx, ky (1 mm at the tip of the 1 m segment)
+
+
+def _sines(amp, freq, phase, offset):
+    amp, freq, phase, offset = map(jnp.asarray, (amp, freq, phase, offset))
+    return lambda t: offset + jnp.sum(amp * jnp.sin(freq * t + phase), axis=-1)
+
+
+TRAIN_REF = _sines(
+    [[0.5, 0.2], [0.4, 0.1], [0.05, 0.03]],
+    [[2.1, 5.3], [3.2, 7.0], [6.1, 11.0]],
+    [[0.0, 0.0], [1.0, 0.0], [0.0, 0.5]],
+    [0.0, 0.0, -0.25],
+)
+HELD_OUT_REF = _sines(
+    [[0.3, 0.25], [0.5, 0.1], [0.04, 0.03]],
+    [[1.7, 4.1], [2.6, 6.3], [5.2, 9.0]],
+    [[0.3, 1.0], [0.0, 2.0], [1.0, 0.0]],
+    [0.1, -0.1, -0.2],
+)
+
+
+def record(ref_fn):
+    """A closed-loop record of TRUE tracking ref_fn (one compilation for both
+    references: the reference is passed as samples)."""
+    ts = jnp.arange(STEPS) * DT
+    ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
+    controller = PDController(default_gains(NOMINAL, bandwidth=8.0), model=NOMINAL)
+    x0 = State(ref.k[0], jnp.zeros(3))
+    traj = simulate(TRUE, controller, x0, dt=DT, steps=STEPS, reference=ref)
+    assert bool(traj.finite)
+    return traj
+
+
+@pytest.fixture(scope="module")
+def train():
+    return motion_data_from_trajectory(record(TRAIN_REF))
+
+
+@pytest.fixture(scope="module")
+def held_out():
+    return motion_data_from_trajectory(record(HELD_OUT_REF))
+
+
+def noisy(data, seed=0):
+    rng = np.random.default_rng(seed)
+    return data._replace(q=data.q + NOISE * rng.normal(size=data.q.shape), qd=None)
+
+
+def values(robot):
+    return np.array([float(getattr(robot, n)[0]) for n in NAMES])
+
+
+TRUE_VALUES = values(TRUE)
+
+
+def rel_err(robot):
+    return values(robot) / TRUE_VALUES - 1.0
+
+
+_playback = jax.jit(
+    lambda robot, f, k0, kd0, dt: simulate(robot, ForcePlayback(f, dt), State(k0, kd0), dt=dt, steps=STEPS).k
+)
+
+
+def prediction_rms(robot, data):
+    """RMS error of an open-loop prediction of the held-out record (its measured
+    forces played back from its measured initial state), in the units of q."""
+    k = _playback(robot, jnp.asarray(data.f[:-1]), jnp.asarray(data.q[0]), jnp.asarray(data.qd[0]), DT)
+    return float(np.sqrt(np.mean((np.asarray(k) - data.q) ** 2)))
+
+
+# ---------------------------------------------------------------------------
+# Equation error
+# ---------------------------------------------------------------------------
+
+LBFGS = optax.lbfgs()
+EE = dict(method="equation_error", filter_window=9, filter_order=6)
+# with 1 mm noise: a wide, low-order filter (+-100 ms); narrower ones amplify the
+# noise in kdd, which biases the fit (errors in the regressors)
+EE_NOISY = dict(method="equation_error", filter_window=201, filter_order=4)
+
+
+def test_equation_error_noise_free_recovers_parameters(train):
+    res = fit_parameters(NOMINAL, train, optimizer=LBFGS, steps=200, **EE)
+    assert res.status.converged, res.status
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 1e-4, err
+    assert res.losses[0] > 1e6 * res.losses[-1]
+    # the same residual solved as linear least squares (no optimiser) agrees
+    ls = equation_error_lstsq(NOMINAL, train, filter_window=9, filter_order=6)
+    np.testing.assert_allclose(values(ls), values(res.robot), rtol=1e-7)
+    # unfitted fields are untouched
+    np.testing.assert_array_equal(res.robot.delta, NOMINAL.delta)
+    assert set(res.history) == set(NAMES) and res.history["mass"].shape == (len(res.losses), 1)
+    np.testing.assert_allclose(res.history["mass"][0], NOMINAL.mass)
+
+
+def test_equation_error_adam_default(train):
+    res = fit_parameters(NOMINAL, train, steps=1500, **EE)
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 1e-4, (err, res.status)
+
+
+def test_equation_error_with_noise(train, held_out):
+    data = noisy(train)
+    res = fit_parameters(NOMINAL, data, optimizer=LBFGS, steps=200, **EE_NOISY)
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 0.02, err
+    rms_fit, rms_nominal, rms_true = (prediction_rms(r, held_out) for r in (res.robot, NOMINAL, TRUE))
+    assert rms_true < 1e-12
+    assert rms_fit < 5e-3, rms_fit  # [rad or m]; the nominal model's error is ~10x that
+    assert rms_fit < 0.2 * rms_nominal, (rms_fit, rms_nominal)
+
+
+def test_equation_error_shared_subset_and_loss_gradient(train):
+    # a subset; the damping shared (one value for the one segment is the same value)
+    loss = make_loss(NOMINAL, train, params=("mass", "bend_damping"), shared=("bend_damping",), **EE)
+    u, x0 = loss.variables
+    assert u["mass"].shape == (1,) and x0 is None
+    v, g = loss.value_and_grad(loss.variables, loss.aux)
+    assert float(v) == pytest.approx(float(loss.fn(loss.variables, loss.aux)), rel=1e-14)
+    f = jax.jit(loss.fn)
+    for name in ("mass", "bend_damping"):
+        h = 1e-6
+        up = {**u, name: u[name] + h}
+        dn = {**u, name: u[name] - h}
+        fd = (float(f((up, None), loss.aux)) - float(f((dn, None), loss.aux))) / (2 * h)
+        assert float(g[0][name][0]) == pytest.approx(fd, rel=1e-5), name
+
+
+# ---------------------------------------------------------------------------
+# Rollout (multiple shooting)
+# ---------------------------------------------------------------------------
+
+SHORT = 201  # samples of the rollout records below (4 windows of 50 steps)
+WINDOW = 50
+
+
+def head(data, size=SHORT):
+    qd = None if data.qd is None else data.qd[:size]
+    return MotionData(t=data.t[:size], q=data.q[:size], f=data.f[:size], qd=qd)
+
+
+@pytest.mark.slow  # the reverse-mode gradient of the rollout compiles in about a minute
+def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(train):
+    data = head(train)
+    at_true = make_loss(TRUE, data, method="rollout", window=WINDOW)
+    v, g = at_true.value_and_grad(at_true.variables, at_true.aux)
+    # ForcePlayback + simulate reproduce the closed-loop record exactly
+    assert float(v) < 1e-26, float(v)
+    loss = make_loss(NOMINAL, data, method="rollout", window=WINDOW)
+    assert loss.value_and_grad is at_true.value_and_grad  # one compilation
+    v, g = loss.value_and_grad(loss.variables, loss.aux)
+    u = loss.variables[0]
+    for name in NAMES:
+        h = 1e-5
+        vals = []
+        for s in (1, -1):
+            w = ({**u, name: u[name] + s * h}, None)
+            vals.append(float(loss.value_and_grad(w, loss.aux)[0]))
+        fd = (vals[0] - vals[1]) / (2 * h)
+        assert float(g[0][name][0]) == pytest.approx(fd, rel=1e-5), name
+
+
+@pytest.mark.slow
+def test_rollout_noise_free_recovers_parameters(train):
+    res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LBFGS,
+                         steps=200)
+    assert res.status.converged, res.status
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 1e-4, (err, res.status)
+
+
+@pytest.mark.slow
+def test_rollout_with_noise_from_the_equation_error_fit(train, held_out):
+    data = noisy(train)
+    ee = fit_parameters(NOMINAL, data, optimizer=LBFGS, steps=200, **EE_NOISY)
+    res = fit_parameters(ee.robot, head(data, 1001), method="rollout", window=WINDOW,
+                         free_initial_states=True, optimizer=LBFGS, steps=100,
+                         filter_window=201, filter_order=4)
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 0.02, (err, res.status)
+    rms_fit, rms_nominal = (prediction_rms(r, held_out) for r in (res.robot, NOMINAL))
+    assert rms_fit < 5e-3 and rms_fit < 0.2 * rms_nominal, (rms_fit, rms_nominal)
+
+
+# ---------------------------------------------------------------------------
+# Filter, playback, input checks
+# ---------------------------------------------------------------------------
+
+
+def test_savgol_matches_scipy():
+    signal = pytest.importorskip("scipy.signal")
+    rng = np.random.default_rng(1)
+    y = rng.normal(size=(40, 2))
+    dt = 0.01
+    ys, yd, ydd = savgol(y, dt, window=9, order=3)
+    for got, deriv in ((ys, 0), (yd, 1), (ydd, 2)):
+        want = signal.savgol_filter(y, 9, 3, deriv=deriv, delta=dt, axis=0, mode="interp")
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-9 * np.abs(want).max())
+    # exact on polynomials of the filter's degree
+    t = np.arange(30) * dt
+    ys, yd, ydd = savgol(1 + 2 * t - 3 * t**2 + t**3, dt, window=7, order=3)
+    np.testing.assert_allclose(ydd, -6 + 6 * t, rtol=1e-8, atol=1e-8)
+
+
+def test_force_playback_indexes_by_step():
+    f = jnp.arange(12.0).reshape(3, 4)
+    c = ForcePlayback(f, 0.1, t0=1.0)
+    for i in range(3):
+        np.testing.assert_array_equal(c(None, 1.0 + i * 0.1, None, None)[0], f[i])
+    np.testing.assert_array_equal(c(None, 5.0, None, None)[0], f[2])  # clipped
+
+
+def _good(T=30, n=1):
+    t = np.arange(T) * 0.01
+    return MotionData(t=t, q=np.zeros((T, 3 * n)), f=np.zeros((T, 4 * n)), qd=None)
+
+
+@pytest.mark.parametrize(
+    "change, match",
+    [
+        (lambda d: d._replace(q=d.q[:-1]), "data.q"),
+        (lambda d: d._replace(f=d.f[:, :3]), "data.f"),
+        (lambda d: d._replace(qd=np.zeros((5, 3))), "data.qd"),
+        (lambda d: d._replace(t=d.t[::-1].copy()), "strictly increasing"),
+        (lambda d: d._replace(t=np.r_[d.t[:5], d.t[4], d.t[6:]]), "strictly increasing"),
+        (lambda d: d._replace(t=d.t ** 1.1), "uniformly"),
+        (lambda d: d._replace(q=np.where(np.arange(30)[:, None] == 3, np.nan, d.q)), "NaN"),
+        (lambda d: d._replace(f=np.full_like(d.f, np.inf)), "inf"),
+        (lambda d: d._replace(t=d.t[:2], q=d.q[:2], f=d.f[:2]), "at least 3"),
+        (lambda d: tuple(d), "MotionData"),
+    ],
+)
+def test_bad_data_raises(change, match):
+    with pytest.raises(ValueError, match=match):
+        check_motion_data(change(_good()), 1)
+    with pytest.raises(ValueError, match=match):
+        fit_parameters(NOMINAL, change(_good()), method="equation_error", filter_window=5)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        (dict(params=("gravity",)), "cannot be fitted"),
+        (dict(params=("rest_length",), method="equation_error"), "cannot be fitted"),
+        (dict(params=("mass", "mass")), "duplicated"),
+        (dict(params=("mass",), shared=("delta",)), "shared"),
+        (dict(method="magic"), "method"),
+        (dict(window=0), "window"),
+        (dict(window=100), "longer than the record"),
+        (dict(steps=0), "steps"),
+        (dict(optimizer="adam"), "optimizer"),
+        (dict(filter_window=4), "filter_window"),
+        (dict(filter_window=5, filter_order=5), "filter_order"),
+    ],
+)
+def test_bad_arguments_raise(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        fit_parameters(NOMINAL, _good(), **kwargs)
+
+
+def test_zero_initial_value_cannot_be_fitted_in_log_space():
+    robot0 = NOMINAL.replace(bend_damping=np.zeros(1))
+    with pytest.raises(ValueError, match="bend_damping"):
+        fit_parameters(robot0, _good())
