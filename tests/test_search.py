@@ -1,0 +1,238 @@
+"""Box certification and the face-by-face box search (issue 4 items 4-5).
+
+Feasibility of fresh samples is checked outside the code under test: with
+``config_margins`` on NumPy-drawn samples (margins are themselves tested against
+the NumPy reference in test_feasible.py) and, on a subset, with the independent
+NumPy reference tests/numpy_feasible.py. Two-segment and one-segment robots keep
+compilation short; the paper-size checks are in the slow tier.
+"""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import numpy_feasible as nf
+import numpy_reference as ref
+import pccjax as p
+from pccjax._feasible import check_inclusion, config_margins, find_feasible_box
+from pccjax._scenario import make_scenario
+from pccjax._search import (
+    STATUS_FOUND,
+    Certificate,
+    GrowResult,
+    box_points,
+    certify_box,
+    grow_box,
+    singular_inside,
+)
+
+# One-segment robots and scenarios of one shape (one obstacle box, one target
+# configuration, no target box) throughout, so that every test shares one compilation
+# of each kernel; the same certification options everywhere, for the same reason.
+ONE = p.make_robot(1)
+WALL = ([0.25, -0.3, 0.0], [0.45, 0.3, 1.0])
+Q_T = np.array([0.0, 0.0, -0.2])
+SCEN = make_scenario(ONE, obstacles=[WALL], target_configurations=Q_T)
+CERT = dict(block_size=2**13, n_starts=4, pgd_steps=40)
+
+
+def _ref_margins(robot, scenario_obstacles, q, targets=()):
+    return nf.margins(
+        q,
+        rest_length=np.asarray(robot.rest_length),
+        mass=np.asarray(robot.mass),
+        k_bend=np.asarray(robot.bend_stiffness),
+        k_axial=np.asarray(robot.axial_stiffness),
+        delta=np.asarray(robot.delta),
+        q_lower=np.asarray(robot.q_lower),
+        q_upper=np.asarray(robot.q_upper),
+        obstacles=scenario_obstacles,
+        targets=targets,
+    )
+
+
+_batch_feasible = jax.jit(
+    lambda robot, scen, q: jax.vmap(
+        lambda x: (lambda m: jnp.minimum(jnp.min(m.actuation), jnp.min(m.clearance, initial=jnp.inf)))(
+            config_margins(robot, scen, x)
+        )
+    )(q)
+)
+
+
+def _fresh(rng, lb, ub, m):
+    return lb[None, :] + (ub - lb)[None, :] * rng.uniform(size=(m, lb.size))
+
+
+@pytest.fixture(scope="module")
+def alg1_box():
+    res = find_feasible_box(jax.random.key(0), ONE, SCEN, n_trials=256, n_check=256, mode="anchored")
+    assert res.status == "found"
+    return res
+
+
+def test_alg1_box_certified_and_fresh_samples_feasible(alg1_box):
+    box = (alg1_box.q_lb, alg1_box.q_ub)
+    cert = certify_box(jax.random.key(11), ONE, SCEN, box, n_samples=2**15, **CERT)
+    assert isinstance(cert, Certificate)
+    assert cert.n_samples == 2**15 and cert.n_points == 2**3 + 6 + 1 and cert.n_gradient > 0
+    assert cert.within_limits and cert.contains_targets and not cert.singular_inside
+    assert cert.certified, cert
+    assert np.all(np.isnan(cert.violating_q))
+    assert cert.min_margin >= 0 and np.all(cert.worst_q >= box[0]) and np.all(cert.worst_q <= box[1])
+    # independent check: 10^5 fresh NumPy-drawn samples, all feasible
+    q = _fresh(np.random.default_rng(5), *box, 10**5)
+    worst = np.asarray(_batch_feasible(ONE, SCEN, jnp.asarray(q)))
+    assert np.all(worst >= 0), worst.min()
+    assert worst.min() >= cert.min_margin - 1e-12  # certify's worst is no better than any sample
+    # ... and 2000 of them with the independent NumPy reference
+    m = _ref_margins(ONE, [WALL], q[:2000])
+    assert np.all(nf.is_feasible(m))
+
+
+def _corner_trap():
+    """One segment, box of small bends; a small obstacle touches only the region of the
+    box near one corner (largest theta, phi = 0, longest length)."""
+    robot = ONE
+    lb, ub = np.array([0.0, 0.05, -0.3]), np.array([0.6, 0.5, -0.1])
+    corner = np.array([[0.0, 0.5, -0.1]])
+    tip = ref.tip_position(corner, np.ones(1))[0]
+    # a 2 cm cube whose face is 3 mm inside the corner tip, on the outward side
+    d = tip / np.linalg.norm(tip)
+    c = tip + d * (0.01 - 0.003)
+    obstacle = (c - 0.01, c + 0.01)
+    return robot, (lb, ub), obstacle
+
+
+def test_certify_finds_a_violation_that_a_small_n_check_missed():
+    robot, (lb, ub), obstacle = _corner_trap()
+    scen = make_scenario(robot, obstacles=[obstacle], target_configurations=0.5 * (lb + ub))
+    # the violating region is a tiny fraction of the box (independent reference)
+    frac = 1 - nf.is_feasible(_ref_margins(robot, [obstacle], _fresh(np.random.default_rng(0), lb, ub, 20000))).mean()
+    assert 0 < frac < 2e-3, frac
+    inc = check_inclusion(jax.random.key(3), robot, scen, lb, ub, 64)
+    assert bool(inc.included)  # Alg. 2 with 64 checks wrongly accepts the box
+    cert = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=2**13, **CERT)
+    assert not cert.certified and not cert.all_feasible and cert.min_margin < 0
+    v = cert.violating_q
+    assert np.all(v >= lb) and np.all(v <= ub)
+    m = _ref_margins(robot, [obstacle], v[None, :])  # the reported configuration really violates
+    assert not nf.is_feasible(m)[0]
+    np.testing.assert_allclose(m["clearance"].min(), cert.clearance_margin, atol=1e-9)
+
+
+def test_certify_gradient_search_finds_an_interior_worst_point():
+    # theta's range now extends past the obstacle: the deepest penetration is inside
+    # the theta interval, where no corner or face centre lies
+    robot, (lb, ub), obstacle = _corner_trap()
+    ub = ub.copy()
+    ub[1] = 0.6
+    scen = make_scenario(robot, obstacles=[obstacle], target_configurations=0.5 * (lb + ub))
+    no_grad = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=0, n_starts=0)
+    with_grad = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=0, **CERT)
+    assert with_grad.n_samples == 0 and with_grad.n_gradient == 2 * 4 * 41  # 4 starts per family
+    # the best point of a 41^3 grid over the box (independent kinematics and distance)
+    g = [np.linspace(lo, hi, 41) for lo, hi in zip(lb, ub)]
+    q = np.stack(np.meshgrid(*g, indexing="ij"), axis=-1).reshape(-1, 3)
+    grid_min = nf.box_signed_distance(ref.check_points(q, np.ones(1)), *obstacle).min()
+    assert grid_min < 0
+    assert no_grad.min_margin > grid_min + 1e-3  # corners and faces miss it by far
+    assert with_grad.min_margin <= grid_min + 1e-9
+    assert not with_grad.certified
+
+
+def test_singular_angles_and_box_points():
+    two = p.make_robot(2)
+    assert singular_inside(two, np.zeros(6), np.array([1.0, 3.2, 0.0, 1.0, 1.0, 0.0]))
+    assert not singular_inside(two, np.zeros(6), np.array([1.0, 3.1, 0.0, 1.0, 1.0, 0.0]))
+    assert singular_inside(two, np.array([0, 6.2, 0, 0, 0, 0.0]), np.array([1, 6.3, 0, 1, 1, 0.0]))
+    assert not singular_inside(two, np.array([0, 3.2, 0, 0, 0, 0.0]), np.array([1, 6.2, 0, 1, 1, 0.0]))
+    pts = box_points(np.zeros(3), np.array([1.0, 2.0, 3.0]))
+    assert pts.shape == (8 + 6 + 1, 3)
+    assert {tuple(r) for r in pts[:8]} == {(a, b, c) for a in (0, 1) for b in (0, 2) for c in (0, 3)}
+    np.testing.assert_array_equal(pts[8:14], [[0, 1, 1.5], [1, 1, 1.5], [0.5, 0, 1.5], [0.5, 2, 1.5],
+                                              [0.5, 1, 0], [0.5, 1, 3]])
+    np.testing.assert_array_equal(pts[-1], [0.5, 1.0, 1.5])
+
+
+def test_certify_reports_singular_and_out_of_limit_boxes_uncertified():
+    c = certify_box(jax.random.key(0), ONE, SCEN, (np.array([0.0, 3.0, -0.2]), np.array([0.1, 3.3, -0.1])),
+                    n_samples=0, n_starts=0)
+    assert c.singular_inside and not c.certified
+    c = certify_box(jax.random.key(0), ONE, SCEN, (np.array([0.0, 0.1, -0.2]), np.array([0.1, 0.2, 0.1])),
+                    n_samples=0, n_starts=0)
+    assert not c.within_limits and not c.certified
+
+
+def test_certify_validates_inputs():
+    robot, scen = ONE, SCEN
+    good = (np.zeros(3), np.array([0.1, 0.1, 0.0]))
+    with pytest.raises(ValueError, match="is above"):
+        certify_box(jax.random.key(0), robot, scen, (good[1], good[0]))
+    with pytest.raises(ValueError, match="shape"):
+        certify_box(jax.random.key(0), robot, scen, (np.zeros(2), good[1]))
+    with pytest.raises(ValueError, match="NaN"):
+        certify_box(jax.random.key(0), robot, scen, (np.full(3, np.nan), good[1]))
+    with pytest.raises(ValueError, match="n_samples"):
+        certify_box(jax.random.key(0), robot, scen, good, n_samples=-1)
+    with pytest.raises(ValueError, match="limits"):
+        certify_box(jax.random.key(0), robot, make_scenario(p.make_robot(2)), good)
+
+
+def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
+    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=2000, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**13,
+                 final_starts=4, final_pgd_steps=40)
+    assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
+    assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
+    assert np.all(g.q_lb >= np.asarray(SCEN.q_lower)) and np.all(g.q_ub <= np.asarray(SCEN.q_upper))
+    np.testing.assert_allclose(g.objective, 0.5 * np.sum((g.q_ub - g.q_lb) ** 2), rtol=1e-12)
+    assert g.n_evaluated <= 2000 + (g.n_repairs + 1) * (2**13 + 15 + 8 * 41)
+    cert = certify_box(jax.random.key(12), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
+    assert cert.certified, cert
+    q = _fresh(np.random.default_rng(6), g.q_lb, g.q_ub, 10**5)
+    assert np.all(np.asarray(_batch_feasible(ONE, SCEN, jnp.asarray(q))) >= 0)
+    # larger than Alg. 1's box (256 trials x 256 checks) with fewer checks
+    assert g.objective > alg1_box.objective
+    assert g.n_evaluated < alg1_box.n_evaluated
+
+
+def test_grow_box_reports_an_infeasible_anchor():
+    # an obstacle around the backbone of the anchor (the target configuration)
+    bad = make_scenario(ONE, obstacles=[([-0.5, -0.5, 0.2], [0.5, 0.5, 0.6])], target_configurations=Q_T)
+    g = grow_box(jax.random.key(1), ONE, bad, n_check_budget=500, n_slab=32, n_pgd=16, n_final=0)
+    assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb)) and g.objective == -np.inf
+
+
+@pytest.mark.slow
+def test_certify_paper_size_and_two_devices_agree():
+    """10^6 samples + 512 corners on the paper robot, and the same certificate on two
+    forced host devices (a subprocess)."""
+    code = textwrap.dedent(
+        """
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        import pccjax as p
+        from pccjax._scenario import make_scenario
+        from pccjax._search import certify_box
+        r = p.paper_robot()
+        s = make_scenario(r, obstacles=[([0.5, -0.2, 0.0], [0.9, 0.2, 2.0])])
+        lb = np.array([0.0, 0.0, -0.4] * 3); ub = np.array([6.283185307179586, 0.3, -0.2] * 3)
+        c = certify_box(jax.random.key(0), r, s, (lb, ub), n_samples=10**6)
+        print(len(jax.devices()), repr(c.min_margin), c.certified, c.n_violating, c.n_samples, c.n_points)
+        """
+    )
+    outs = []
+    for count in (1, 2):
+        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={count}")
+        r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=1800)
+        assert r.returncode == 0, r.stderr[-2000:]
+        outs.append(r.stdout.split())
+    assert outs[0][0] == "1" and outs[1][0] == "2"
+    assert outs[0][1:] == outs[1][1:]
+    assert int(outs[0][4]) >= 10**6 and int(outs[0][5]) == 512 + 18 + 1
