@@ -13,7 +13,7 @@ is already set; the library itself never sets it):
   a second call) and wall time after compile, with the configurations actually
   evaluated (trials that cannot beat the optimum are skipped, a trial is dropped at its
   first infeasible sample; neither changes the result);
-- peak memory: ``ru_maxrss`` of a fresh subprocess per size, Alg. 1 at
+- peak memory: ``VmHWM`` (peak resident set) of a fresh subprocess per size, Alg. 1 at
   10^3 / 10^4 / 10^5 trials x 100 checks (10^7 checks nominal at the largest) and
   Alg. 2 at 10^7 checks;
 - the vectorized NumPy reference of the same check (``tests/numpy_feasible.py``:
@@ -98,8 +98,17 @@ def run_subprocess(code: str, x64: bool = True) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-ALG2_CODE = """
-import os, json, time, resource
+# VmHWM (peak resident set of this process image); ru_maxrss of a child can report the
+# parent's high-water mark inherited at fork
+PEAK = """
+def peak_mb():
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+"""
+
+ALG2_CODE = PEAK + """
+import os, json, time
 import jax, numpy as np
 jax.config.update("jax_enable_x64", {x64})
 from pccjax._scenario import load_scenario
@@ -111,19 +120,18 @@ key = jax.random.PRNGKey(0)
 t = time.perf_counter(); r = check_inclusion(key, robot, sc, lb, ub, n); jax.block_until_ready(r); first = time.perf_counter() - t
 t = time.perf_counter(); r = check_inclusion(key, robot, sc, lb, ub, n); jax.block_until_ready(r); second = time.perf_counter() - t
 print(json.dumps(dict(first=first, second=second, worst=float(r.worst_margin), dtype=str(robot.dtype),
-      maxrss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+      maxrss_mb=peak_mb())))
 """
 
-ALG1_MEM_CODE = """
-import json, resource
+ALG1_MEM_CODE = PEAK + """
+import json
 import jax
 jax.config.update("jax_enable_x64", True)
 from pccjax._scenario import load_scenario
 from pccjax._feasible import find_feasible_box
 robot, sc = load_scenario("experiments/scenarios/free_straight.toml")
 r = find_feasible_box(jax.random.PRNGKey(0), robot, sc, n_trials={n_trials}, n_check={n_check}, mode="anchored", progress=False)
-print(json.dumps(dict(status=r.status, n_evaluated=r.n_evaluated,
-      maxrss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)))
+print(json.dumps(dict(status=r.status, n_evaluated=r.n_evaluated, maxrss_mb=peak_mb())))
 """
 
 
@@ -172,6 +180,8 @@ def main(argv=None):
     for i in range(args.loop):
         nf.is_feasible(nf.margins(qb[i:i + 1], **kw))
     numpy_loop = args.loop / (time.perf_counter() - t)
+    print("NumPy reference = the project's validation model (complex-step gravity over 24 nodes per segment), "
+          "not a tuned NumPy check; design.md section 11 quotes ~2,000 checks/s for a plain per-sample NumPy loop")
     print(f"NumPy reference (tests/numpy_feasible.py), vectorized over {args.numpy_batch}: "
           f"{numpy_vec:,.0f} checks/s; per-sample loop over {args.loop} samples: {numpy_loop:,.0f} checks/s "
           f"(10^6 checks extrapolated: {1e6 / numpy_loop:,.0f} s)")
@@ -201,7 +211,7 @@ def main(argv=None):
     # ---------------------------------------------------------------- memory
     mem = {}
     if not args.quick:
-        print("\nPeak memory (ru_maxrss of a fresh process, includes the Python/JAX runtime):")
+        print("\nPeak memory (VmHWM of a fresh process, includes the Python/JAX runtime and XLA compilation):")
         for n_trials in (1000, 10000, 100000):
             out = run_subprocess(ALG1_MEM_CODE.format(n_trials=n_trials, n_check=100))
             mem[n_trials] = out["maxrss_mb"]

@@ -643,12 +643,13 @@ def _trial_box(key, trial, q_lower, q_upper, anchor, mode: str):
     """Candidate box of trial ``trial`` (Alg. 1 lines 4-5 or anchored) and its check key.
 
     The trial key ``fold_in(key, trial)`` is split into a box key and a check key;
-    ``u = uniform(box key, (2, 3n))``. Paper: ``lb = qlo + (qhi - qlo) u0``,
+    ``u = bits(box key, (2, 3n), uint32) * 2^-32`` (float32: top 24 bits, so both
+    dtypes draw the same boxes up to float32 rounding). Paper: ``lb = qlo + (qhi - qlo) u0``,
     ``ub = lb + (qhi - lb) u1``; anchored: ``lb = qlo + (qT - qlo) u0``,
     ``ub = qT + (qhi - qT) u1``.
     """
     box_key, check_key = jax.random.split(jax.random.fold_in(key, trial))
-    u = jax.random.uniform(box_key, (2,) + q_lower.shape, dtype=q_lower.dtype)
+    u = _bits_to_uniform(jax.random.bits(box_key, (2,) + q_lower.shape, dtype=jnp.uint32), q_lower.dtype)
     if mode == "paper":
         lb = q_lower + (q_upper - q_lower) * u[0]
         ub = lb + (q_upper - lb) * u[1]

@@ -351,3 +351,34 @@ def test_two_host_devices_give_the_same_box():
     np.testing.assert_array_equal(two["lb"], one.q_lb)
     np.testing.assert_array_equal(two["ub"], one.q_ub)
     assert two["obj"] == one.objective
+
+
+@pytest.mark.slow
+def test_float32_run_agrees_with_float64():
+    # the same search in float32 (x64 off, subprocess): the same verdicts on the same
+    # boxes (draws differ only by the float32 rounding of the samples)
+    code = textwrap.dedent(
+        """
+        import json, math
+        import jax, numpy as np
+        jax.config.update("jax_enable_x64", False)
+        import pccjax as p
+        from pccjax._scenario import make_scenario
+        from pccjax._feasible import find_feasible_box, check_inclusion, config_margins
+        one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+        assert one.dtype == np.float32
+        sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
+        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, n_trials=150, mode="anchored", progress=False, **SMALL)
+        m = config_margins(one, sc, np.array([0.3, 0.7, -0.2], np.float32))
+        print(json.dumps(dict(i=r.index, c=r.n_checked, a=r.n_accepted, lb=r.q_lb.tolist(), act=float(m.actuation[0]))))
+        """
+    ).replace("OBST", repr(ONE_OBSTACLE)).replace("TARGET", repr(ONE_TARGET)).replace("SMALL", repr(SMALL))
+    out = subprocess.run([sys.executable, "-c", code], check=True, timeout=600, capture_output=True, text=True)
+    import json
+
+    f32 = json.loads(out.stdout.strip().splitlines()[-1])
+    f64 = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, n_trials=150, mode="anchored", progress=False, **SMALL)
+    assert (f32["i"], f32["c"], f32["a"]) == (f64.index, f64.n_checked, f64.n_accepted)
+    np.testing.assert_allclose(f32["lb"], f64.q_lb, rtol=1e-6, atol=1e-6)
+    m64 = config_margins(ONE, ONE_ANCHORED, jnp.array([0.3, 0.7, -0.2]))
+    np.testing.assert_allclose(f32["act"], m64.actuation[0], rtol=1e-5, atol=1e-6)
