@@ -13,13 +13,20 @@ configuration of a box) over trailing axes, so they also take batched margins.
 ``check_inclusion(key, robot, scenario, q_lb, q_ub, n_check)`` is Algorithm 2 (an
 :class:`Inclusion`), ``find_feasible_box(key, robot, scenario, *, n_trials, n_check,
 mode, ...)`` is Algorithm 1 (a :class:`BoxResult` with ``q_lb, q_ub, objective,
-n_checked, n_accepted, status, n_evaluated``). Random draws: trial ``t`` of Alg. 1 uses
-``jax.random.fold_in(key, t)``, split into a box key and a check key; sample ``j`` of
+n_checked, n_accepted, status, n_evaluated, index``; no box: NaN corners, objective
+``-inf``, status ``"no candidate passed"``); :func:`trial_box` gives one trial's box and
+check key, so that a sequential loop reproduces the draws. Random draws: trial ``t`` of
+Alg. 1 uses ``jax.random.fold_in(key, t)``, split into a box key (32 random bits per
+coordinate, so float32 and float64 draw the same boxes) and a check key; sample ``j`` of
 Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * u``, ``u = threefry_2x32(c, j m2 +
 arange(m2))[:3n] * 2^-32`` (``m2`` = 3n rounded up to even; 32 random bits per coordinate,
 float32 keeps the top 24), so ``n_check * m2`` must stay below 2^32.
-Everything is pure and jit/vmap-able except the two search drivers, which loop over
-fixed-size device batches on the host.
+Everything is pure and jit/vmap-able except :func:`find_feasible_box`, a host loop over
+fixed-size device batches. The batched checks use a fused kernel (:func:`_fast_margins`:
+shared S, C, A per segment, gravity by a chain recursion) that computes the same margins
+as :func:`config_margins` (to ~1e-14; both are tested against the NumPy reference);
+:func:`config_margins` itself is the differentiable path built on the library's
+kinematics, for gradient-based searches.
 
 Singular configurations: alpha is singular where ``sin(theta_i) = 0`` with
 ``theta_i != 0`` (theta = pi, 2 pi). A segment with ``|sin(theta_i) / theta_i| <=
@@ -561,9 +568,9 @@ def check_inclusion(
 ) -> Inclusion:
     """Algorithm 2 (corrected, design.md section 8): is the box I(q_lb, q_ub) feasible?
 
-    Draws ``n_check`` configurations uniformly in the box (sample ``j`` from
-    ``jax.random.fold_in(key, j)``) and accepts the box iff every sample satisfies the
-    actuation constraint (eq. 18, non-strict: the cone boundary is admissible) and
+    Draws ``n_check`` configurations uniformly in the box (sample ``j``: the
+    counter-mode Threefry draw of the module docstring) and accepts the box iff every
+    sample satisfies the actuation constraint (eq. 18, non-strict: the cone boundary is admissible) and
     keeps every check point out of every obstacle (line 11: *any* point in *any*
     obstacle rejects), every target box is reached by some sample (one flag per
     target, all starting False), the box contains every target configuration and lies
@@ -580,7 +587,8 @@ def check_inclusion(
       devices: devices to shard the samples over (default ``jax.devices()``).
 
     Returns:
-      :class:`Inclusion`.
+      :class:`Inclusion`. Memory is about 15 bytes per sample (the per-sample
+      verdicts), so 10^7 samples fit in well under 1 GB.
     """
     if not isinstance(n_check, (int, np.integer)) or n_check < 1:
         raise ValueError(f"n_check: must be a positive int, got {n_check!r}")
