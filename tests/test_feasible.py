@@ -382,3 +382,11 @@ def test_float32_run_agrees_with_float64():
     np.testing.assert_allclose(f32["lb"], f64.q_lb, rtol=1e-6, atol=1e-6)
     m64 = config_margins(ONE, ONE_ANCHORED, jnp.array([0.3, 0.7, -0.2]))
     np.testing.assert_allclose(f32["act"], m64.actuation[0], rtol=1e-5, atol=1e-6)
+
+
+def test_progress_line_on_stderr(capsys):
+    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, n_trials=100, mode="paper", progress=True, **SMALL)
+    err = capsys.readouterr().err
+    assert "find_feasible_box: trial 48/100" in err and "trial 100/100 (100.0%)" in err and err.endswith("\n")
+    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, n_trials=10, mode="paper", progress=False, **SMALL)
+    assert capsys.readouterr().err == ""
