@@ -540,6 +540,41 @@ def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_
     return evaluate
 
 
+def _bucket(n: int) -> int:
+    """Next power of two >= max(n, 1)."""
+    return 1 if n <= 1 else 1 << (n - 1).bit_length()
+
+
+def _padded_for_evaluation(scenario: Scenario) -> Scenario:
+    """The scenario with obstacle, sphere and target counts padded to powers of two by
+    inert entries (boxes from +inf to -inf are never entered, spheres of radius -inf
+    likewise, target boxes from -inf to +inf are always reached), so that scenarios of
+    similar size share one compiled evaluator; verdicts are unchanged."""
+    dtype = jnp.asarray(scenario.q_lower).dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    def pad(x, k, fill):
+        extra = k - x.shape[0]
+        if extra == 0:
+            return x
+        return jnp.concatenate([x, jnp.broadcast_to(fill, (extra,) + x.shape[1:]).astype(dtype)])
+
+    never = jnp.stack([jnp.full((3,), inf), jnp.full((3,), -inf)])
+    always = jnp.stack([jnp.full((3,), -inf), jnp.full((3,), inf)])
+    return jax.tree_util.tree_unflatten(
+        jax.tree_util.tree_structure(scenario),
+        [
+            pad(scenario.obstacles, _bucket(scenario.n_obstacles), never),
+            pad(scenario.sphere_centers, _bucket(scenario.n_spheres), jnp.zeros((3,), dtype)),
+            pad(scenario.sphere_radii, _bucket(scenario.n_spheres), -inf),
+            pad(scenario.targets, _bucket(scenario.n_targets), always),
+            scenario.target_configurations,
+            scenario.q_lower,
+            scenario.q_upper,
+        ],
+    )
+
+
 def _validate_box(robot, name_lb, q_lb, name_ub, q_ub):
     m = 3 * robot.n_segments
     for name, x in ((name_lb, q_lb), (name_ub, q_ub)):
@@ -603,7 +638,8 @@ def check_inclusion(
     key = _raw_key(key)
     evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices), True)
     j = jnp.arange(int(n_check), dtype=jnp.uint32)
-    feasible, reached, worst = evaluate(robot, scenario, key, j, q_lb, q_ub)
+    feasible, reached, worst = evaluate(robot, _padded_for_evaluation(scenario), key, j, q_lb, q_ub)
+    reached = reached[:, : scenario.n_targets]
     contains, within = _box_checks(scenario, q_lb, q_ub)
     all_feasible = jnp.all(feasible)
     reached_any = jnp.any(reached, axis=0)
@@ -672,11 +708,16 @@ def _objective(q_lb, q_ub):
     return 0.5 * jnp.sum(d * d, axis=-1)
 
 
-@functools.partial(jax.jit, static_argnames=("mode",))
 def _trial_boxes(key, trials, scenario: Scenario, anchor, mode: str):
     """Boxes (T, 3n) x 2, check keys (T, 2), objectives (T,), contain flags (T,)."""
-    lb, ub, ck = jax.vmap(lambda t: _trial_box(key, t, scenario.q_lower, scenario.q_upper, anchor, mode))(trials)
-    contains = jax.vmap(lambda a, b: _box_checks(scenario, a, b)[0])(lb, ub)
+    return _trial_boxes_jit(key, trials, scenario.q_lower, scenario.q_upper, scenario.target_configurations, anchor, mode)
+
+
+@functools.partial(jax.jit, static_argnames=("mode",))
+def _trial_boxes_jit(key, trials, q_lower, q_upper, qt, anchor, mode: str):
+    # only the arrays it needs: scenarios that differ in obstacles share the executable
+    lb, ub, ck = jax.vmap(lambda t: _trial_box(key, t, q_lower, q_upper, anchor, mode))(trials)
+    contains = jax.vmap(lambda a, b: jnp.all((qt >= a[None, :]) & (qt <= b[None, :])))(lb, ub)
     return lb, ub, ck, _objective(lb, ub), contains
 
 
@@ -817,6 +858,7 @@ def find_feasible_box(
     anchor = _resolve_anchor(scenario, mode, anchor)
     key = _raw_key(key)
     evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices))
+    padded = _padded_for_evaluation(scenario)
     n_t = scenario.n_targets
     m = jnp.shape(scenario.q_lower)[0]
     S = int(samples_per_call)
@@ -850,10 +892,10 @@ def find_feasible_box(
                     if pad:
                         tt = np.concatenate([tt, np.repeat(tt[-1:], pad)])
                         jj = np.concatenate([jj, np.repeat(jj[-1:], pad)])
-                    f, rch, _ = evaluate(robot, scenario, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
+                    f, rch, _ = evaluate(robot, padded, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
                     n_evaluated += S - pad
                     feas[sl] = np.asarray(f)[: S - pad]
-                    reach[sl] = np.asarray(rch)[: S - pad]
+                    reach[sl] = np.asarray(rch)[: S - pad, :n_t]
                 alive[idx] = feas.reshape(idx.size, r).all(axis=1)
                 reached[idx] |= reach.reshape(idx.size, r, n_t).any(axis=1)
         included = alive & reached.all(axis=1)

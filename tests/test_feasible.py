@@ -390,3 +390,20 @@ def test_progress_line_on_stderr(capsys):
     assert "find_feasible_box: trial 48/100" in err and "trial 100/100 (100.0%)" in err and err.endswith("\n")
     find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, n_trials=10, mode="paper", progress=False, **SMALL)
     assert capsys.readouterr().err == ""
+
+
+def test_inert_padding_leaves_verdicts_unchanged():
+    from pccjax._feasible import _padded_for_evaluation
+
+    boxes = [ONE_OBSTACLE, ([-1.0, -1.0, 0.2], [-0.5, 1.0, 0.6]), ([0.0, 0.4, 0.0], [0.2, 0.6, 2.0])]
+    targets = [ONE_TARGET, ([-1.0, -1.0, 0.5], [0.0, 1.0, 1.0]), ([0.0, -1.0, 0.0], [1.0, 0.0, 1.0])]
+    sc = make_scenario(ONE, obstacles=boxes, targets=targets, spheres=[((0.0, 0.0, 1.2), 0.1)] * 3)
+    padded = _padded_for_evaluation(sc)
+    assert (padded.n_obstacles, padded.n_spheres, padded.n_targets) == (4, 4, 4)
+    q = np.random.default_rng(5).uniform(ONE.q_lower, ONE.q_upper, (32, 3))
+    f = jax.jit(jax.vmap(lambda s, x: config_margins(ONE, s, x), in_axes=(None, 0)))
+    a, b = f(sc, q), f(padded, q)
+    np.testing.assert_array_equal(min_margin(a), min_margin(b))
+    np.testing.assert_array_equal(targets_reached(b)[:, 3], True)
+    np.testing.assert_array_equal(targets_reached(a), targets_reached(b)[:, :3])
+    assert 0 < np.mean(is_feasible(a)) < 1  # both verdicts occur
