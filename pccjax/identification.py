@@ -24,12 +24,18 @@ Two ways of fitting it to a record :class:`MotionData` ``(t, q, f, qd)``:
 
 ``method="equation_error"``
   Eq. 1 is evaluated at every sample with ``k``, ``kd``, ``kdd`` from a
-  Savitzky-Golay (local polynomial) filter of the record (:func:`savgol`), and its
-  residual is minimised. Under the zero-order hold ``kdd`` jumps at each sample
-  between the values for ``f[i-1]`` and ``f[i]``; the centred filter estimates
-  their mean, and as eq. 1 is affine in ``f`` at fixed ``(k, kd)`` it is paired
-  with the mean force ``(f[i-1] + f[i]) / 2``. Samples within half a filter
-  window of either end are dropped. Every fittable parameter of this method
+  Savitzky-Golay (local polynomial) filter of the measured ``q`` (:func:`savgol`),
+  and its residual is minimised. A measured ``qd`` is not used here: under the
+  zero-order hold the velocity has a kink at every sample, and its sampled
+  values alias into the filtered derivative (an O(dt^2) bias), whereas ``q`` is
+  smooth enough. Under the hold ``kdd`` jumps at each sample; the filter sees the
+  trajectory's smooth part, whose acceleration at ``t_i`` is the mean of the
+  held accelerations over ``[t_{i-1}, t_i]``. As eq. 1 is affine in ``f`` at
+  fixed ``(k, kd)``, it is paired with the force
+  ``(-f[i-2] + 13 f[i-1] + 13 f[i] - f[i+1]) / 24`` (that mean to O(dt^4); the
+  plain ``(f[i-1] + f[i]) / 2`` leaves an O(dt^2) bias, about 1e-4 relative in
+  the parameters at 1 kHz). Samples within half a filter window of either end
+  are dropped. Every fittable parameter of this method
   enters eq. 1 linearly (``B``, ``C``, ``G`` are linear in each segment's mass,
   ``K`` in the stiffnesses, ``D`` in the dampings, ``g f`` in ``delta``), so the
   residual is an affine function ``A theta + b`` of the parameter values; ``A``
@@ -99,8 +105,9 @@ class MotionData(NamedTuple):
         ``(phi, theta, dL)`` data).
       f: (T, 4n) chamber forces [N]; ``f[i]`` is applied over ``[t_i, t_{i+1})``
         (zero-order hold; ``f[T-1]`` is not used by the rollout).
-      qd: (T, 3n) measured velocities, or ``None`` (then estimated by
-        :func:`savgol` from ``q``).
+      qd: (T, 3n) measured velocities, or ``None``. Used only by the rollout,
+        for the window initial velocities (``None``: estimated by :func:`savgol`
+        from ``q``); the equation error differentiates ``q``.
     """
 
     t: Any
@@ -156,11 +163,13 @@ def check_motion_data(data: MotionData, n_segments: int) -> MotionData:
     Raises:
       ValueError: not a :class:`MotionData`; wrong shapes or mismatched lengths;
         NaN or inf; fewer than 3 samples; times not strictly increasing or not
-        uniformly spaced (relative spread of the steps above 1e-6).
+        uniformly spaced (relative spread of the steps above 1e-6, or above the
+        round-off of the times' own dtype).
     """
     if not isinstance(data, MotionData):
         raise ValueError(f"data: expected MotionData(t, q, f, qd), got {type(data).__name__}")
     m = 3 * n_segments
+    t_eps = np.finfo(np.asarray(data.t).dtype).eps if np.issubdtype(np.asarray(data.t).dtype, np.floating) else 0.0
     t = _float_array(data.t, "data.t")
     q = _float_array(data.q, "data.q")
     f = _float_array(data.f, "data.f")
@@ -184,9 +193,11 @@ def check_motion_data(data: MotionData, n_segments: int) -> MotionData:
         raise ValueError(f"data.t: must be strictly increasing; t[{i + 1}] = {t[i + 1]} <= t[{i}] = {t[i]}")
     dt = (t[-1] - t[0]) / (T - 1)
     spread = np.abs(steps - dt).max() / dt
-    if spread > 1e-6:
+    # round-off of the stored times (float32 times of a long record) is not spread
+    tol = max(1e-6, 64.0 * t_eps * float(np.abs(t).max()) / dt)
+    if spread > tol:
         raise ValueError(
-            f"data.t: must be uniformly spaced (relative spread of the steps {spread:.2e} > 1e-6)"
+            f"data.t: must be uniformly spaced (relative spread of the steps {spread:.2e} > {tol:.1e})"
         )
     return MotionData(t=t, q=q, f=f, qd=qd)
 
@@ -494,7 +505,7 @@ def _equation_error_loss(spec, u, reg: _Regression):
 
 
 def _equation_error_samples(data: MotionData, filt, dtype):
-    """Filtered (k, kd, kdd), mean forces and row weights on the interior samples."""
+    """Filtered (k, kd, kdd) and paired forces (module docstring) on the interior samples."""
     fw, fo = filt
     T = data.t.shape[0]
     dt = float((data.t[-1] - data.t[0]) / (T - 1))

@@ -308,3 +308,24 @@ def test_zero_initial_value_cannot_be_fitted_in_log_space():
     robot0 = NOMINAL.replace(bend_damping=np.zeros(1))
     with pytest.raises(ValueError, match="bend_damping"):
         fit_parameters(robot0, _good())
+
+
+@pytest.mark.slow
+def test_experiment_small(tmp_path):
+    """experiments/identify.py --small end to end: files, and the fits it reports."""
+    import importlib.util
+    import json
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "experiments" / "identify.py"
+    spec = importlib.util.spec_from_file_location("identify_experiment", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert module.main(["--small", "--out", str(tmp_path), "--seed", "0"]) == 0
+    for name in ("loss.png", "parameters.png", "heldout.png", "metrics.json"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    nominal_err = max(abs(e) for v in m["nominal_rel_error"].values() for e in v)
+    assert 0.2 <= nominal_err <= 0.4
+    assert m["max_abs_rel_error"]["rollout"] < 0.02, m["max_abs_rel_error"]
+    assert m["heldout_rms"]["rollout"] < 0.2 * m["heldout_rms"]["nominal"], m["heldout_rms"]
