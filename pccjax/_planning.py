@@ -8,7 +8,7 @@ target ``x_ref``, the paper takes the configuration ``q_bar`` as the steady stat
 where ``J_set`` (rows of the identity) selects the coordinates that violate the box
 and ``e_set`` is +1 for a coordinate below its lower bound, -1 above its upper one
 (design.md section 9). :func:`constrained_ik` integrates it with a fixed number of
-steps (one ``lax.scan``, so it is jittable, vmappable and reverse-differentiable):
+steps (one ``lax.scan`` with a fixed count, so it is jittable and vmappable):
 
 - ``J^+`` is the damped least-squares inverse ``J^T (J J^T + lambda^2 I)^-1``
   (a closed-form 3x3 solve; no SVD), which is well defined at the singular
@@ -24,9 +24,15 @@ steps (one ``lax.scan``, so it is jittable, vmappable and reverse-differentiable
   saturation-in-the-null-space scheme of the paper's ref. [17], so that the
   remaining coordinates compensate).
 - Each step is the explicit Euler step ``dt * qdot`` with ``||dq|| <= max_step``,
-  shortened by a fixed backtracking ladder (``dt * 2^-j``) to the candidate with the
-  smallest tip error; a step that would not reduce the error is not taken. The
-  error is therefore non-increasing and the result is the closest point found.
+  chosen among a fixed ladder of step sizes (``dt * 2^-j``, and the same ladder
+  below the largest step that keeps every coordinate inside the box) as the
+  candidate with the smallest tip error; a step that would not reduce the error is
+  not taken. The error is therefore non-increasing and the result is the closest
+  point found (a stationary point of the error over the box, or the best point
+  after ``steps`` steps). Coordinates within 16 ulp of a bound are snapped onto it.
+- The paper's chart is singular at ``theta_i = 0`` (the phi columns of ``J``
+  vanish): start from a bent configuration (e.g. the box centre), not from exactly
+  straight segments on the bound ``theta = 0``, or a segment may stay straight.
 
 The trajectories between waypoints are convex combinations
 ``q(t) = w_k + s(tau) (w_{k+1} - w_k)`` with ``s`` in [0, 1], so they stay inside the

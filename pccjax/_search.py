@@ -484,13 +484,15 @@ def grow_box(
     final_pgd_steps: int = 100,
     max_repairs: int = 8,
     n_ik_starts: int = 16,
+    max_hull_tests: int = 4,
 ) -> GrowResult:
     """A large feasible box grown from a feasible anchor, face by face (module docstring).
 
     The anchor box is the bounding box of ``anchor`` (if given), the scenario's
-    target configurations and, for each target box, the best IK solution reaching its
-    centre (:func:`pccjax._planning.constrained_ik` from ``n_ik_starts`` starts; its
-    evaluations are not counted). It must pass a test of ``n_slab`` samples.
+    target configurations and, for each target box, an IK solution reaching its centre
+    (:func:`pccjax._planning.constrained_ik` from ``n_ik_starts`` starts, the IK itself
+    not counted as checks), feasible and with the smallest hull with the other anchors
+    that passes a test. The anchor box must pass a test of ``n_slab`` samples.
     Then, for each face in order of decreasing room to the limits, the largest
     extension is searched: the whole room first, then ``n_bisect`` bisection steps;
     each test draws ``n_slab`` samples in the new slab only and passes when all are
@@ -511,6 +513,8 @@ def grow_box(
       n_final: samples of each final check of the whole box (0 to skip).
       max_repairs: most shrinks made by the final check.
       n_ik_starts: IK starts per target box.
+      max_hull_tests: feasible IK solutions tried per target box (smallest hull with
+        the other anchors first; the first whose hull passes a test is kept).
 
     Returns:
       :class:`GrowResult` (``n_evaluated`` counts the slab tests and the final checks).
@@ -553,18 +557,25 @@ def grow_box(
         n_pass += ok
         return ok, float(w), np.asarray(q, dtype=np.float64), np.asarray(rch)
 
-    # for each target box, the IK solution whose hull with the anchors so far has the
-    # best worst margin over n_slab samples (these tests are counted)
+    # for each target box, a feasible IK solution whose hull with the anchors so far
+    # passes a slab test (all these evaluations are counted)
     ik_key = jax.random.fold_in(key, 2**31 - 1)
     for t in range(n_t):
-        best = None
-        for q in _ik_candidates(robot, scenario, ik_key, t, anchors, n_ik_starts):
-            H = np.stack(anchors + [q])
-            _, w, _, _ = test(H.min(axis=0), H.max(axis=0))
-            if best is None or w > best[0]:
-                best = (w, q)
-        if best is not None:
-            anchors.append(best[1])
+        cands = _ik_candidates(robot, scenario, ik_key, t, anchors, n_ik_starts)
+        if not cands.shape[0]:
+            continue
+        act, clear, _ = jax.vmap(lambda q: _point_eval(robot, scen, q))(jnp.asarray(cands, dtype=dtype))
+        n_eval += cands.shape[0]
+        cands = cands[np.minimum(np.asarray(act), np.asarray(clear)) >= 0]
+        # smallest hull with the anchors so far first; the first hull that passes is kept
+        base = np.stack(anchors) if anchors else cands[:1]
+        size = [np.sum((np.maximum(base.max(0), q) - np.minimum(base.min(0), q)) ** 2) for q in cands]
+        for i in np.argsort(size)[:max_hull_tests]:
+            H = np.concatenate([base, cands[i][None, :]])
+            ok, *_ = test(H.min(axis=0), H.max(axis=0))
+            if ok:
+                anchors.append(cands[i])
+                break
     if not anchors:
         nan = np.full((m,), np.nan)
         return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval, nan, nan, 0)
