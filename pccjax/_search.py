@@ -54,6 +54,7 @@ from ._scenario import Scenario
 
 STATUS_FOUND = "found"
 STATUS_ANCHOR_INFEASIBLE = "anchor infeasible"
+SCHEDULES = ("rounds", "greedy")
 
 
 # --------------------------------------------------------------------------- kernels
@@ -482,6 +483,7 @@ def grow_box(
     n_final: int = 2048,
     final_starts: int = 8,
     final_pgd_steps: int = 100,
+    schedule: str = "rounds",
     max_repairs: int = 8,
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
@@ -493,9 +495,14 @@ def grow_box(
     (:func:`pccjax._planning.constrained_ik` from ``n_ik_starts`` starts, the IK itself
     not counted as checks), feasible and with the smallest hull with the other anchors
     that passes a test. The anchor box must pass a test of ``n_slab`` samples.
-    Then, for each face in order of decreasing room to the limits, the largest
-    extension is searched: the whole room first, then ``n_bisect`` bisection steps;
-    each test draws ``n_slab`` samples in the new slab only and passes when all are
+    Then the faces grow (``schedule``). ``"rounds"`` (default): in rounds over the
+    faces (in order of decreasing room to the limits), each face tries a step of its
+    own size, first half its room; a passed step is kept, a failed one halves that
+    face's step, until every step is below ``2^-n_bisect`` of the face's initial room
+    or the budget is spent — every face grows a little before any grows a lot, which
+    keeps the box from being spent on the first faces (e.g. a full phi range at a
+    single dL). ``"greedy"``: each face in turn is pushed to its largest extent, the
+    whole room first, then ``n_bisect`` bisection steps. Each test draws ``n_slab`` samples in the new slab only and passes when all are
     feasible (actuation and clearance margins >= 0). Tests stop when the budget of
     evaluated configurations would be exceeded. Finally ``n_final`` samples over the
     whole box are checked (repeated after each repair, at most ``max_repairs`` times);
@@ -509,7 +516,9 @@ def grow_box(
       anchor: optional (3n,) feasible configuration the box must contain.
       n_check_budget: configurations the growth may evaluate (slab tests).
       n_slab: samples per slab test (static shape).
-      n_bisect: bisection steps per face.
+      n_bisect: bisection steps per face (``"greedy"``); the smallest step is
+        ``2^-n_bisect`` of the face's room (``"rounds"``).
+      schedule: ``"rounds"`` or ``"greedy"`` (above).
       n_final: samples of each final check of the whole box (0 to skip).
       max_repairs: most shrinks made by the final check.
       n_ik_starts: IK starts per target box.
@@ -519,6 +528,8 @@ def grow_box(
     Returns:
       :class:`GrowResult` (``n_evaluated`` counts the slab tests and the final checks).
     """
+    if schedule not in SCHEDULES:
+        raise ValueError(f"schedule: must be one of {SCHEDULES}, got {schedule!r}")
     n_check_budget = _positive_int("n_check_budget", n_check_budget)
     n_slab = _positive_int("n_slab", n_slab)
     n_pgd = _positive_int("n_pgd", n_pgd, 0)
@@ -595,40 +606,61 @@ def grow_box(
     faces = [(i, side) for i in range(m) for side in (0, 1)]
     room = lambda f: (lb[f[0]] - lo[f[0]]) if f[1] == 0 else (hi[f[0]] - ub[f[0]])
     faces.sort(key=lambda f: -room(f))
-    for i, side in faces:
-        r = room((i, side))
-        if r <= 0:
-            continue
-        if n_eval + n_slab + 2 * n_pgd > n_check_budget:
-            break
+    test_cost = n_slab + 2 * n_pgd
 
-        def slab_box(d):
-            s_lo, s_hi = lb.copy(), ub.copy()
-            if side == 0:
-                s_lo[i], s_hi[i] = lb[i] - d, lb[i]
-            else:
-                s_lo[i], s_hi[i] = ub[i], ub[i] + d
-            return s_lo, s_hi
-
-        good, bad = 0.0, r
-        ok, *_ = test(*slab_box(r))
-        if ok:
-            good = r
+    def slab_box(i, side, d):
+        s_lo, s_hi = lb.copy(), ub.copy()
+        if side == 0:
+            s_lo[i], s_hi[i] = lb[i] - d, lb[i]
         else:
-            for _ in range(n_bisect):
-                if n_eval + n_slab + 2 * n_pgd > n_check_budget:
-                    break
-                mid = 0.5 * (good + bad)
-                ok, *_ = test(*slab_box(mid))
-                if ok:
-                    good = mid
-                else:
-                    bad = mid
-        if good > 0:
-            if side == 0:
-                lb[i] = max(lo[i], lb[i] - good)
+            s_lo[i], s_hi[i] = ub[i], ub[i] + d
+        return s_lo, s_hi
+
+    def extend(i, side, d):
+        if side == 0:
+            lb[i] = max(lo[i], lb[i] - d)
+        else:
+            ub[i] = min(hi[i], ub[i] + d)
+
+    if schedule == "greedy":
+        for i, side in faces:
+            r = room((i, side))
+            if r <= 0:
+                continue
+            if n_eval + test_cost > n_check_budget:
+                break
+            good, bad = 0.0, r
+            ok, *_ = test(*slab_box(i, side, r))
+            if ok:
+                good = r
             else:
-                ub[i] = min(hi[i], ub[i] + good)
+                for _ in range(n_bisect):
+                    if n_eval + test_cost > n_check_budget:
+                        break
+                    mid = 0.5 * (good + bad)
+                    ok, *_ = test(*slab_box(i, side, mid))
+                    if ok:
+                        good = mid
+                    else:
+                        bad = mid
+            if good > 0:
+                extend(i, side, good)
+    else:  # "rounds": every face in turn tries a step; a failed step halves that face's step
+        step = {f: 0.5 * room(f) for f in faces}
+        floor = {f: room(f) * 2.0**-n_bisect for f in faces}
+        while n_eval + test_cost <= n_check_budget:
+            live = [f for f in faces if room(f) > 0 and step[f] >= floor[f] and step[f] > 0]
+            if not live:
+                break
+            for f in live:
+                if n_eval + test_cost > n_check_budget:
+                    break
+                d = min(step[f], room(f))
+                ok, *_ = test(*slab_box(f[0], f[1], d))
+                if ok:
+                    extend(f[0], f[1], d)
+                else:
+                    step[f] = 0.5 * d
 
     n_repairs = 0
     if n_final:
