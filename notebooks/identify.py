@@ -53,6 +53,11 @@ nominal = pj.make_robot(1, mass=0.4, bend_stiffness=0.1, axial_stiffness=100.0,
 true = pj.make_robot(1, mass=0.5, bend_stiffness=0.13, axial_stiffness=80.0,
                      bend_damping=0.028, axial_damping=0.27)
 DT, STEPS, NOISE = 1e-3, 2000, 1e-3  # 1 kHz, 2 s
+# the test run executes the notebook at PCCJAX_NOTEBOOK_SIZE=small: equation error only
+# (the rollout fit's compilation alone takes minutes)
+import os  # noqa: E402
+
+SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 
 # %% [markdown]
 # ## Data: closed-loop excitation, sensor noise
@@ -87,23 +92,26 @@ ee = fit_parameters(nominal, measured, method="equation_error", optimizer=optax.
                     steps=200, filter_window=201, filter_order=4)
 # the rollout on its first second, 20 windows of 50 steps with free initial states
 first = MotionData(t=measured.t[:1001], q=measured.q[:1001], f=measured.f[:1001])
-ro = fit_parameters(ee.robot, first, method="rollout", optimizer=optax.lbfgs(), steps=50,
-                    window=50, free_initial_states=True, filter_window=201, filter_order=4)
-for label, res in (("equation error", ee), ("rollout", ro)):
+fits = [("equation error", ee)]
+if not SMALL:
+    ro = fit_parameters(ee.robot, first, method="rollout", optimizer=optax.lbfgs(), steps=50,
+                        window=50, free_initial_states=True, filter_window=201, filter_order=4)
+    fits.append(("rollout", ro))
+for label, res in fits:
     err = [100 * (float(getattr(res.robot, n)[0]) / float(getattr(true, n)[0]) - 1) for n in NAMES]
     print(f"{label:15s}", "  ".join(f"{n} {e:+.2f}%" for n, e in zip(NAMES, err)), "|", res.status.message)
 
 # %%
-fig, axes = plt.subplots(1, 3, figsize=(15, 3.5))
-for label, res in (("equation error", ee), ("rollout", ro)):
+fig, axes = plt.subplots(1, 1 + len(fits), figsize=(5 * (1 + len(fits)), 3.5))
+for label, res in fits:
     axes[0].semilogy(res.losses, label=label)
 axes[0].set(xlabel="iteration", ylabel="loss", title="loss")
 axes[0].legend()
-for ax, (label, res) in zip(axes[1:], (("equation error", ee), ("rollout", ro))):
+for ax, (label, res) in zip(axes[1:], fits):
     for n in NAMES:
         ax.plot(100 * (res.history[n][:, 0] / float(getattr(true, n)[0]) - 1), label=n)
     ax.set(xlabel="iteration", ylabel="relative error [%]", title=label)
-axes[2].legend(fontsize=7)
+axes[-1].legend(fontsize=7)
 
 # %% [markdown]
 # ## Held-out prediction (open loop: measured forces played back)
@@ -116,7 +124,7 @@ def predict(robot, data):
 
 
 fig, axes = plt.subplots(3, 1, figsize=(9, 6), sharex=True)
-for label, robot in (("nominal", nominal), ("equation error", ee.robot), ("rollout", ro.robot)):
+for label, robot in [("nominal", nominal)] + [(lbl, res.robot) for lbl, res in fits]:
     k = predict(robot, heldout)
     print(f"{label:15s} held-out RMS error {np.sqrt(np.mean((k - heldout.q) ** 2)):.2e}")
     for j, ax in enumerate(axes):

@@ -89,4 +89,6 @@ from ._search import certify_box as certify_box
 from ._search import grow_box as grow_box
 from ._search import singular_inside as singular_inside
 
+from . import identification as identification  # noqa: E402
+
 __version__ = "0.1.0"

@@ -35,7 +35,7 @@ def _check_box(robot: Robot, q_lb, q_ub):
 @functools.partial(jax.jit, static_argnames=("n",))
 def _tips(key, robot, lb, ub, n):
     u = jax.random.uniform(key, (n, lb.shape[0]), dtype=lb.dtype)
-    q = lb + u * (ub - lb)
+    q = lb[None, :] + u * (ub - lb)[None, :]
     return jax.vmap(lambda x: tip_position(robot, x))(q)
 
 

@@ -27,7 +27,8 @@ ROBOTS = {
 
 # (robot, chart) pairs for the expensive tests: both charts on the paper robot, the
 # 4-segment robot in the paper chart (compiling derivatives of B dominates the run time)
-CASES = [("paper", "paper"), ("paper", "curvature"), ("four", "paper")]
+# both charts and both robots in the default tier; the third combination in the slow tier
+CASES = [pytest.param("paper", "paper", marks=pytest.mark.slow), ("paper", "curvature"), ("four", "paper")]
 
 
 def random_states(robot, count, seed, zero_segment=None):
@@ -250,7 +251,9 @@ def test_gravity_exact_centroid_matches_dense_quadrature():
 
 
 FINITE_AT_ZERO = [
-    pytest.param(name, chart, marks=[pytest.mark.slow] if name in ("coriolis", "fd") else [])
+    # the curvature chart is regular at theta = 0: checked there in the slow tier
+    pytest.param(name, chart, marks=[pytest.mark.slow]
+                 if name in ("coriolis", "fd") or chart == "curvature" else [])
     for name in ("mass", "coriolis", "gravity", "damping", "energy", "fd")
     for chart in ("paper", "curvature")
 ]

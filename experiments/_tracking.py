@@ -1,0 +1,159 @@
+"""The full pipeline of paper Fig. 3 on a tracking task (Figs. 8-10).
+
+feasible box I_ref (grown face by face, pccjax._search.grow_box) -> constrained IK of every tip target inside
+I_ref (eq. 20) -> waypoint trajectory in q (linear as in the paper, or quintic) ->
+PD + compensation (eq. 17) -> alpha^-1 -> optimal allocation -> chamber forces ->
+plant (RK4, curvature chart). The reference is sampled at every step and passed as
+arrays, so the rollouts of both profiles and both tasks share one compilation when
+their step counts agree.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import numpy as np
+
+import _common
+
+# Per size: Alg. 1 budget, motion timing [s], step [s]
+SIZES = {
+    "small": dict(n_trials=200, n_check=200, move_time=1.0, dwell_time=0.4, dt=1e-3),
+    "full": dict(n_trials=1000, n_check=1000, move_time=2.0, dwell_time=1.0, dt=1e-3),
+}
+SCENARIOS = Path(__file__).resolve().parent / "scenarios"
+
+
+def find_box(robot, scenario, key, size):
+    """I_ref: the face-by-face growth from the scenario's target configurations and
+    the IK solutions of its target boxes, with a tenth of Alg. 1's budget (anchored
+    Alg. 1 finds no box for these scenarios at the paper's budget: see fig6)."""
+    from pccjax._search import grow_box
+
+    b = SIZES[size]
+    return grow_box(key, robot, scenario, n_check_budget=b["n_trials"] * b["n_check"] // 10, **_common.grow_options(size))
+
+
+def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.0):
+    """Plans through ``targets`` (m, 3) inside ``box`` and runs the closed loop.
+
+    Returns a dict of NumPy arrays (time series) and scalars (metrics).
+    """
+    import jax
+    import jax.numpy as jnp
+
+    import pccjax as p
+    from pccjax._control import PDController, State, default_gains, reference_from_paper
+    from pccjax._feasible import config_margins
+    from pccjax._planning import plan_waypoints
+    from pccjax._simulation import simulate
+
+    b = SIZES[size]
+    lb, ub = (jnp.asarray(x) for x in box)
+    path, ik = plan_waypoints(robot, (lb, ub), jnp.asarray(targets), jnp.asarray(q_start),
+                              move_time=b["move_time"], dwell_time=b["dwell_time"], profile=profile)
+    dt = b["dt"]
+    steps = int(round(path.duration / dt))
+    t = dt * np.arange(steps)
+    q_ref = jax.vmap(path)(jnp.asarray(t))
+    # exact time derivatives of the sampled path (forward mode in t), then the chart change
+    qd_ref = jax.vmap(lambda s: jax.jvp(path, (s,), (jnp.ones_like(s),))[1])(jnp.asarray(t))
+    qdd_ref = jax.vmap(lambda s: jax.jvp(lambda u: jax.jvp(path, (u,), (jnp.ones_like(u),))[1],
+                                         (s,), (jnp.ones_like(s),))[1])(jnp.asarray(t))
+    ref = reference_from_paper(q_ref, qd_ref, qdd_ref)
+    controller = PDController(default_gains(robot, bandwidth=bandwidth))
+    x0 = State(ref.k[0], ref.kd[0])
+    traj = simulate(robot, controller, x0, dt=dt, steps=steps, reference=ref)
+    k = np.asarray(traj.k[:-1])
+    q = np.asarray(jax.vmap(p.from_curvature)(traj.k[:-1]))
+    tip = np.asarray(jax.vmap(lambda x: p.tip_position(robot, x, chart="curvature"))(traj.k[:-1]))
+    tip_ref = np.asarray(jax.vmap(lambda x: p.tip_position(robot, x))(q_ref))
+    margins = jax.vmap(lambda x: config_margins(robot, scenario, x))(jnp.asarray(q))
+    clearance = np.asarray(margins.clearance)
+    f = np.asarray(traj.f)
+    e_k = np.linalg.norm(k - np.asarray(ref.k), axis=1)
+    e_tip = np.linalg.norm(tip - tip_ref, axis=1)
+    qdd_norm = np.linalg.norm(np.asarray(ref.kdd), axis=1)
+    arrivals = np.clip(np.round((path.arrival_times[1:] + b["dwell_time"]) / dt).astype(int) - 1, 0, steps - 1)
+    target_err = np.linalg.norm(tip[arrivals] - np.asarray(targets), axis=1)
+    return {
+        "t": t, "q": q, "q_ref": np.asarray(q_ref), "k": k, "k_ref": np.asarray(ref.k), "tip": tip,
+        "tip_ref": tip_ref, "f": f, "feasible": np.asarray(traj.info.feasible), "kdd_ref_norm": qdd_norm,
+        "clearance": clearance, "waypoints": np.asarray(path.waypoints), "targets": np.asarray(targets),
+        "metrics": {
+            "profile": profile,
+            "steps": steps,
+            "dt_s": dt,
+            "finite": bool(traj.finite),
+            "ik_reached": np.asarray(ik.reached).tolist(),
+            "ik_tip_error_m": np.asarray(ik.error).tolist(),
+            "rms_config_error": float(np.sqrt(np.mean(e_k**2))),
+            "max_config_error": float(e_k.max()),
+            "rms_tip_error_m": float(np.sqrt(np.mean(e_tip**2))),
+            "max_tip_error_m": float(e_tip.max()),
+            "tip_error_at_targets_m": target_err.tolist(),
+            "max_chamber_force_N": float(f.max()),
+            "min_chamber_force_N": float(f.min()),
+            "saturated_steps": int((~np.asarray(traj.info.feasible)).any(axis=1).sum()),
+            "min_clearance_m": float(clearance.min()) if clearance.size else None,
+            "max_reference_acceleration": float(qdd_norm.max()),
+        },
+    }
+
+
+@functools.lru_cache(maxsize=None)
+def task(name: str, size: str, seed: int, profile: str):
+    """Runs a task once per process (fig8/fig9 and fig10 share it)."""
+    import jax
+    import jax.numpy as jnp
+
+    import pccjax as p
+    from pccjax._scenario import load_scenario
+
+    _common.check_size(size)
+    robot, scenario = load_scenario(SCENARIOS / f"{name}.toml")
+    key = jax.random.PRNGKey(seed)
+    res = find_box(robot, scenario, key, size)
+    if res.status != "found":
+        return {"status": res.status, "box": None}
+    box = (np.asarray(res.q_lb), np.asarray(res.q_ub))
+    targets = TASK_TARGETS[name](robot, scenario, box)
+    q_start = np.asarray(scenario.target_configurations)[0]
+    out = track(robot, scenario, box, targets, q_start, profile=profile, size=size)
+    out["status"] = "ok"
+    out["box"] = {"q_lb": box[0].tolist(), "q_ub": box[1].tolist(), "objective": float(res.objective),
+                  "n_checked": int(res.n_checked)}
+    out["robot"], out["scenario"] = robot, scenario
+    return out
+
+
+def _square_targets(robot, scenario, box):
+    """Five targets forming a square of side 0.3 m in the horizontal plane through the
+    tip at the box centre: four corners and back to the first."""
+    import jax.numpy as jnp
+
+    import pccjax as p
+
+    centre_q = 0.5 * (box[0] + box[1])
+    c = np.asarray(p.tip_position(robot, jnp.asarray(centre_q)))
+    a = 0.15
+    corners = [(-a, -a), (a, -a), (a, a), (-a, a), (-a, -a)]
+    return np.array([c + np.array([u, v, 0.0]) for u, v in corners])
+
+
+def _box_targets(robot, scenario, box):
+    """Back and forth: the centre of the target box inside the walls, a free point,
+    and the target again."""
+    target = np.asarray(scenario.targets)[0].mean(axis=0)
+    free = np.asarray(scenario.free_point) if hasattr(scenario, "free_point") else None
+    import jax.numpy as jnp
+
+    import pccjax as p
+
+    if free is None:
+        free = np.asarray(p.tip_position(robot, jnp.asarray(np.asarray(scenario.target_configurations)[0])))
+    return np.array([target, free, target, free])
+
+
+TASK_TARGETS = {"track_square": _square_targets, "track_box": _box_targets}

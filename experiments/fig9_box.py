@@ -1,0 +1,62 @@
+"""Paper Fig. 9: back and forth between a free-space point and a target inside a box
+with obstacle walls (a cubby open towards the robot), full pipeline.
+
+The robot's whole body must keep clear of the walls: the metric is the smallest
+signed distance of every check point (middle and end of each segment) to every wall
+over the simulated motion, and also of a dense backbone (20 points per segment).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import _common  # noqa: E402
+import _tracking  # noqa: E402
+from fig8_square import plot_task, summarize  # noqa: E402
+
+NAME = "fig9_box"
+TASK = "track_box"
+TIP_ERROR_BOUND_M = 0.05
+
+
+def dense_clearance(res, num=20, every=10):
+    """Smallest signed distance of the backbone (num points per segment) to the walls."""
+    import jax
+    import jax.numpy as jnp
+
+    import pccjax as p
+    from pccjax._feasible import box_signed_distance
+
+    robot, sc = res["robot"], res["scenario"]
+    q = jnp.asarray(res["q"][::every])
+
+    def one(x):
+        pts = p.backbone(robot, x, num)
+        return jnp.min(jax.vmap(lambda b: jax.vmap(lambda pt: box_signed_distance(pt, b))(pts))(sc.obstacles))
+
+    return float(jnp.min(jax.jit(jax.vmap(one))(q)))
+
+
+def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
+    out = Path(out)
+    res = _tracking.task(TASK, _common.check_size(size), seed, "quintic")
+    if res["status"] != "ok":
+        metrics = {"experiment": NAME, "status": res["status"]}
+    else:
+        metrics = {"experiment": NAME, "size": size, "seed": seed, "status": "ok",
+                   **summarize(res, TIP_ERROR_BOUND_M)}
+        metrics["min_backbone_clearance_m"] = dense_clearance(res)
+        metrics["claims"]["check points clear of every wall at every step"] = metrics["min_clearance_m"] > 0
+        metrics["claims"]["dense backbone clear of every wall"] = metrics["min_backbone_clearance_m"] > 0
+        plot_task(res, out / "fig9_box.png", "Fig. 9: back and forth into a walled box (quintic)")
+        metrics["figures"] = ["fig9_box.png"]
+    _common.write_metrics(out, metrics)
+    return metrics
+
+
+if __name__ == "__main__":
+    sys.exit(_common.script_main(sys.modules[__name__]))
