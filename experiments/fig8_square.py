@@ -56,19 +56,26 @@ def summarize(res, bound):
     return m
 
 
-def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
+def run_task(name, task, out: Path, *, seed: int, size: str, figure: str, title: str, extra=None) -> dict:
+    """The quintic tracking task ``task``: metrics (plus ``extra(res, metrics)``), figure, metrics.json."""
     out = Path(out)
-    res = _tracking.task(TASK, _common.check_size(size), seed, "quintic")
+    res = _tracking.task(task, _common.check_size(size), seed, "quintic")
     if res["status"] != "ok":
-        metrics = {"experiment": NAME, "status": res["status"]}
+        metrics = {"experiment": name, "status": res["status"]}
     else:
-        metrics = {"experiment": NAME, "size": size, "seed": seed, "status": "ok",
+        metrics = {"experiment": name, "size": size, "seed": seed, "status": "ok",
                    **summarize(res, TIP_ERROR_BOUND_M)}
-        plot_task(res, out / "fig8_square.png", "Fig. 8: square of five targets (quintic time scaling)")
-        metrics["figures"] = ["fig8_square.png"]
+        if extra is not None:
+            extra(res, metrics)
+        plot_task(res, out / figure, title)
+        metrics["figures"] = [figure]
     _common.write_metrics(out, metrics)
     return metrics
 
+
+def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
+    return run_task(NAME, TASK, out, seed=seed, size=size, figure="fig8_square.png",
+                    title="Fig. 8: square of five targets (quintic time scaling)")
 
 if __name__ == "__main__":
     sys.exit(_common.script_main(sys.modules[__name__]))

@@ -11,16 +11,13 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
-import _tracking  # noqa: E402
-from fig8_square import plot_task, summarize  # noqa: E402
+from fig8_square import run_task  # noqa: E402
 
 NAME = "fig9_box"
 TASK = "track_box"
-TIP_ERROR_BOUND_M = 0.05
 
 
 def dense_clearance(res, num=20, every=10):
@@ -41,22 +38,15 @@ def dense_clearance(res, num=20, every=10):
     return float(jnp.min(jax.jit(jax.vmap(one))(q)))
 
 
-def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
-    out = Path(out)
-    res = _tracking.task(TASK, _common.check_size(size), seed, "quintic")
-    if res["status"] != "ok":
-        metrics = {"experiment": NAME, "status": res["status"]}
-    else:
-        metrics = {"experiment": NAME, "size": size, "seed": seed, "status": "ok",
-                   **summarize(res, TIP_ERROR_BOUND_M)}
-        metrics["min_backbone_clearance_m"] = dense_clearance(res)
-        metrics["claims"]["check points clear of every wall at every step"] = metrics["min_clearance_m"] > 0
-        metrics["claims"]["dense backbone clear of every wall"] = metrics["min_backbone_clearance_m"] > 0
-        plot_task(res, out / "fig9_box.png", "Fig. 9: back and forth into a walled box (quintic)")
-        metrics["figures"] = ["fig9_box.png"]
-    _common.write_metrics(out, metrics)
-    return metrics
+def _clearance_claims(res, metrics):
+    metrics["min_backbone_clearance_m"] = dense_clearance(res)
+    metrics["claims"]["check points clear of every wall at every step"] = metrics["min_clearance_m"] > 0
+    metrics["claims"]["dense backbone clear of every wall"] = metrics["min_backbone_clearance_m"] > 0
 
+
+def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
+    return run_task(NAME, TASK, out, seed=seed, size=size, figure="fig9_box.png",
+                    title="Fig. 9: back and forth into a walled box (quintic)", extra=_clearance_claims)
 
 if __name__ == "__main__":
     sys.exit(_common.script_main(sys.modules[__name__]))
