@@ -53,7 +53,7 @@ from . import _chain
 from ._dynamics import _stiffness_diag
 from ._kinematics import _segment_rt, to_curvature
 from ._robot import Robot
-from ._scenario import Scenario
+from ._scenario import Scenario, bucket_size as _bucket_size, padded_for_evaluation as _padded_for_evaluation
 from ._trig import sincos
 
 SINGULAR_MARGIN = -1.0
@@ -111,15 +111,21 @@ def box_signed_distance(p, box):
 
     Returns:
       (...,): the Euclidean distance to the box outside it, minus the distance to
-      its boundary inside it [m]; finite gradients everywhere.
+      its boundary inside it [m]; ``+inf`` for an empty box (min > max on some
+      axis). Finite gradients everywhere (zero for an empty box).
     """
     p = jnp.asarray(p)
+    box = jnp.asarray(box)
     shape = (1,) * (p.ndim - 1) + (3,)
-    lo, hi = box[0].reshape(shape), box[1].reshape(shape)
+    # an empty box (min > max on some axis: the inert padding of padded_for_evaluation)
+    # is at +inf; evaluated on a stand-in box so that no inf enters the gradients
+    empty = jnp.any(box[0] > box[1])
+    safe = jnp.where(empty, jnp.zeros_like(box), box)
+    lo, hi = safe[0].reshape(shape), safe[1].reshape(shape)
     d = jnp.maximum(lo - p, p - hi)  # per axis: > 0 outside that slab
     outside = _safe_norm(jnp.maximum(d, 0.0))
     inside = jnp.minimum(jnp.max(d, axis=-1), 0.0)
-    return outside + inside
+    return jnp.where(empty, jnp.asarray(jnp.inf, outside.dtype), outside + inside)
 
 
 def _clearance(scenario: Scenario, pts):
@@ -362,7 +368,6 @@ def _fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_to
     )
 
 
-@functools.partial(jax.jit, static_argnames=("variant", "singular_tol"))
 def config_margins(
     robot: Robot,
     scenario: Scenario,
@@ -395,7 +400,15 @@ def config_margins(
     if q.shape != (3 * n,):
         raise ValueError(f"q: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
     tol = _default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
-    return _margins(robot, scenario, q, variant, tol)
+    m = _margins_jit(robot, _padded_for_evaluation(scenario), q, variant=variant, singular_tol=tol)
+    n_obs, n_sph = scenario.n_obstacles, scenario.n_spheres
+    b_obs = _bucket_size(n_obs)
+    clearance = jnp.concatenate([m.clearance[:n_obs], m.clearance[b_obs:b_obs + n_sph]], axis=0)
+    return m._replace(clearance=clearance, target=m.target[: scenario.n_targets])
+
+
+# scenarios padded to bucketed counts share one executable (padded_for_evaluation)
+_margins_jit = jax.jit(_margins, static_argnames=("variant", "singular_tol"))
 
 
 def _min_last(x, k):
@@ -538,41 +551,6 @@ def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_
         return feasible, reached[:, :-1], worst
 
     return evaluate
-
-
-def _bucket(n: int) -> int:
-    """Next power of two >= max(n, 1)."""
-    return 1 if n <= 1 else 1 << (n - 1).bit_length()
-
-
-def _padded_for_evaluation(scenario: Scenario) -> Scenario:
-    """The scenario with obstacle, sphere and target counts padded to powers of two by
-    inert entries (boxes from +inf to -inf are never entered, spheres of radius -inf
-    likewise, target boxes from -inf to +inf are always reached), so that scenarios of
-    similar size share one compiled evaluator; verdicts are unchanged."""
-    dtype = jnp.asarray(scenario.q_lower).dtype
-    inf = jnp.asarray(jnp.inf, dtype)
-
-    def pad(x, k, fill):
-        extra = k - x.shape[0]
-        if extra == 0:
-            return x
-        return jnp.concatenate([x, jnp.broadcast_to(fill, (extra,) + x.shape[1:]).astype(dtype)])
-
-    never = jnp.stack([jnp.full((3,), inf), jnp.full((3,), -inf)])
-    always = jnp.stack([jnp.full((3,), -inf), jnp.full((3,), inf)])
-    return jax.tree_util.tree_unflatten(
-        jax.tree_util.tree_structure(scenario),
-        [
-            pad(scenario.obstacles, _bucket(scenario.n_obstacles), never),
-            pad(scenario.sphere_centers, _bucket(scenario.n_spheres), jnp.zeros((3,), dtype)),
-            pad(scenario.sphere_radii, _bucket(scenario.n_spheres), -inf),
-            pad(scenario.targets, _bucket(scenario.n_targets), always),
-            scenario.target_configurations,
-            scenario.q_lower,
-            scenario.q_upper,
-        ],
-    )
 
 
 def _validate_box(robot, name_lb, q_lb, name_ub, q_ub):

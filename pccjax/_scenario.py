@@ -165,6 +165,43 @@ class Scenario:
         return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), self)
 
 
+def bucket_size(n: int) -> int:
+    """Padded count of obstacles, spheres or targets: the next power of two >= max(n, 1)."""
+    return 1 if n <= 1 else 1 << (n - 1).bit_length()
+
+
+def padded_for_evaluation(scenario: Scenario) -> Scenario:
+    """The scenario with obstacle, sphere and target counts padded to
+    :func:`bucket_size` by inert entries, so that scenarios of similar size share one
+    compiled kernel; verdicts and margins of the real entries are unchanged.
+
+    Padding: obstacle boxes from +inf to -inf (empty: at +inf distance, see
+    :func:`pccjax.box_signed_distance`), spheres of radius -inf at the origin (at
+    +inf), target boxes from -inf to +inf (always reached). The real entries come
+    first; the padded ones follow them in each field. Not validated (the padding
+    would not pass the constructor's checks). Idempotent.
+    """
+    dtype = jnp.asarray(scenario.q_lower).dtype
+    inf = jnp.asarray(jnp.inf, dtype)
+
+    def pad(x, k, fill):
+        extra = k - x.shape[0]
+        if extra == 0:
+            return x
+        return jnp.concatenate([x, jnp.broadcast_to(fill, (extra,) + x.shape[1:]).astype(dtype)])
+
+    never = jnp.stack([jnp.full((3,), inf), jnp.full((3,), -inf)])
+    always = jnp.stack([jnp.full((3,), -inf), jnp.full((3,), inf)])
+    fields = dict(
+        obstacles=pad(scenario.obstacles, bucket_size(scenario.n_obstacles), never),
+        sphere_centers=pad(scenario.sphere_centers, bucket_size(scenario.n_spheres), jnp.zeros((3,), dtype)),
+        sphere_radii=pad(scenario.sphere_radii, bucket_size(scenario.n_spheres), -inf),
+        targets=pad(scenario.targets, bucket_size(scenario.n_targets), always),
+    )
+    leaves = [fields.get(name, getattr(scenario, name)) for name in _FIELDS]
+    return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(scenario), leaves)
+
+
 def _flatten_with_keys(s: Scenario):
     return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), ()
 

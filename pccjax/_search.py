@@ -50,7 +50,7 @@ from ._batching import batched
 from ._feasible import config_margins
 from ._planning import constrained_ik
 from ._robot import Robot
-from ._scenario import Scenario
+from ._scenario import Scenario, padded_for_evaluation
 
 STATUS_FOUND = "found"
 STATUS_ANCHOR_INFEASIBLE = "anchor infeasible"
@@ -319,13 +319,13 @@ def certify_box(
         raise ValueError(f"eta: expected 0 < last <= first <= 1, got {eta}")
     dtype = robot.dtype
     devs = None if devices is None else tuple(devices)
-    scen = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario))
     key = _key_data(key)
     m = lb.size
     k = max(n_starts, 1)
     worst = _Worst(k, m)
     n_viol = 0
-    reached = np.zeros((scenario.n_targets + 1,), dtype=bool)
+    reached = np.zeros((scen.n_targets + 1,), dtype=bool)  # padded targets, then the extra column
     q_lb, q_ub = jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype)
 
     run = _block_fn(k, chunk_size, devs)
@@ -374,7 +374,7 @@ def certify_box(
     sing = singular_inside(robot, lb, ub)
     qt = np.asarray(scenario.target_configurations, dtype=np.float64)
     contains = bool(np.all((qt >= lb[None, :]) & (qt <= ub[None, :])))
-    reached_t = reached[:-1]
+    reached_t = reached[: scenario.n_targets]
     certified = all_feasible and within and not sing and contains and bool(np.all(reached_t))
     violating = worst_q.copy() if min_m < 0 else np.full((m,), np.nan)
     return Certificate(
@@ -412,7 +412,7 @@ class GrowResult(NamedTuple):
       status: ``"found"`` or ``"anchor infeasible"``.
       n_evaluated: configurations evaluated (the checks used, the budget's unit).
       anchor_lb, anchor_ub: (3n,) the starting box (hull of the anchors).
-      n_repairs: shrinks made by the final check.
+      n_repairs: shrinks made by the final check (cuts and bisection steps).
     """
 
     q_lb: np.ndarray
@@ -508,7 +508,10 @@ def grow_box(
     whole box are checked (repeated after each repair, at most ``max_repairs`` times);
     a violation found is cut off by moving the face across which the margin improves
     fastest (never into the anchor box) past the violating configuration, by 10 % of
-    the box's width.
+    the box's width; if ``max_repairs`` cuts do not clear it, the box is shrunk
+    towards the anchor box (``n_bisect`` bisection steps on the segment between
+    them) to the largest one whose final check passes. A ``"found"`` box has passed
+    its final check; an anchor box that fails it gives ``"anchor infeasible"``.
 
     Args:
       key: a PRNG key.
@@ -520,7 +523,7 @@ def grow_box(
         ``2^-n_bisect`` of the face's room (``"rounds"``).
       schedule: ``"rounds"`` or ``"greedy"`` (above).
       n_final: samples of each final check of the whole box (0 to skip).
-      max_repairs: most shrinks made by the final check.
+      max_repairs: most cuts made by the final check (before the bisection towards the anchor box).
       n_ik_starts: IK starts per target box.
       max_hull_tests: feasible IK solutions tried per target box (smallest hull with
         the other anchors first; the first whose hull passes a test is kept).
@@ -540,7 +543,7 @@ def grow_box(
     m = 3 * robot.n_segments
     lo, hi = _check_box(robot, scenario, (scenario.q_lower, scenario.q_upper), "scenario limits")
     dtype = robot.dtype
-    scen = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario))
     key = _key_data(key)
     anchors = []
     if anchor is not None:
@@ -566,7 +569,7 @@ def grow_box(
         n_tests += 1
         ok = float(w) >= 0
         n_pass += ok
-        return ok, float(w), np.asarray(q, dtype=np.float64), np.asarray(rch)
+        return ok, float(w), np.asarray(q, dtype=np.float64), np.asarray(rch)[:n_t]
 
     # for each target box, a feasible IK solution whose hull with the anchors so far
     # passes a slab test (all these evaluations are counted)
@@ -596,7 +599,7 @@ def grow_box(
     act, clear, rch = jax.vmap(lambda q: _point_eval(robot, scen, q))(jnp.asarray(A, dtype=dtype))
     n_eval += A.shape[0]
     anchors_ok = bool(np.all(np.minimum(np.asarray(act), np.asarray(clear)) >= 0))
-    reached = np.asarray(rch)[:, :-1].any(axis=0) if n_t else np.zeros((0,), bool)
+    reached = np.asarray(rch)[:, :n_t].any(axis=0)
     ok_box, _, _, rch_box = test(a_lb, a_ub)
     if not (anchors_ok and ok_box and np.all(reached | rch_box)):
         nan = np.full((m,), np.nan)
@@ -664,14 +667,36 @@ def grow_box(
 
     n_repairs = 0
     if n_final:
-        for attempt in range(max_repairs + 1):
-            c = certify_box(jax.random.fold_in(key, next(counter)), robot, scenario, (lb, ub), n_samples=n_final,
+
+        def final_check(b_lb, b_ub):
+            nonlocal n_eval
+            c = certify_box(jax.random.fold_in(key, next(counter)), robot, scenario, (b_lb, b_ub), n_samples=n_final,
                             block_size=n_final, n_starts=final_starts, pgd_steps=final_pgd_steps)
             n_eval += c.n_samples + c.n_points + c.n_gradient
-            if c.all_feasible or attempt == max_repairs:
-                break
+            return c
+
+        c = final_check(lb, ub)
+        while not c.all_feasible and n_repairs < max_repairs:
             lb, ub = _cut(robot, scen, lb, ub, a_lb, a_ub, c.violating_q)
             n_repairs += 1
+            c = final_check(lb, ub)
+        if not c.all_feasible:
+            # the cuts did not clear it: the largest box on the segment from the anchor
+            # box to this one that passes (bisection; t = 0 is the anchor box)
+            g_lb, g_ub = lb, ub
+            good, bad = 0.0, 1.0
+            for _ in range(n_bisect):
+                t = 0.5 * (good + bad)
+                if final_check(a_lb + t * (g_lb - a_lb), a_ub + t * (g_ub - a_ub)).all_feasible:
+                    good = t
+                else:
+                    bad = t
+                n_repairs += 1
+            lb, ub = a_lb + good * (g_lb - a_lb), a_ub + good * (g_ub - a_ub)
+            if good == 0.0 and not final_check(lb, ub).all_feasible:
+                nan = np.full((m,), np.nan)
+                return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval,
+                                  a_lb, a_ub, n_repairs)
     d = ub - lb
     return GrowResult(lb, ub, float(0.5 * d @ d), n_tests, n_pass, STATUS_FOUND, n_eval, a_lb, a_ub, n_repairs)
 

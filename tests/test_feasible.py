@@ -407,3 +407,36 @@ def test_inert_padding_leaves_verdicts_unchanged():
     np.testing.assert_array_equal(targets_reached(b)[:, 3], True)
     np.testing.assert_array_equal(targets_reached(a), targets_reached(b)[:, :3])
     assert 0 < np.mean(is_feasible(a)) < 1  # both verdicts occur
+
+
+def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
+    from pccjax._feasible import _margins, _margins_jit, box_signed_distance
+    from pccjax._scenario import padded_for_evaluation
+
+    TOL = float(np.sqrt(np.finfo(np.float64).eps))  # config_margins' default singular_tol
+
+    # an empty box is at +inf with a zero gradient (how padded obstacles are inert)
+    empty = jnp.array([[jnp.inf] * 3, [-jnp.inf] * 3])
+    p = jnp.array([0.3, -0.2, 0.5])
+    assert float(box_signed_distance(p, empty)) == np.inf
+    np.testing.assert_array_equal(jax.grad(lambda x: box_signed_distance(x, empty))(p), 0.0)
+    boxes = [ONE_OBSTACLE, ([-1.0, -1.0, 0.2], [-0.5, 1.0, 0.6]), ([0.0, 0.4, 0.0], [0.2, 0.6, 2.0])]
+    sc3 = make_scenario(ONE, obstacles=boxes, spheres=[((0.0, 0.0, 1.2), 0.1)] * 3, targets=[ONE_TARGET])
+    sc4 = make_scenario(ONE, obstacles=boxes + boxes[:1], spheres=[((0.0, 0.0, 1.2), 0.1)] * 4, targets=[ONE_TARGET])
+    padded = padded_for_evaluation(sc3)
+    assert padded_for_evaluation(padded).n_obstacles == padded.n_obstacles == 4  # idempotent
+    qs = np.random.default_rng(7).uniform(ONE.q_lower, ONE.q_upper, (8, 3))
+    for q in qs:
+        m = config_margins(ONE, sc3, q)
+        assert m.clearance.shape == (6, 2) and m.target.shape == (1,)
+        direct = _margins(ONE, sc3, jnp.asarray(q), "curvature", TOL)  # unpadded, not jitted
+        for a, b in zip(m, direct):
+            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+        g_pad = jax.grad(lambda x: min_margin(config_margins(ONE, sc3, x)))(jnp.asarray(q))
+        g_raw = jax.grad(lambda x: min_margin(_margins(ONE, sc3, x, "curvature", TOL)))(jnp.asarray(q))
+        assert np.isfinite(np.asarray(g_pad)).all()
+        np.testing.assert_allclose(g_pad, g_raw, rtol=1e-12, atol=1e-14)
+    before = _margins_jit._cache_size()
+    config_margins(ONE, sc4, qs[0])  # 4 obstacles and spheres: the padded shapes of 3
+    config_margins(ONE, sc3, qs[1])
+    assert _margins_jit._cache_size() == before

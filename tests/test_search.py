@@ -236,3 +236,16 @@ def test_certify_paper_size_and_two_devices_agree():
     assert outs[0][0] == "1" and outs[1][0] == "2"
     assert outs[0][1:] == outs[1][1:]
     assert int(outs[0][4]) >= 10**6 and int(outs[0][5]) == 512 + 18 + 1
+
+
+def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
+    # a careless growth (4 samples per slab, no gradient search) ends in a box that
+    # fails the final check; with no cuts allowed, the bisection towards the anchor box
+    # must return a box that passes it
+    g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=400, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
+                 final_starts=4, final_pgd_steps=40, max_repairs=0)
+    assert g.status == STATUS_FOUND
+    assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
+    assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
+    cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
+    assert cert.all_feasible, cert
