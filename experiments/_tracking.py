@@ -17,10 +17,12 @@ import numpy as np
 
 import _common
 
-# Per size: Alg. 1 budget, motion timing [s], step [s]
+# Per size: Alg. 1 budget, motion timing [s], step [s] and the simulated horizon [s]:
+# every task of a size is simulated over the same horizon (the last waypoint held
+# after the path ends), so that all rollouts of a size share one compilation
 SIZES = {
-    "small": dict(n_trials=200, n_check=200, move_time=1.0, dwell_time=0.4, dt=1e-3),
-    "full": dict(n_trials=1000, n_check=1000, move_time=2.0, dwell_time=1.0, dt=1e-3),
+    "small": dict(n_trials=200, n_check=200, move_time=1.0, dwell_time=0.4, dt=1e-3, horizon=8.0),
+    "full": dict(n_trials=1000, n_check=1000, move_time=2.0, dwell_time=1.0, dt=1e-3, horizon=17.0),
 }
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 
@@ -54,7 +56,7 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
     path, ik = plan_waypoints(robot, (lb, ub), jnp.asarray(targets), jnp.asarray(q_start),
                               move_time=b["move_time"], dwell_time=b["dwell_time"], profile=profile)
     dt = b["dt"]
-    steps = int(round(path.duration / dt))
+    steps = max(int(round(path.duration / dt)), int(round(b["horizon"] / dt)))
     t = dt * np.arange(steps)
     q_ref = jax.vmap(path)(jnp.asarray(t))
     # exact time derivatives of the sampled path (forward mode in t), then the chart change

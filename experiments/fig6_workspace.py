@@ -14,6 +14,7 @@ uniform samples of the box (10^4 at the small size).
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -45,15 +46,24 @@ def _box_dict(res):
     }
 
 
+@functools.lru_cache(maxsize=None)
+def _min_margins():
+    """Jitted ``(robot, scenario, q (B, 3n)) -> (B,)`` min margins: the robot and the
+    scenario are arguments, so the three robots share one executable."""
+    import jax
+
+    from pccjax._feasible import config_margins, min_margin
+
+    return jax.jit(jax.vmap(lambda r, s, x: min_margin(config_margins(r, s, x)), in_axes=(None, None, 0)))
+
+
 def _feasible_fraction(key, robot, scenario, n):
     import jax
     import jax.numpy as jnp
 
-    from pccjax._feasible import config_margins, min_margin
-
     lo, hi = scenario.q_lower, scenario.q_upper
     q = lo[None, :] + jax.random.uniform(key, (n, lo.shape[0]), dtype=lo.dtype) * (hi - lo)[None, :]
-    mm = jax.jit(jax.vmap(lambda x: min_margin(config_margins(robot, scenario, x))))(q)
+    mm = _min_margins()(robot, scenario, q)
     return float(jnp.mean(mm >= 0)), np.asarray(q[jnp.argmax(mm)]), float(jnp.max(mm))
 
 

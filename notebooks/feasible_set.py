@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -34,22 +36,26 @@ from pccjax import (certify_box, config_margins, find_feasible_box, grow_box, is
 
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 N_TRIALS = N_CHECK = 100 if SMALL else 1000
-N_CERTIFY = 2**16 if SMALL else 1_000_000
+N_CERTIFY = 2**12 if SMALL else 1_000_000
+BLOCK = 2**12 if SMALL else 2**16  # samples per device call: the final check and the certification share it
 
 # %% [markdown]
-# A user-defined robot (two segments, lighter and stiffer than the paper's) and a
-# scenario: one wall, one tip target box, and the straight pose to be included.
-# The same can be written as a TOML file and read with `load_scenario`.
+# A user-defined robot (three shorter segments, lighter and stiffer than the paper's)
+# and a scenario: one wall, one tip target box, and the straight pose to be included.
+# The same can be written as a TOML file and read with `load_scenario`. (Any segment
+# count works; three, like the paper's robot, lets this notebook reuse executables
+# that the experiments compiled when both run in one test session.)
 
 # %%
-robot = p.make_robot(2, rest_length=0.8, mass=0.2, bend_stiffness=0.15, axial_stiffness=120.0, delta=0.15)
+robot = p.make_robot(3, rest_length=0.6, mass=0.2, bend_stiffness=0.15, axial_stiffness=120.0, delta=0.15)
+straight = [0.0, 0.0, -0.1] * 3
 scenario = make_scenario(
     robot,
     obstacles=[([0.35, -0.2, 0.0], [0.5, 0.2, 1.6])],
     targets=[([-0.8, -0.2, 0.9], [-0.4, 0.2, 1.4])],
-    target_configurations=[0.0, 0.0, -0.2, 0.0, 0.0, -0.2],
+    target_configurations=straight,
 )
-m = config_margins(robot, scenario, jnp.asarray([0.0, 0.0, -0.2, 0.0, 0.0, -0.2]))
+m = config_margins(robot, scenario, jnp.asarray(straight))
 print(m)
 print("straight pose feasible:", bool(is_feasible(m)))
 
@@ -63,7 +69,7 @@ key = jax.random.PRNGKey(0)
 for mode in ("paper", "anchored"):
     alg1 = find_feasible_box(key, robot, scenario, n_trials=N_TRIALS, n_check=N_CHECK, mode=mode)
     print(mode, alg1.status, "objective", alg1.objective, "configurations evaluated", alg1.n_evaluated)
-res = grow_box(key, robot, scenario, n_check_budget=N_TRIALS * N_CHECK // 10, n_final=2**16)
+res = grow_box(key, robot, scenario, n_check_budget=N_TRIALS * N_CHECK // 10, n_final=BLOCK)
 print("grow", res.status, "objective", res.objective, "configurations evaluated", res.n_evaluated)
 if alg1.objective > res.objective:
     res = alg1
@@ -75,9 +81,9 @@ box = (res.q_lb, res.q_ub)
 
 # %%
 if res.status == "found":
-    cert = certify_box(jax.random.PRNGKey(1), robot, scenario, box, n_samples=N_CERTIFY)
+    cert = certify_box(jax.random.PRNGKey(1), robot, scenario, box, n_samples=N_CERTIFY, block_size=BLOCK)
     print("certified:", bool(cert.certified), "min margin:", float(cert.min_margin))
-    tips = tip_workspace(jax.random.PRNGKey(2), robot, *box, 20_000)
+    tips = tip_workspace(jax.random.PRNGKey(2), robot, *box, 10_000 if SMALL else 100_000)
     print("workspace volume (5 cm voxels):", voxel_volume(tips), "m^3")
     fig, ax = plotting.figure_3d((5, 5))
     plotting.draw_scenario(ax, scenario)

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -33,10 +35,7 @@ ROOT = Path.cwd() if (Path.cwd() / "experiments").is_dir() else Path.cwd().paren
 sys.path.insert(0, str(ROOT / "experiments"))
 import _tracking  # noqa: E402
 
-SIZE = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full")
-if SIZE == "small":  # a short version of the task for the test run
-    _tracking.SIZES["small"] = dict(_tracking.SIZES["small"], n_trials=100, n_check=100, move_time=0.6,
-                                    dwell_time=0.2)
+SIZE = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full")  # "small": the short version the tests run
 
 # %% [markdown]
 # The square task: five targets in free space.

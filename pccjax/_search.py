@@ -485,6 +485,7 @@ def grow_box(
     final_pgd_steps: int = 100,
     schedule: str = "rounds",
     max_repairs: int = 8,
+    n_shrink: int = 4,
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
 ) -> GrowResult:
@@ -509,7 +510,7 @@ def grow_box(
     a violation found is cut off by moving the face across which the margin improves
     fastest (never into the anchor box) past the violating configuration, by 10 % of
     the box's width; if ``max_repairs`` cuts do not clear it, the box is shrunk
-    towards the anchor box (``n_bisect`` bisection steps on the segment between
+    towards the anchor box (``n_shrink`` bisection steps on the segment between
     them) to the largest one whose final check passes. A ``"found"`` box has passed
     its final check; an anchor box that fails it gives ``"anchor infeasible"``.
 
@@ -524,6 +525,7 @@ def grow_box(
       schedule: ``"rounds"`` or ``"greedy"`` (above).
       n_final: samples of each final check of the whole box (0 to skip).
       max_repairs: most cuts made by the final check (before the bisection towards the anchor box).
+      n_shrink: bisection steps towards the anchor box when the cuts did not clear it.
       n_ik_starts: IK starts per target box.
       max_hull_tests: feasible IK solutions tried per target box (smallest hull with
         the other anchors first; the first whose hull passes a test is kept).
@@ -539,6 +541,7 @@ def grow_box(
     n_bisect = _positive_int("n_bisect", n_bisect, 0)
     n_final = _positive_int("n_final", n_final, 0)
     max_repairs = _positive_int("max_repairs", max_repairs, 0)
+    n_shrink = _positive_int("n_shrink", n_shrink, 0)
     n_ik_starts = _positive_int("n_ik_starts", n_ik_starts)
     m = 3 * robot.n_segments
     lo, hi = _check_box(robot, scenario, (scenario.q_lower, scenario.q_upper), "scenario limits")
@@ -685,7 +688,7 @@ def grow_box(
             # box to this one that passes (bisection; t = 0 is the anchor box)
             g_lb, g_ub = lb, ub
             good, bad = 0.0, 1.0
-            for _ in range(n_bisect):
+            for _ in range(n_shrink):
                 t = 0.5 * (good + bad)
                 if final_check(a_lb + t * (g_lb - a_lb), a_ub + t * (g_ub - a_ub)).all_feasible:
                     good = t

@@ -1,11 +1,14 @@
-"""The paper's experiments end to end at the small size (through `pccjax reproduce`),
-their physical claims, and the CLI's error paths.
+"""End to end: the paper's experiments at the small size (through `pccjax reproduce`) and
+their physical claims, the CLI's error paths, and the notebooks.
 
-The end-to-end run (about 6 minutes of compilation and simulation on 2 cores) is in the
-slow tier: with it the default tier would exceed its 10-minute budget. The CLI's error
-paths run in the default tier."""
+All in one file so that one xdist worker runs them in this order: the notebooks
+(small size here; full size in the slow tier) then load from the run's compilation
+cache (tests/conftest.py) what the experiments compiled (e.g. the tracking rollout).
+Each notebook is kept as a jupytext .py file paired with its .ipynb; the test executes
+the .py source (converted in memory), so a stale .ipynb cannot hide an error."""
 
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -26,7 +29,6 @@ def metrics(out, name):
     return json.loads((out / name / "metrics.json").read_text())
 
 
-@pytest.mark.slow
 def test_every_experiment_writes_metrics_and_figures(reproduced):
     summary = json.loads((reproduced / "summary.json").read_text())
     assert set(summary["experiments"]) == set(cli.EXPERIMENTS)
@@ -38,7 +40,6 @@ def test_every_experiment_writes_metrics_and_figures(reproduced):
         assert not list((reproduced / name).glob(".*.tmp"))
 
 
-@pytest.mark.slow
 def test_fig6_boxes_and_workspaces(reproduced):
     m = metrics(reproduced, "fig6_workspace")
     for label, case in m["cases"].items():
@@ -56,7 +57,6 @@ def test_fig6_boxes_and_workspaces(reproduced):
         assert case["workspace_volume_m3"] > 0
 
 
-@pytest.mark.slow
 def test_fig7_boxes_are_certified(reproduced):
     m = metrics(reproduced, "fig7_obstacles")
     for name, s in m["scenarios"].items():
@@ -68,7 +68,6 @@ def test_fig7_boxes_are_certified(reproduced):
                 assert s["certification"]["violating_configuration"] is not None, name
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("name", ["fig8_square", "fig9_box"])
 def test_tracking_claims(reproduced, name):
     m = metrics(reproduced, name)
@@ -80,7 +79,6 @@ def test_tracking_claims(reproduced, name):
         assert m["min_clearance_m"] > 0.0 and m["min_backbone_clearance_m"] > 0.0
 
 
-@pytest.mark.slow
 def test_fig10_quintic_against_linear(reproduced):
     m = metrics(reproduced, "fig10_timeseries")
     for task in m["tasks"].values():
@@ -114,3 +112,45 @@ def test_cli_error_paths(tmp_path, capsys):
     assert cli.main(["reproduce", "--only", "fig99"]) == 2
     assert "fig99" in _one_error_line(capsys)
     assert cli.main(["track", "--task", "circle"]) == 2  # argparse: usage + one error line
+
+
+# ---------------------------------------------------------------------------------------
+# Notebooks
+# ---------------------------------------------------------------------------------------
+
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
+
+
+def execute(path: Path, size: str):
+    jupytext = pytest.importorskip("jupytext")
+    nbclient = pytest.importorskip("nbclient")
+    nb = jupytext.read(path)
+    env = {"PCCJAX_NOTEBOOK_SIZE": size, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}
+    old = {k: os.environ.get(k) for k in env}
+    os.environ.update(env)  # the kernel inherits them (and the compilation cache)
+    try:
+        nbclient.NotebookClient(nb, timeout=900, kernel_name="python3",
+                                resources={"metadata": {"path": str(path.parent)}}).execute()
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_executes_small(path):
+    execute(path, "small")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+def test_notebook_executes_full(path):
+    execute(path, "full")
+
+
+def test_paired_ipynb_exists():
+    assert {p.stem for p in NOTEBOOKS} >= {"model_tour", "feasible_set", "tracking", "identify"}
+    for path in NOTEBOOKS:
+        assert path.with_suffix(".ipynb").is_file(), f"{path.name}: run `jupytext --sync {path}`"

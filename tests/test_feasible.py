@@ -425,17 +425,17 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     sc4 = make_scenario(ONE, obstacles=boxes + boxes[:1], spheres=[((0.0, 0.0, 1.2), 0.1)] * 4, targets=[ONE_TARGET])
     padded = padded_for_evaluation(sc3)
     assert padded_for_evaluation(padded).n_obstacles == padded.n_obstacles == 4  # idempotent
-    qs = np.random.default_rng(7).uniform(ONE.q_lower, ONE.q_upper, (8, 3))
-    for q in qs:
-        m = config_margins(ONE, sc3, q)
-        assert m.clearance.shape == (6, 2) and m.target.shape == (1,)
-        direct = _margins(ONE, sc3, jnp.asarray(q), "curvature", TOL)  # unpadded, not jitted
-        for a, b in zip(m, direct):
-            np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
-        g_pad = jax.grad(lambda x: min_margin(config_margins(ONE, sc3, x)))(jnp.asarray(q))
-        g_raw = jax.grad(lambda x: min_margin(_margins(ONE, sc3, x, "curvature", TOL)))(jnp.asarray(q))
-        assert np.isfinite(np.asarray(g_pad)).all()
-        np.testing.assert_allclose(g_pad, g_raw, rtol=1e-12, atol=1e-14)
+    qs = jnp.asarray(np.random.default_rng(7).uniform(ONE.q_lower, ONE.q_upper, (8, 3)))
+    padded_m = jax.vmap(lambda x: config_margins(ONE, sc3, x))(qs)
+    raw = jax.jit(jax.vmap(lambda x: _margins(ONE, sc3, x, "curvature", TOL)))(qs)  # unpadded
+    assert padded_m.clearance.shape == (8, 6, 2) and padded_m.target.shape == (8, 1)
+    for a, b in zip(padded_m, raw):
+        np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
+    g_pad = jax.vmap(jax.grad(lambda x: min_margin(config_margins(ONE, sc3, x))))(qs)
+    g_raw = jax.jit(jax.vmap(jax.grad(lambda x: min_margin(_margins(ONE, sc3, x, "curvature", TOL)))))(qs)
+    assert np.isfinite(np.asarray(g_pad)).all()
+    np.testing.assert_allclose(g_pad, g_raw, rtol=1e-12, atol=1e-14)
+    config_margins(ONE, sc3, qs[0])
     before = _margins_jit._cache_size()
     config_margins(ONE, sc4, qs[0])  # 4 obstacles and spheres: the padded shapes of 3
     config_margins(ONE, sc3, qs[1])

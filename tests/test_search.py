@@ -243,7 +243,7 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     # fails the final check; with no cuts allowed, the bisection towards the anchor box
     # must return a box that passes it
     g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=400, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
-                 final_starts=4, final_pgd_steps=40, max_repairs=0)
+                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4)
     assert g.status == STATUS_FOUND
     assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
     assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
