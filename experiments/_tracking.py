@@ -105,18 +105,21 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
 
 
 @functools.lru_cache(maxsize=None)
-def task(name: str, size: str, seed: int, profile: str):
-    """Runs a task once per process (fig8/fig9 and fig10 share it)."""
+def task_box(name: str, size: str, seed: int):
+    """(robot, scenario, I_ref) of a task, found once per process for both profiles."""
     import jax
-    import jax.numpy as jnp
 
-    import pccjax as p
     from pccjax._scenario import load_scenario
 
     _common.check_size(size)
     robot, scenario = load_scenario(SCENARIOS / f"{name}.toml")
-    key = jax.random.PRNGKey(seed)
-    res = find_box(robot, scenario, key, size)
+    return robot, scenario, find_box(robot, scenario, jax.random.PRNGKey(seed), size)
+
+
+@functools.lru_cache(maxsize=None)
+def task(name: str, size: str, seed: int, profile: str):
+    """Runs a task once per process (fig8/fig9 and fig10 share it)."""
+    robot, scenario, res = task_box(name, size, seed)
     if res.status != "found":
         return {"status": res.status, "box": None}
     box = (np.asarray(res.q_lb), np.asarray(res.q_ub))
