@@ -25,7 +25,9 @@ from pathlib import Path
 
 import jax
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+# the checkout's own package first (an installed pccjax, e.g. an editable install of
+# another checkout, would otherwise be measured), and the NumPy reference
+sys.path[:0] = [str(Path(__file__).resolve().parents[1]), str(Path(__file__).resolve().parents[1] / "tests")]
 
 
 def _timeit(fn, *args, repeats=5):
@@ -42,7 +44,9 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--batch", type=int, default=100_000)
     ap.add_argument("--numpy-batch", type=int, default=2_000)
-    ap.add_argument("--chunk", type=int, default=2048)
+    # chunk: a divisor of the per-device batch (5e4 on two devices), so that lax.map
+    # compiles no remainder copy of the function (which doubles the compile time)
+    ap.add_argument("--chunk", type=int, default=2000)
     ap.add_argument("--float32", action="store_true")
     args = ap.parse_args()
     jax.config.update("jax_enable_x64", not args.float32)
@@ -63,7 +67,8 @@ def main():
 
     print(f"machine: {platform.machine()} {platform.processor() or ''}, {os.cpu_count()} cores; "
           f"jax {jax.__version__}, devices {jax.devices()}; dtype {np.dtype(dtype).name}; "
-          f"batch {args.batch}, chunk {args.chunk}; quad_order {robot.quad_order}")
+          f"batch {args.batch}, chunk {args.chunk}; quad_order {robot.quad_order}; "
+          f"pccjax from {Path(p.__file__).parent}; load average {os.getloadavg()[0]:.2f}")
 
     L0, m = np.asarray(robot.rest_length, np.float64), np.asarray(robot.mass, np.float64)
     g = np.asarray(robot.gravity, np.float64)
@@ -98,7 +103,7 @@ def main():
         else:
             t_np, ratio = f"{'-':>9s}", f"{'-':>10s}"
         ok = "ok" if t <= target else "MISSED"
-        print(f"{name:36s} {t:10.3f} {target:7.1f} {t_compile:10.2f} {t_np} {ratio}  {ok}")
+        print(f"{name:36s} {t:10.3f} {target:7.1f} {t_compile:10.2f} {t_np} {ratio}  {ok}  (load {os.getloadavg()[0]:.2f})", flush=True)
     print("numpy forward_dynamics baseline omits the Coriolis term (it has none).")
 
 

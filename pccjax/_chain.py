@@ -19,10 +19,11 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
-from ._kinematics import _as_curvature, _segment_rt
+from ._kinematics import _as_curvature
 from ._robot import Robot
-from ._special import cosc_sq, sinc3_sq
+from ._special import sca
 from ._trig import sincos
 
 
@@ -41,16 +42,8 @@ def arc_centroid(k_i, length):
     """Exact centroid ``integral_0^1 t(s) ds = L (-kx A, -ky A, C)`` (3,) of one
     segment's arc, in the segment's base frame."""
     kx, ky, dl = k_i[0], k_i[1], k_i[2]
-    u = kx * kx + ky * ky
-    A, C = sinc3_sq(u), cosc_sq(u)
+    S, C, A = sca(kx * kx + ky * ky)[0]
     return (length + dl) * jnp.stack([-kx * A, -ky * A, C])
-
-
-def _local(k_i, length, s):
-    """Local frame, node positions and exact centroid of one segment."""
-    R, t_end = _segment_rt(k_i, length, 1.0)
-    _, t_nodes = _segment_rt(k_i, length, s)
-    return R, t_end, t_nodes, arc_centroid(k_i, length)
 
 
 def _dk_dq(q_i):
@@ -63,124 +56,232 @@ def _dk_dq(q_i):
     )
 
 
-def _vee(W):
-    """(3, 3, c) skew matrices -> (3, c) axial vectors."""
-    return jnp.stack([W[2, 1], W[0, 2], W[1, 0]])
+def _mm(A, B):
+    """Batched small matrix product (..., a, b) x (..., b, c) as multiply-add (no dot)."""
+    out = A[..., :, 0, None] * B[..., None, 0, :]
+    for i in range(1, A.shape[-1]):
+        out = out + A[..., :, i, None] * B[..., None, i, :]
+    return out
+
+
+def _mv(A, x):
+    """Batched small matrix-vector product (..., a, b) x (..., b)."""
+    out = A[..., :, 0] * x[..., 0, None]
+    for i in range(1, A.shape[-1]):
+        out = out + A[..., :, i] * x[..., i, None]
+    return out
+
+
+def _local(k, rest_length, s):
+    """Closed-form local quantities of every segment, vectorized over segments.
+
+    Args:
+      k: (n, 3) curvature coordinates; rest_length (n,); s: (m,) node fractions.
+
+    Returns (all in each segment's base frame; the last axis of a Jacobian is the
+    segment's own curvature coordinate kx, ky, dL):
+      rho (n, 3, 3) end rotation, t (n, 3) end offset, dt (n, 3, 3),
+      p (n, m, 3) node offsets, dp (n, m, 3, 3), omega (n, 3, 3) angular velocity of
+      the end frame, a (n, 3) arc centroid, da (n, 3, 3).
+
+    With X = s kx, Y = s ky, l = s L and U = X^2 + Y^2, a point of the arc is
+    ``l (-X C(U), -Y C(U), S(U))``; the end rotation is ``exp([w]x)`` with
+    ``w = (ky, -kx, 0)``, so its angular velocity is ``J_l(w) dw`` with the left
+    Jacobian ``J_l = I + C [w]x + A [w]x^2``.
+    """
+    dtype = k.dtype
+    sp = jnp.concatenate([jnp.asarray(s, dtype).reshape(-1), jnp.ones(1, dtype)])  # (m+1,)
+    kx, ky, dl = k[:, 0], k[:, 1], k[:, 2]
+    L = rest_length + dl
+    u = kx * kx + ky * ky
+    us = (sp * sp)[None, :] * u[:, None]  # (n, m+1); the last column is u exactly
+    (S, C, A), (S1, C1, A1) = sca(us, 1)
+    X, Y = sp[None, :] * kx[:, None], sp[None, :] * ky[:, None]
+    ell = sp[None, :] * L[:, None]
+    shape = jnp.stack([-X * C, -Y * C, S], axis=-1)  # (n, m+1, 3)
+    P = ell[..., None] * shape
+    g = (sp[None, :] * ell)[..., None]
+    dP = jnp.stack(
+        [
+            g * jnp.stack([-C - 2 * X * X * C1, -2 * X * Y * C1, 2 * X * S1], axis=-1),
+            g * jnp.stack([-2 * X * Y * C1, -C - 2 * Y * Y * C1, 2 * Y * S1], axis=-1),
+            sp[None, :, None] * shape,
+        ],
+        axis=-1,
+    )  # (n, m+1, 3, 3)
+    Se, Ce, Ae, Ce1, Ae1 = S[:, -1], C[:, -1], A[:, -1], C1[:, -1], A1[:, -1]
+    z = jnp.zeros_like(kx)
+    rho = jnp.stack(
+        [
+            jnp.stack([1 - kx * kx * Ce, -kx * ky * Ce, -kx * Se], axis=-1),
+            jnp.stack([-kx * ky * Ce, 1 - ky * ky * Ce, -ky * Se], axis=-1),
+            jnp.stack([kx * Se, ky * Se, 1 - u * Ce], axis=-1),
+        ],
+        axis=-2,
+    )
+    omega = jnp.stack(
+        [
+            jnp.stack([Ae * kx * ky, 1 - Ae * kx * kx, z], axis=-1),
+            jnp.stack([Ae * ky * ky - 1, -Ae * kx * ky, z], axis=-1),
+            jnp.stack([-Ce * ky, Ce * kx, z], axis=-1),
+        ],
+        axis=-2,
+    )
+    a = L[:, None] * jnp.stack([-kx * Ae, -ky * Ae, Ce], axis=-1)
+    Ln = L[:, None]
+    da = jnp.stack(
+        [
+            Ln * jnp.stack([-Ae - 2 * kx * kx * Ae1, -2 * kx * ky * Ae1, 2 * kx * Ce1], axis=-1),
+            Ln * jnp.stack([-2 * kx * ky * Ae1, -Ae - 2 * ky * ky * Ae1, 2 * ky * Ce1], axis=-1),
+            jnp.stack([-kx * Ae, -ky * Ae, Ce], axis=-1),
+        ],
+        axis=-1,
+    )
+    return rho, P[:, -1], dP[:, -1], P[:, :-1], dP[:, :-1], omega, a, da
+
+
+def _cross_cols(w, x):
+    """w x x for the columns of w (..., 3, c) and a vector x (..., 3) -> (..., 3, c)."""
+    w0, w1, w2 = w[..., 0, :], w[..., 1, :], w[..., 2, :]
+    x0, x1, x2 = x[..., 0, None], x[..., 1, None], x[..., 2, None]
+    return jnp.stack([w1 * x2 - w2 * x1, w2 * x0 - w0 * x2, w0 * x1 - w1 * x0], axis=-2)
+
+
+def _cross(a, b, axis=-1):
+    """a x b along ``axis`` (broadcasting), as multiply-adds."""
+    a0, a1, a2 = (jnp.take(a, i, axis=axis) for i in range(3))
+    b0, b1, b2 = (jnp.take(b, i, axis=axis) for i in range(3))
+    return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=axis)
+
+
+def _sum(x, axis):
+    """Sum over a small static axis as a chain of adds (XLA's CPU reductions over
+    tiny axes are several times slower than the fused elementwise form)."""
+    axis = axis % x.ndim
+    out = jnp.take(x, 0, axis=axis)
+    for i in range(1, x.shape[axis]):
+        out = out + jnp.take(x, i, axis=axis)
+    return out
+
+
+def _rev_cumsum_exclusive(x):
+    """y[j] = sum_{i > j} x[i] over the leading (segment) axis."""
+    parts = [jnp.zeros_like(x[0])]
+    for j in reversed(range(1, x.shape[0])):
+        parts.append(parts[-1] + x[j])
+    return jnp.stack(parts[::-1])
 
 
 def segments(robot: Robot, q, chart: str, s):
-    """Base-frame :class:`Segment` data for every segment, base to tip (a list).
+    """Base-frame :class:`Segment` data of all segments, stacked along a leading
+    segment axis (each field has shape (n, ...)).
 
-    The local (per-segment) work is vectorized over segments; only the chain of
-    frames is sequential.
+    The local (per-segment) work is closed-form and vectorized over segments and
+    nodes (:func:`_local`); only the chain of frames is sequential. ``s`` may be
+    empty (no nodes: gravity only).
     """
     n = robot.n_segments
     k = _as_curvature(robot, q, chart)
     dtype = k.dtype
-    local = lambda kj, length: _local(kj, length, s)
-    R, t_end, t_nodes, cen = jax.vmap(local)(k, robot.rest_length)
-    dR, dt_end, dt_nodes, dcen = jax.vmap(jax.jacfwd(local))(k, robot.rest_length)
+    rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = _local(k, robot.rest_length, s)
     if chart == "paper":
-        E = jax.vmap(_dk_dq)(jnp.asarray(q).reshape(n, 3))
-        dR = jnp.einsum("nabc,ncd->nabd", dR, E)
-        dt_end = jnp.einsum("nac,ncd->nad", dt_end, E)
-        dt_nodes = jnp.einsum("nmac,ncd->nmad", dt_nodes, E)
-        dcen = jnp.einsum("nac,ncd->nad", dcen, E)
-    omega_local = jax.vmap(lambda dr, r: _vee(jnp.einsum("abc,db->adc", dr, r)))(dR, R)
+        E = jax.vmap(_dk_dq)(jnp.asarray(q).reshape(n, 3))  # (n, 3, 3)
+        dt_end = _mm(dt_end, E)
+        dt_nodes = _mm(dt_nodes, E[:, None])
+        omega_local = _mm(omega_local, E)
+        dcen = _mm(dcen, E)
     Rws, ows = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
     for j in range(n):  # frames S_0 .. S_n
-        ows.append(ows[j] + Rws[j] @ t_end[j])
-        Rws.append(Rws[j] @ R[j])
-    Rw, ow, o_end = jnp.stack(Rws[:-1]), jnp.stack(ows[:-1]), jnp.stack(ows[1:])
-    omega = jnp.einsum("nab,nbc->nac", Rw, omega_local)
-    v_end = jnp.einsum("nab,nbc->nac", Rw, dt_end)
-    v0 = v_end - jnp.cross(jnp.swapaxes(omega, 1, 2), o_end[:, None, :]).swapaxes(1, 2)
-    nodes = ow[:, None, :] + jnp.einsum("nmb,nab->nma", t_nodes, Rw)
-    node_vel = jnp.einsum("nab,nmbc->nmac", Rw, dt_nodes)
-    centroid = ow + jnp.einsum("nab,nb->na", Rw, cen)
-    centroid_vel = jnp.einsum("nab,nbc->nac", Rw, dcen)
-    return [
-        Segment(omega[j], v0[j], nodes[j], node_vel[j], centroid[j], centroid_vel[j])
-        for j in range(n)
-    ]
+        ows.append(ows[j] + _mv(Rws[j], t_end[j]))
+        if j + 1 < n:
+            Rws.append(_mm(Rws[j], rho[j]))
+    Rw, ow, o_end = jnp.stack(Rws), jnp.stack(ows[:-1]), jnp.stack(ows[1:])
+    omega = _mm(Rw, omega_local)
+    v0 = _mm(Rw, dt_end) - _cross_cols(omega, o_end)
+    nodes = ow[:, None, :] + _mv(Rw[:, None], t_nodes)
+    node_vel = _mm(Rw[:, None], dt_nodes)
+    centroid = ow + _mv(Rw, cen)
+    centroid_vel = _mm(Rw, dcen)
+    return Segment(omega, v0, nodes, node_vel, centroid, centroid_vel)
 
 
-def _rigid_form(omega_a, v0_a, omega_b, v0_b, mass, first, inertia):
-    """sum over a rigid point set of (v0_a + w_a x x).(v0_b + w_b x x), (c_a, c_b).
+def mass_matrix(robot: Robot, segs: Segment, mw):
+    """B (3n, 3n) from :func:`segments` and the node mass weights mw (n, m).
 
-    mass: scalar; first: (3,) sum m x; inertia: (3, 3) sum m (|x|^2 I - x x^T).
+    Block (j, k), j <= k, of coordinates a of segment j and b of segment k: the
+    segments i > k move rigidly under both, so they enter through their composite
+    mass M, first moment h and inertia I about the origin,
+    ``M v0_a.v0_b + v0_a.(w_b x h) + v0_b.(w_a x h) + w_a^T I w_b``; the nodes of
+    segment k add ``v0_a.U_b + w_a.X_b`` (j < k) with ``U = sum w u``,
+    ``X = sum w p x u``, or ``sum w u_a.u_b`` (j = k). Everything is vectorized over
+    the (j, k) pairs as fused multiply-adds.
     """
-    t = mass * v0_a.T @ v0_b
-    t = t + v0_a.T @ jnp.cross(omega_b.T, first[None, :]).T
-    t = t + (v0_b.T @ jnp.cross(omega_a.T, first[None, :]).T).T
-    return t + omega_a.T @ inertia @ omega_b
-
-
-def mass_matrix(robot: Robot, segs, mw):
-    """B (3n, 3n) from :func:`segments` and the node mass weights mw (n, m)."""
     n = robot.n_segments
-    dtype = segs[0].nodes.dtype
-    eye = jnp.eye(3, dtype=dtype)
-    # composite moments of segments i > k, from the tip
-    comp = [None] * n
-    M, h, P = jnp.zeros((), dtype), jnp.zeros(3, dtype), jnp.zeros((3, 3), dtype)
-    for k in reversed(range(n)):
-        comp[k] = (M, h, jnp.trace(P) * eye - P)
-        p, w = segs[k].nodes, mw[k]
-        M = M + jnp.sum(w)
-        h = h + w @ p
-        P = P + jnp.einsum("m,ma,mb->ab", w, p, p)
-    blocks = [[None] * n for _ in range(n)]
-    for k in range(n):
-        sk, w = segs[k], mw[k]
-        U = jnp.einsum("m,mac->ac", w, sk.node_vel)  # sum w u_b
-        X = jnp.einsum("m,mac->ac", w, jnp.cross(sk.nodes[:, :, None], sk.node_vel, axis=1))
-        for j in range(k + 1):
-            sj = segs[j]
-            blk = _rigid_form(sj.omega, sj.v0, sk.omega, sk.v0, *comp[k])
-            if j < k:
-                blk = blk + sj.omega.T @ X + sj.v0.T @ U
-            else:
-                blk = blk + jnp.einsum("m,mac,mad->cd", w, sk.node_vel, sk.node_vel)
-            blocks[j][k] = blk
-            blocks[k][j] = blk.T
-    return jnp.block(blocks)
+    p, u = segs.nodes, segs.node_vel  # (n, m, 3), (n, m, 3, c)
+    dtype = p.dtype
+    W = mw[:, :, None]
+    m_seg = _sum(mw, 1)  # (n,)
+    h_seg = _sum(W * p, 1)  # (n, 3)
+    P_seg = _sum(W[..., None] * p[..., :, None] * p[..., None, :], 1)  # (n, 3, 3)
+    M = _rev_cumsum_exclusive(m_seg)  # beyond segment k
+    h = _rev_cumsum_exclusive(h_seg)
+    P = _rev_cumsum_exclusive(P_seg)
+    trP = P[:, 0, 0] + P[:, 1, 1] + P[:, 2, 2]
+    inertia = trP[:, None, None] * jnp.eye(3, dtype=dtype)[None] - P  # (n, 3, 3)
+    U = _sum(W[..., None] * u, 1)  # (n, 3, c)
+    X = _sum(W[..., None] * _cross(p[..., None], u, axis=-2), 1)  # (n, 3, c)
+    own = _sum(_sum(W[..., None, None] * u[..., :, None] * u[..., None, :], 2), 1)  # (n, c, c)
+    # pairs (j, k): row factors of segment j (axis 0), column factors of segment k (axis 1)
+    Vj, Oj = segs.v0[:, None, :, :, None], segs.omega[:, None, :, :, None]  # (j, 1, 3, a, 1)
+    Vk, Ok = segs.v0[None, :, :, None, :], segs.omega[None, :, :, None, :]  # (1, k, 3, 1, b)
+    hk = h[None, :, :, None, None]
+    IOk = _mm(inertia, segs.omega)[None, :, :, None, :]
+    dot = lambda x, y: _sum(x * y, 2)
+    T_rigid = (
+        M[None, :, None, None] * dot(Vj, Vk)
+        + dot(Vj, _cross(Ok, hk, axis=2))
+        + dot(Vk, _cross(Oj, hk, axis=2))
+        + dot(Oj, IOk)
+    )  # (j, k, a, b)
+    T_nodes = dot(Vj, U[None, :, :, None, :]) + dot(Oj, X[None, :, :, None, :])  # j < k only
+    j_idx = np.arange(n)
+    upper = (j_idx[:, None] < j_idx[None, :])[:, :, None, None]
+    on_diag = (j_idx[:, None] == j_idx[None, :])[:, :, None, None]
+    blocks = T_rigid + jnp.where(upper, T_nodes, jnp.where(on_diag, own[None, :], 0.0))
+    blocks = jnp.where(upper | on_diag, blocks, jnp.swapaxes(jnp.swapaxes(blocks, 0, 1), 2, 3))
+    c = blocks.shape[-1]
+    return jnp.swapaxes(blocks, 1, 2).reshape(n * c, n * c)
 
 
-def generalized_force(robot: Robot, segs, forces, moments, own):
+def generalized_force(robot: Robot, segs: Segment, forces, moments, own):
     """Generalized forces of node forces summed per segment.
 
     Args:
-      forces: list of (3,) total force on segment i; moments: list of (3,) total
-        moment about the origin on segment i; own: list of (c,) the segment's own
-        generalized force (its node-level term).
+      forces: (n, 3) total force on segment i; moments: (n, 3) total moment about the
+        origin on segment i; own: (n, c) the segment's own generalized force (its
+        node-level term).
 
     Returns:
       (3n,) with entry (j, a) = omega_ja . N_{>j} + v0_ja . F_{>j} + own_j[a].
     """
-    n = robot.n_segments
-    out = [None] * n
-    F = jnp.zeros_like(forces[0])
-    N = jnp.zeros_like(moments[0])
-    for j in reversed(range(n)):
-        out[j] = segs[j].omega.T @ N + segs[j].v0.T @ F + own[j]
-        F, N = F + forces[j], N + moments[j]
-    return jnp.concatenate(out)
+    F = _rev_cumsum_exclusive(forces)[:, :, None]
+    N = _rev_cumsum_exclusive(moments)[:, :, None]
+    return (_sum(segs.omega * N + segs.v0 * F, 1) + own).reshape(-1)
 
 
-def gravity(robot: Robot, segs):
+def gravity(robot: Robot, segs: Segment):
     """G (3n,) = dU/dq with U = -sum_i m_i g . centroid_i."""
-    forces = [robot.mass[i] * robot.gravity for i in range(robot.n_segments)]
-    moments = [jnp.cross(segs[i].centroid, forces[i]) for i in range(robot.n_segments)]
-    own = [segs[i].centroid_vel.T @ forces[i] for i in range(robot.n_segments)]
+    forces = robot.mass[:, None] * robot.gravity[None, :]  # (n, 3)
+    moments = _cross(segs.centroid, forces)
+    own = _sum(segs.centroid_vel * forces[:, :, None], 1)
     return -generalized_force(robot, segs, forces, moments, own)
 
 
-def coriolis_force(robot: Robot, segs, mw, acc):
+def coriolis_force(robot: Robot, segs: Segment, mw, acc):
     """C(q, qd) qd (3n,) = sum_nodes w m J^T (J_dot qd), from the node accelerations
     ``acc`` (n, m, 3) at zero qdd and the node mass weights mw (n, m)."""
-    n = robot.n_segments
-    forces = [mw[i] @ acc[i] for i in range(n)]
-    moments = [mw[i] @ jnp.cross(segs[i].nodes, acc[i]) for i in range(n)]
-    own = [jnp.einsum("m,mac,ma->c", mw[i], segs[i].node_vel, acc[i]) for i in range(n)]
+    W = mw[:, :, None]
+    forces = _sum(W * acc, 1)
+    moments = _sum(W * _cross(segs.nodes, acc), 1)
+    own = _sum(_sum(W[..., None] * segs.node_vel * acc[..., None], 2), 1)
     return generalized_force(robot, segs, forces, moments, own)

@@ -62,19 +62,15 @@ def _node_jacobians(robot: Robot, q, chart: str, s):
     segment j < i, with its own node velocity for j = i, and not at all for j > i.
     """
     segs = _chain.segments(robot, q, chart, s)
-    rows = []
-    for i, si in enumerate(segs):
-        blocks = []
-        for j, sj in enumerate(segs):
-            if j < i:
-                rigid = jnp.cross(sj.omega.T[None, :, :], si.nodes[:, None, :]) + sj.v0.T[None]
-                blocks.append(rigid.swapaxes(1, 2))
-            elif j == i:
-                blocks.append(si.node_vel)
-            else:
-                blocks.append(jnp.zeros_like(si.node_vel))
-        rows.append(jnp.concatenate(blocks, axis=-1))
-    return jnp.stack(rows)
+    n, m = robot.n_segments, segs.nodes.shape[1]
+    c = segs.node_vel.shape[-1]
+    # rigid[i, j] (m, 3, c): motion of the nodes of segment i under the coordinates of j
+    rigid = _chain._cross_cols(segs.omega[None, :, None], segs.nodes[:, None]) + segs.v0[None, :, None]
+    own = segs.node_vel[:, None] * jnp.eye(n, dtype=segs.nodes.dtype)[:, :, None, None, None]
+    i_idx = np.arange(n)
+    below = (i_idx[None, :] < i_idx[:, None])[:, :, None, None, None]  # j < i
+    J = jnp.where(below, rigid, own)  # (i, j, m, 3, c)
+    return jnp.moveaxis(J, 1, 3).reshape(n, m, 3, n * c)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -144,7 +140,8 @@ def gravity_vector(robot: Robot, q, *, chart: str = "paper"):
       (3n,) [N m for angles and curvatures, N for lengths].
     """
     q = _check_config(robot, q, chart)
-    return jax.grad(_potential_gravity, argnums=1)(robot, q, chart)
+    no_nodes = jnp.zeros((0,), dtype=q.dtype)  # the exact centroids need no quadrature
+    return _chain.gravity(robot, _chain.segments(robot, q, chart, no_nodes))
 
 
 def _curvature_sq(robot: Robot, q, chart: str):

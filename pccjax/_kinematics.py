@@ -18,7 +18,7 @@ import jax
 import jax.numpy as jnp
 
 from ._robot import Robot
-from ._special import cosc_sq, sinc_sq
+from ._special import sca
 from ._trig import sincos
 
 CHARTS = ("paper", "curvature")
@@ -105,7 +105,7 @@ def _segment_rt(k_i, length, s):
     kx, ky = s * k_i[0], s * k_i[1]
     ell = s * (length + k_i[2])
     u = kx * kx + ky * ky
-    S, C = sinc_sq(u), cosc_sq(u)
+    S, C, _ = sca(u)[0]
     xs, ys = kx * S, ky * S  # cphi sin(th), sphi sin(th)
     R = jnp.stack(
         [
