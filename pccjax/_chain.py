@@ -20,6 +20,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
+from jax import lax
 
 from ._kinematics import _as_curvature
 from ._robot import Robot
@@ -28,14 +29,15 @@ from ._trig import sincos
 
 
 class Segment(NamedTuple):
-    """Per-segment quantities in the base frame (c = the segment's 3 coordinates)."""
+    """Quantities of all n segments in the base frame, stacked along a leading
+    segment axis (c = a segment's 3 coordinates, m = quadrature nodes)."""
 
-    omega: jax.Array  # (3, c) angular velocity of S_j per coordinate
-    v0: jax.Array  # (3, c) velocity of the point at the origin per coordinate
-    nodes: jax.Array  # (m, 3) quadrature node positions
-    node_vel: jax.Array  # (m, 3, c) node velocities per own coordinate
-    centroid: jax.Array  # (3,) exact arc centroid
-    centroid_vel: jax.Array  # (3, c) centroid velocity per own coordinate
+    omega: jax.Array  # (n, 3, c) angular velocity of S_j per coordinate
+    v0: jax.Array  # (n, 3, c) velocity of the point at the origin per coordinate
+    nodes: jax.Array  # (n, m, 3) quadrature node positions
+    node_vel: jax.Array  # (n, m, 3, c) node velocities per own coordinate
+    centroid: jax.Array  # (n, 3) exact arc centroid
+    centroid_vel: jax.Array  # (n, 3, c) centroid velocity per own coordinate
 
 
 def arc_centroid(k_i, length):
@@ -149,8 +151,8 @@ def _cross_cols(w, x):
 
 def _cross(a, b, axis=-1):
     """a x b along ``axis`` (broadcasting), as multiply-adds."""
-    a0, a1, a2 = (jnp.take(a, i, axis=axis) for i in range(3))
-    b0, b1, b2 = (jnp.take(b, i, axis=axis) for i in range(3))
+    a0, a1, a2 = (lax.index_in_dim(a, i, axis, keepdims=False) for i in range(3))
+    b0, b1, b2 = (lax.index_in_dim(b, i, axis, keepdims=False) for i in range(3))
     return jnp.stack([a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0], axis=axis)
 
 
@@ -158,9 +160,9 @@ def _sum(x, axis):
     """Sum over a small static axis as a chain of adds (XLA's CPU reductions over
     tiny axes are several times slower than the fused elementwise form)."""
     axis = axis % x.ndim
-    out = jnp.take(x, 0, axis=axis)
+    out = lax.index_in_dim(x, 0, axis, keepdims=False)
     for i in range(1, x.shape[axis]):
-        out = out + jnp.take(x, i, axis=axis)
+        out = out + lax.index_in_dim(x, i, axis, keepdims=False)
     return out
 
 
@@ -285,3 +287,29 @@ def coriolis_force(robot: Robot, segs: Segment, mw, acc):
     moments = _sum(W * _cross(segs.nodes, acc), 1)
     own = _sum(_sum(W[..., None] * segs.node_vel * acc[..., None], 2), 1)
     return generalized_force(robot, segs, forces, moments, own)
+
+
+def _cumsum_exclusive(x):
+    """y[i] = sum_{j < i} x[j] over the leading (segment) axis."""
+    parts = [jnp.zeros_like(x[0])]
+    for j in range(x.shape[0] - 1):
+        parts.append(parts[-1] + x[j])
+    return jnp.stack(parts)
+
+
+def node_accelerations(segs: Segment, dsegs: Segment, qd):
+    """Node accelerations at zero qdd, ``J_dot qd`` (n, m, 3), from the segments and
+    their derivative ``dsegs`` along ``qd`` (``jax.jvp`` of :func:`segments`).
+
+    A node p of segment i moves with ``v = Vc_i + Wc_i x p + u_i qd_i``, where
+    ``Wc_i = sum_{j<i} omega_j qd_j`` and ``Vc_i = sum_{j<i} v0_j qd_j``; so
+    ``a = dVc_i + dWc_i x p + Wc_i x p_dot + du_i qd_i``.
+    """
+    n = segs.omega.shape[0]
+    qs = qd.reshape(n, -1)[:, None, :]  # (n, 1, c)
+    Wc = _cumsum_exclusive(_sum(segs.omega * qs, 2))  # (n, 3)
+    dWc = _cumsum_exclusive(_sum(dsegs.omega * qs, 2))
+    dVc = _cumsum_exclusive(_sum(dsegs.v0 * qs, 2))
+    q_nodes = qs[:, None]  # (n, 1, 1, c)
+    own = _sum(dsegs.node_vel * q_nodes, 3)  # (n, m, 3)
+    return dVc[:, None] + _cross(dWc[:, None], segs.nodes) + _cross(Wc[:, None], dsegs.nodes) + own

@@ -220,6 +220,42 @@ def energy(robot: Robot, q, qd, *, chart: str = "paper"):
     return kinetic, _potential_gravity(robot, q, chart) + elastic
 
 
+def _cholesky_solve(A, b):
+    """``A^-1 b`` for a small symmetric positive definite ``A`` (k, k), unrolled.
+
+    Right-looking Cholesky and the two triangular solves as vector multiply-adds, so
+    that under ``vmap`` it fuses like the rest of the model (measured here: about
+    1.5 us per 9 x 9 solve in the sharded, chunked batch of :func:`pccjax.batched`,
+    where forward_dynamics with the batched LAPACK factor and solve did not finish
+    a batch of 4000 in 5 minutes); it
+    differentiates like any other arithmetic.
+    """
+    k = A.shape[-1]
+    idx = np.arange(k)
+    cols, diag = [], []
+    for j in range(k):
+        d = jnp.sqrt(A[j, j])
+        col = jnp.where(idx >= j, A[:, j] / d, 0.0)  # column j of L
+        cols.append(col)
+        diag.append(d)
+        if j + 1 < k:
+            A = A - col[:, None] * col[None, :]
+    y = b
+    ys = []
+    for j in range(k):  # L y = b
+        yj = y[j] / diag[j]
+        ys.append(yj)
+        y = y - cols[j] * yj
+    x = jnp.stack(ys)
+    L = jnp.stack(cols, axis=1)
+    out = [None] * k
+    for j in reversed(range(k)):  # L^T x = y
+        xj = x[j] / diag[j]
+        out[j] = xj
+        x = x - L[j] * xj  # row j of L
+    return jnp.stack(out)
+
+
 @functools.partial(jax.jit, static_argnames=("chart",))
 def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     """Accelerations from eq. (1): ``qdd = B^-1 (tau - C qd - G - K q - D qd)``.
@@ -240,9 +276,10 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     qd = _check_config(robot, qd, chart, "qd")
     tau = _check_config(robot, tau, chart, "tau")
     s, mw = _node_weights(robot, q.dtype)
-    segs = _chain.segments(robot, q, chart, s)
+    # one forward-mode pass over the chain gives B, G and the node accelerations
+    segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
     B = _chain.mass_matrix(robot, segs, mw)
-    c = _chain.coriolis_force(robot, segs, mw, _node_accelerations(robot, q, qd, chart, s))
+    c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd))
     G = _chain.gravity(robot, segs)
     rhs = tau - c - G - _stiffness_diag(robot, chart) * q - _damping_diag(robot, q, chart) * qd
     if chart == "paper":
@@ -250,4 +287,4 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
         straight = straight.at[:, 0].set(q.reshape(-1, 3)[:, 1] == 0).reshape(-1)
         B = B + jnp.diag(straight.astype(B.dtype))
         rhs = jnp.where(straight, 0.0, rhs)
-    return jax.scipy.linalg.cho_solve(jax.scipy.linalg.cho_factor(B), rhs)
+    return _cholesky_solve(B, rhs)
