@@ -4,9 +4,9 @@ Scenario: a one-segment robot (``--segments`` to change) 20-40 % off the nominal
 closed-loop PD excitation (eq. 17 with the nominal model), RK4 at 1 ms with a
 zero-order hold, noise-free record of ``--steps`` steps (default 1000, 1 s), five
 parameters (masses, stiffnesses, dampings) fitted from the nominal guess. For each
-method (equation error; rollout with windows of 50 steps) and optimiser (L-BFGS
-with its zoom line search; Adam, step 0.03 halved every 100 steps) it reports, in
-one run:
+method (equation error; rollout with windows of 50 steps) and optimiser
+(Levenberg-Marquardt, ``optimizer="levenberg_marquardt"``; L-BFGS with its zoom
+line search; Adam, step 0.03 halved every 100 steps) it reports, in one run:
 
 - compile time (the first call) and wall time of the fit after compilation (a
   second, identical call: the compiled steps are cached);
@@ -16,8 +16,10 @@ one run:
 - baselines measured in the same run: for the equation error, NumPy linear least
   squares on the same regression (``equation_error_lstsq``: the one-shot
   solution); for the rollout, a central finite-difference gradient (2 P loss
-  evaluations) against one reverse-mode gradient of the same loss, both compiled
-  and timed after compilation.
+  evaluations) against one gradient of the same loss (forward mode, as
+  :func:`fit_parameters` computes it), both compiled and timed after
+  compilation; with ``--reverse``, also the compile and run time of
+  ``jax.value_and_grad`` (reverse mode) of the plain rollout, the former way.
 
 Each figure is one timed run after compilation; the machine may be shared, so
 rerun for stable numbers. Run from the repository root::
@@ -111,6 +113,10 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=1000)
     ap.add_argument("--window", type=int, default=50)
     ap.add_argument("--no-adam", action="store_true", help="skip the Adam fits")
+    ap.add_argument("--no-lbfgs-rollout", action="store_true",
+                    help="skip the rollout L-BFGS fit (its line search compiles the loss again)")
+    ap.add_argument("--reverse", action="store_true",
+                    help="also time reverse-mode value_and_grad of the rollout (slow to compile)")
     ap.add_argument("--adam-steps", type=int, default=500,
                     help="step limit of the Adam fits (the rollout one costs a gradient per step)")
     args = ap.parse_args(argv)
@@ -123,6 +129,8 @@ def main(argv=None) -> int:
 
     ee = dict(method="equation_error", filter_window=9, filter_order=6)
     print("equation error")
+    row("Levenberg-Marquardt", timed_fit(nominal, true, data, optimizer="levenberg_marquardt",
+                                         steps=100, **ee))
     lb = timed_fit(nominal, true, data, optimizer=optax.lbfgs(), steps=300, **ee)
     row("L-BFGS", lb)
     if not args.no_adam:
@@ -136,8 +144,10 @@ def main(argv=None) -> int:
 
     ro = dict(method="rollout", window=args.window)
     print(f"rollout (windows of {args.window} steps)")
-    lb = timed_fit(nominal, true, data, optimizer=optax.lbfgs(), steps=300, **ro)
-    row("L-BFGS", lb)
+    row("Levenberg-Marquardt", timed_fit(nominal, true, data, optimizer="levenberg_marquardt",
+                                         steps=100, **ro))
+    if not args.no_lbfgs_rollout:
+        row("L-BFGS", timed_fit(nominal, true, data, optimizer=optax.lbfgs(), steps=300, **ro))
     if not args.no_adam:
         row("Adam (default)", timed_fit(nominal, true, data, steps=args.adam_steps, **ro))
     loss = make_loss(nominal, data, **ro)
@@ -159,9 +169,19 @@ def main(argv=None) -> int:
             lo = value(({**u, name: u[name] - e}, None), aux)
             fd[(name, i)] = (float(hi) - float(lo)) / (2 * h)
     t_fd = time.perf_counter() - t0
-    print(f"  {'one gradient: reverse mode':34s} {t_ad:8.3f} s")
+    print(f"  {'one gradient: forward mode':34s} {t_ad:8.3f} s")
     print(f"  {'baseline: central differences':34s} {t_fd:8.3f} s ({2 * len(fd)} loss evaluations)"
           f"  -> FD / AD ratio {t_fd / t_ad:.2f}")
+    if args.reverse:
+        plain = getattr(loss.fn, "fun", loss.fn)  # the rollout without its custom_vjp
+        rev = jax.jit(jax.value_and_grad(plain))
+        t0 = time.perf_counter()
+        compiled = rev.lower(v0, aux).compile()
+        t_c = time.perf_counter() - t0
+        jax.block_until_ready(compiled(v0, aux))
+        t0 = time.perf_counter()
+        jax.block_until_ready(compiled(v0, aux))
+        print(f"  {'one gradient: reverse mode':34s} {time.perf_counter() - t0:8.3f} s  (trace + compile {t_c:.1f} s)")
     return 0
 
 

@@ -9,9 +9,13 @@ added to the measured configurations (no velocities are measured). From the
 nominal guess:
 
 1. ``method="equation_error"`` (L-BFGS) on Savitzky-Golay derivatives;
-2. ``method="rollout"`` (L-BFGS, multiple shooting over windows of 50 steps, free
-   window initial states with a continuity penalty), started from the
-   equation-error fit, on the first part of the record.
+2. ``method="rollout"`` (Levenberg-Marquardt, multiple shooting over windows of
+   100 steps, free window initial states with a continuity penalty, started from
+   the Savitzky-Golay fit of the record), started from the equation-error fit,
+   on the first ``rollout_samples`` samples of the record. The free initial
+   states matter: with the window starts fixed at the smoothed record the
+   errors in those starts bias the fit (measured, one segment, 1 s: axial
+   damping -51 %).
 
 Both fits then predict a held-out motion (another reference and start) open loop,
 from its measured initial state with its measured forces, compared with the
@@ -26,12 +30,13 @@ measurement. Writes into ``--out`` (default ``results/identify/``):
 Run from the repository root::
 
     python experiments/identify.py            # two segments, about 10 minutes on 2 cores
-    python experiments/identify.py --small    # one segment, short records, a few minutes
+    python experiments/identify.py --small    # one segment, 2 s record, a few minutes
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import platform
 import sys
@@ -66,12 +71,12 @@ def settings(small: bool) -> dict:
     error with 1 mm noise needs a wide filter (+-100 ms: narrower ones amplify the
     noise in the accelerations and bias the fit); the rollout fit uses the first
     ``rollout_samples`` samples of the record (its cost grows with the length)."""
-    common = dict(dt=1e-3, window=50, filter_window=201, filter_order=4)
+    common = dict(dt=1e-3, window=100, filter_window=201, filter_order=4, rollout_steps=30)
     if small:
         return dict(common, segments=1, train_steps=2000, heldout_steps=1000,
-                    rollout_samples=1001, ee_steps=200, rollout_steps=50)
+                    rollout_samples=2001, ee_steps=200)
     return dict(common, segments=2, train_steps=4000, heldout_steps=2000,
-                rollout_samples=2001, ee_steps=300, rollout_steps=100)
+                rollout_samples=2001, ee_steps=300)
 
 
 def make_robots(n: int, rng):
@@ -199,7 +204,7 @@ def run(out: Path, seed: int, small: bool) -> dict:
     m = cfg["rollout_samples"]
     head = MotionData(t=train_meas.t[:m], q=train_meas.q[:m], f=train_meas.f[:m])
     fits["rollout"] = fit_parameters(
-        fits["equation error"].robot, head, method="rollout", optimizer=optax.lbfgs(),
+        fits["equation error"].robot, head, method="rollout", optimizer="levenberg_marquardt",
         steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True,
         filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
     )
@@ -243,6 +248,8 @@ def main(argv=None) -> int:
     parser.add_argument("--out", type=Path, default=Path("results/identify"))
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--small", action="store_true", help="one segment, short records")
+    parser.add_argument("--json", action="store_true",
+                        help="end with one JSON line (errors, held-out RMS, timings)")
     args = parser.parse_args(argv)
     m = run(args.out, args.seed, args.small)
     for label in m["max_abs_rel_error"]:
@@ -250,6 +257,8 @@ def main(argv=None) -> int:
               f"held-out RMS {m['heldout_rms'][label]:.2e}   {m['status'][label]['message']}")
     print(f"{'nominal':15s} held-out RMS {m['heldout_rms']['nominal']:.2e}")
     print(f"wrote {args.out}/loss.png, parameters.png, heldout.png, metrics.json")
+    if args.json:
+        print(json.dumps({k: m[k] for k in ("max_abs_rel_error", "heldout_rms", "timings_s")}))
     return 0
 
 

@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -22,8 +24,12 @@
 # added to the measured configurations. We fit
 #
 # 1. by **equation error** (eq. 1 on Savitzky-Golay derivatives: fast), then
-# 2. by **rollout** (multiple-shooting simulation error), started from 1,
+# 2. by **rollout** (multiple-shooting simulation error, the window initial states
+#    free and tied by a continuity penalty), started from 1,
 #
+# both with the built-in Levenberg-Marquardt solver
+# (`optimizer="levenberg_marquardt"`; any optax optimiser works too, in many more
+# evaluations),
 # and compare the open-loop predictions of a held-out motion.
 # `experiments/identify.py` is the full-size version of this notebook.
 
@@ -35,14 +41,11 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
 import numpy as np
-import optax
-
 import pccjax as pj
 from pccjax._control import PDController, Reference, State, default_gains
 from pccjax._simulation import simulate, trajectory_reference
 from pccjax.identification import (
     ForcePlayback,
-    MotionData,
     fit_parameters,
     motion_data_from_trajectory,
 )
@@ -54,7 +57,8 @@ true = pj.make_robot(1, mass=0.5, bend_stiffness=0.13, axial_stiffness=80.0,
                      bend_damping=0.028, axial_damping=0.27)
 DT, STEPS, NOISE = 1e-3, 2000, 1e-3  # 1 kHz, 2 s
 # the test run executes the notebook at PCCJAX_NOTEBOOK_SIZE=small: equation error only
-# (the rollout fit's compilation alone takes minutes)
+# (the rollout fit compiles its Jacobian in about a minute on 2 cores, then runs 20
+# windows per evaluation)
 import os  # noqa: E402
 
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
@@ -88,14 +92,15 @@ measured = train._replace(q=train.q + NOISE * rng.normal(size=train.q.shape), qd
 
 # %%
 # the equation error on the whole record, with a wide (+-100 ms) filter against the noise
-ee = fit_parameters(nominal, measured, method="equation_error", optimizer=optax.lbfgs(),
-                    steps=200, filter_window=201, filter_order=4)
-# the rollout on its first second, 20 windows of 50 steps with free initial states
-first = MotionData(t=measured.t[:1001], q=measured.q[:1001], f=measured.f[:1001])
+ee = fit_parameters(nominal, measured, method="equation_error", optimizer="levenberg_marquardt",
+                    filter_window=201, filter_order=4)
+# the rollout on the whole record: 20 windows of 100 steps, free initial states
+# (started from the smoothed record; with fixed starts their errors bias the fit)
 fits = [("equation error", ee)]
 if not SMALL:
-    ro = fit_parameters(ee.robot, first, method="rollout", optimizer=optax.lbfgs(), steps=50,
-                        window=50, free_initial_states=True, filter_window=201, filter_order=4)
+    ro = fit_parameters(ee.robot, measured, method="rollout", optimizer="levenberg_marquardt",
+                        steps=30, window=100, free_initial_states=True, filter_window=201,
+                        filter_order=4)
     fits.append(("rollout", ro))
 for label, res in fits:
     err = [100 * (float(getattr(res.robot, n)[0]) / float(getattr(true, n)[0]) - 1) for n in NAMES]

@@ -18,9 +18,26 @@ Two ways of fitting it to a record :class:`MotionData` ``(t, q, f, qd)``:
   drifts. With ``free_initial_states=True`` the window initial states are
   optimisation variables too (started from the data), tied together by a
   continuity penalty on the gap between each window's end and the next window's
-  start. The integrator is :func:`pccjax.simulate`'s RK4 with the record's own step,
-  so a record produced by :func:`pccjax.simulate` is reproduced exactly by the
-  true parameters.
+  start. Without a measured ``qd`` the window starts are taken from the
+  Savitzky-Golay fit of ``q`` (smoothed configuration and its derivative), not
+  from the raw samples. With noisy data the starts should be free: fixed starts
+  carry the estimation error of the smoothed state into every window and bias
+  the parameters (measured on the test record, 1 mm noise, 1 s: axial damping
+  -51 % with fixed starts, +3 % free, 0.2 % for the other parameters). The
+  integrator is :func:`pccjax.simulate`'s RK4 with the record's own step, so a
+  record produced by :func:`pccjax.simulate` is reproduced exactly by the true
+  parameters.
+
+  The gradient is computed by forward mode: each window's trajectory depends on
+  the P log-parameters and on its own 6n-dimensional start only, so
+  ``jax.jacfwd`` with P (+ 6n) tangents per window, vmapped over the windows,
+  gives the whole residual Jacobian, from which the gradient ``J^T r`` follows.
+  It is exact, and it compiles several times faster than reverse mode through
+  the checkpointed scans of the simulator (measured, one segment, 4 windows of
+  50 steps, XLA O0, 2 loaded cores: 12 s trace + 17-31 s compile against 16 s +
+  96 s for ``jax.value_and_grad``). The rollout loss is a ``jax.custom_vjp`` so
+  that ``jax.grad`` of it (inside an optax line search, say) uses the same
+  forward-mode gradient.
 
 ``method="equation_error"``
   Eq. 1 is evaluated at every sample with ``k``, ``kd``, ``kdd`` from a
@@ -48,7 +65,18 @@ and the gradient is scale free), any subset of :data:`FITTABLE`, each either per
 segment ((n,) values) or shared by all segments (one value). The optimiser is any
 optax transformation: Adam by default; :func:`optax.lbfgs` (with its zoom line
 search, driven through :func:`optax.value_and_grad_from_state`) converges in far
-fewer gradient evaluations on these smooth least-squares losses.
+fewer gradient evaluations on these smooth least-squares losses. Both losses
+are sums of squares, and ``optimizer="levenberg_marquardt"`` (the string
+:data:`LEVENBERG_MARQUARDT`) selects a built-in Levenberg-Marquardt solver on
+the residual Jacobian (the forward-mode one above for the rollout, ``A diag(z)``
+for the equation error), with Marquardt's column scaling, Nielsen's damping
+update and a trust region of a factor ``e^0.5`` per step on the parameters. It
+runs the one compiled Jacobian function and solves the small normal equations
+with NumPy on the host, so nothing else is compiled, and it converges in a
+handful of evaluations (measured: equation error 5, rollout noise-free 6 with
+fixed starts, 30 with free starts from the nominal guess, 9 for the noisy record
+from the equation-error fit), where L-BFGS needed tens to hundreds and its line
+search must be compiled with the loss inside it.
 
 The losses are pure, jittable functions of the parameters; :func:`make_loss`
 exposes them. Compiled steps are cached per (method, robot structure, parameter
@@ -411,16 +439,19 @@ def _windows(data: MotionData, window: int, dtype, filt) -> _Windows:
     S = (T - 1) // window
     if S < 1:
         raise ValueError(f"window: {window} steps is longer than the record ({T - 1} steps)")
-    if data.qd is not None:
-        qd = data.qd
-    else:
-        fw, fo = filt
-        qd = savgol(data.q, dt, window=min(fw, T - (1 - T % 2)), order=fo)[1]
     starts = np.arange(S) * window
+    if data.qd is not None:
+        qd, k_start = data.qd, data.q[starts]
+    else:
+        # no measured velocity: the window initial states come from the
+        # Savitzky-Golay fit, both the configuration (smoothed) and its velocity
+        fw, fo = filt
+        qs, qd, _ = savgol(data.q, dt, window=min(fw, T - (1 - T % 2)), order=fo)
+        k_start = qs[starts]
     idx = starts[:, None] + np.arange(window + 1)[None, :]
     cast = lambda a: jnp.asarray(a, dtype)
     return _Windows(
-        k0=cast(data.q[starts]),
+        k0=cast(k_start),
         kd0=cast(qd[starts]),
         f=cast(data.f[idx[:, :-1]]),
         q=cast(data.q[idx]),
@@ -430,16 +461,24 @@ def _windows(data: MotionData, window: int, dtype, filt) -> _Windows:
     )
 
 
-def _rollout_loss(robot0, spec, window, free, continuity, variables, w: _Windows):
-    u, x0 = variables
-    robot = _with_values(robot0, _values(spec, u))
-    k0, kd0 = (x0 if free else (w.k0, w.kd0))
+def _window_sim(robot0, spec, window, w: _Windows):
+    """``(u, k_start, kd_start, f) -> (W + 1, 6n)`` simulated ``(k, kd)`` over one window."""
 
-    def one(k_start, kd_start, f):
+    def sim(u, k_start, kd_start, f):
+        robot = _with_values(robot0, _values(spec, u))
         traj = simulate(robot, ForcePlayback(f, w.dt), State(k_start, kd_start), dt=w.dt, steps=window)
-        return traj.k, traj.kd
+        return jnp.concatenate([traj.k, traj.kd], axis=-1)
 
-    k, kd = jax.vmap(one)(k0, kd0, w.f)  # (S, W + 1, 3n)
+    return sim
+
+
+def _rollout_loss(robot0, spec, window, free, continuity, variables, w: _Windows):
+    """The rollout loss (value only; :func:`_rollout_eval` has its gradient)."""
+    u, x0 = variables
+    k0, kd0 = (x0 if free else (w.k0, w.kd0))
+    m = w.q.shape[-1]
+    x = jax.vmap(lambda a, b, f: _window_sim(robot0, spec, window, w)(u, a, b, f))(k0, kd0, w.f)
+    k, kd = x[..., :m], x[..., m:]  # (S, W + 1, 3n)
     err = (k - w.q) / w.q_scale[None, None, :]
     if not free:
         err = err[:, 1:]  # k[:, 0] is the data itself
@@ -449,6 +488,91 @@ def _rollout_loss(robot0, spec, window, free, continuity, variables, w: _Windows
         gap_v = (kd[:-1, -1] - kd0[1:]) / w.v_scale[None, :]
         loss = loss + 0.5 * continuity * (jnp.mean(gap_k**2) + jnp.mean(gap_v**2))
     return loss
+
+
+class _RolloutJacobian(NamedTuple):
+    """Residuals of the rollout loss and their Jacobians, per window.
+
+    ``loss = 0.5 * |err|^2 / err.size + 0.5 * c_gap * |gap|^2`` with
+    ``c_gap = continuity / ((S - 1) 3n)``; the gap of window ``s`` also depends
+    on the start of window ``s + 1``, through ``-gap_scale`` (diagonal).
+    ``x`` stands for a window's own initial state ``(k0, kd0)`` (6n,).
+    """
+
+    err: jax.Array  # (S, W', 3n) normalised configuration errors (W' = W + 1 if free else W)
+    err_u: jax.Array  # (S, W', 3n, P) d err / d u (log-parameters, spec order)
+    err_x: Any  # (S, W', 3n, 6n) d err / d x or None (initial states not free)
+    gap: Any  # (S - 1, 6n) normalised continuity gaps (k, kd) or None
+    gap_u: Any  # (S - 1, 6n, P)
+    gap_x: Any  # (S - 1, 6n, 6n) d gap_s / d x_s
+    gap_scale: Any  # (6n,): d gap_s / d x_{s+1} = -diag(gap_scale)
+    c_gap: Any  # () weight of |gap|^2
+
+
+def _rollout_jacobian(robot0, spec, window, free, continuity, variables, w: _Windows) -> _RolloutJacobian:
+    """Residuals and their Jacobians by forward mode, one window at a time.
+
+    Each window's trajectory depends on the P log-parameters and on its own
+    6n-dimensional start only, so ``jax.jacfwd`` with P (+ 6n) tangents per
+    window (vmapped over the windows) gives the whole Jacobian; it compiles
+    several times faster than reverse mode through the checkpointed scans of
+    :func:`pccjax.simulate`, and is exact.
+    """
+    u, x0 = variables
+    k0, kd0 = (x0 if free else (w.k0, w.kd0))
+    S, _, m = w.q.shape
+    sim = _window_sim(robot0, spec, window, w)
+
+    def sim_twice(*a):  # the trajectory as the aux output too: one primal pass
+        y = sim(*a)
+        return y, y
+
+    argnums = (0, 1, 2) if free else (0,)
+    jac = jax.jacfwd(sim_twice, argnums=argnums, has_aux=True)
+    jacs, x = jax.vmap(lambda a, b, f: jac(u, a, b, f))(k0, kd0, w.f)  # x: (S, W + 1, 6n)
+    x_u = jnp.concatenate([jacs[0][name] for name in spec.names], axis=-1)  # (S, W + 1, 6n, P)
+    x_x = jnp.concatenate([jacs[1], jacs[2]], axis=-1) if free else None  # (S, W + 1, 6n, 6n)
+    qs = w.q_scale
+    err = (x[..., :m] - w.q) / qs[None, None, :]
+    err_u = x_u[..., :m, :] / qs[None, None, :, None]
+    err_x = None if x_x is None else x_x[..., :m, :] / qs[None, None, :, None]
+    if not free:
+        err, err_u = err[:, 1:], err_u[:, 1:]
+    gap = gap_u = gap_x = gap_scale = None
+    c_gap = jnp.zeros((), err.dtype)
+    if free and S > 1:
+        gap_scale = 1.0 / jnp.concatenate([qs, w.v_scale])
+        x_next = jnp.concatenate([k0[1:], kd0[1:]], axis=-1)
+        gap = (x[:-1, -1] - x_next) * gap_scale[None, :]
+        gap_u = x_u[:-1, -1] * gap_scale[None, :, None]
+        gap_x = x_x[:-1, -1] * gap_scale[None, :, None]
+        c_gap = jnp.asarray(continuity / ((S - 1) * m), err.dtype)
+    return _RolloutJacobian(err, err_u, err_x, gap, gap_u, gap_x, gap_scale, c_gap)
+
+
+def _rollout_value_and_grad(spec, variables, J: _RolloutJacobian):
+    """Loss and gradient (the pytree of ``variables``) from :class:`_RolloutJacobian`."""
+    u, x0 = variables
+    n_err = J.err.size
+    value = 0.5 * jnp.sum(J.err**2) / n_err
+    g_u = jnp.einsum("swi,swip->p", J.err, J.err_u) / n_err
+    g_x = None
+    if J.err_x is not None:
+        g_x = jnp.einsum("swi,swij->sj", J.err, J.err_x) / n_err  # (S, 6n)
+    if J.gap is not None:
+        value = value + 0.5 * J.c_gap * jnp.sum(J.gap**2)
+        g_u = g_u + J.c_gap * jnp.einsum("si,sip->p", J.gap, J.gap_u)
+        own = J.c_gap * jnp.einsum("si,sij->sj", J.gap, J.gap_x)
+        nxt = -J.c_gap * J.gap * J.gap_scale[None, :]
+        g_x = g_x + jnp.pad(own, ((0, 1), (0, 0))) + jnp.pad(nxt, ((1, 0), (0, 0)))
+    grad_u, i = {}, 0
+    for name, size in zip(spec.names, spec.sizes()):
+        grad_u[name] = g_u[i : i + size]
+        i += size
+    if g_x is None:
+        return value, (grad_u, None)
+    m = x0[0].shape[-1]
+    return value, (grad_u, (g_x[:, :m], g_x[:, m:]))
 
 
 # ---------------------------------------------------------------------------
@@ -614,12 +738,32 @@ class _LossKey(NamedTuple):
 
 
 def _loss_fn(robot_static, key: _LossKey):
-    """The loss ``(variables, (robot0, aux)) -> scalar`` for a static key."""
-    if key.method == "rollout":
+    """The loss ``(variables, (robot0, aux)) -> scalar`` for a static key.
 
+    The rollout loss is a ``jax.custom_vjp``: evaluated alone it is a plain
+    rollout; differentiated (by :func:`jax.grad` or inside an optimiser's line
+    search) its gradient comes from the forward-mode Jacobian of
+    :func:`_rollout_jacobian` instead of reverse mode through the simulator.
+    """
+    if key.method == "rollout":
+        args = (key.spec, key.window, key.free, key.continuity)
+
+        @jax.custom_vjp
         def fn(variables, aux):
             robot0, w = aux
-            return _rollout_loss(robot0, key.spec, key.window, key.free, key.continuity, variables, w)
+            return _rollout_loss(robot0, *args, variables, w)
+
+        def fwd(variables, aux):
+            robot0, w = aux
+            J = _rollout_jacobian(robot0, *args, variables, w)
+            value, grad = _rollout_value_and_grad(key.spec, variables, J)
+            return value, (grad, aux)
+
+        def bwd(res, ct):
+            grad, aux = res
+            return jax.tree.map(lambda g: ct * g, grad), jax.tree.map(jnp.zeros_like, aux)
+
+        fn.defvjp(fwd, bwd)
 
     else:
 
@@ -740,18 +884,48 @@ _DEFAULT_ADAM = optax.adam(optax.exponential_decay(3e-2, transition_steps=100, d
 steps (one module-level object, so its compiled steps are reused)."""
 
 _STEP_CACHE: dict = {}
+import os as _os
+_DEBUG = bool(_os.environ.get('PCCJAX_LM_DEBUG'))
 
 
 def _uses_linesearch(optimizer, state) -> bool:
     return optax.tree_utils.tree_get(state, "num_linesearch_steps", None) is not None
 
 
+def _rollout_eval_fn(robot0, key):
+    """The cached, jitted ``(variables, aux) -> (loss, grad, _RolloutJacobian)``."""
+    cache_key = ("rollout_eval", key, jax.tree_util.tree_structure(robot0), robot0.dtype)
+    hit = _STEP_CACHE.get(cache_key)
+    if hit is None:
+        args = (key.spec, key.window, key.free, key.continuity)
+
+        def evaluate(variables, aux):
+            robot0, w = aux
+            J = _rollout_jacobian(robot0, *args, variables, w)
+            value, grad = _rollout_value_and_grad(key.spec, variables, J)
+            return value, grad, J
+
+        hit = _STEP_CACHE[cache_key] = jax.jit(evaluate)
+    return hit
+
+
 def _value_and_grad_fn(robot0, key):
-    """The cached, jitted ``(variables, aux) -> (loss, grad)`` for a static key."""
+    """The cached ``(variables, aux) -> (loss, grad)`` for a static key (jitted;
+    for the rollout, a view of :func:`_rollout_eval_fn`: one compilation serves
+    the first-order optimisers and Levenberg-Marquardt)."""
     cache_key = ("value_and_grad", key, jax.tree_util.tree_structure(robot0), robot0.dtype)
     hit = _STEP_CACHE.get(cache_key)
     if hit is None:
-        hit = _STEP_CACHE[cache_key] = jax.jit(jax.value_and_grad(_loss_fn(robot0, key)))
+        if key.method == "rollout":
+            evaluate = _rollout_eval_fn(robot0, key)
+
+            def hit(variables, aux):
+                value, grad, _ = evaluate(variables, aux)
+                return value, grad
+
+        else:
+            hit = jax.jit(jax.value_and_grad(_loss_fn(robot0, key)))
+        _STEP_CACHE[cache_key] = hit
     return hit
 
 
@@ -807,6 +981,170 @@ def _step_fn(robot0, key, optimizer, linesearch):
     return step
 
 
+LEVENBERG_MARQUARDT = "levenberg_marquardt"
+"""``optimizer=`` value selecting the built-in Levenberg-Marquardt solver."""
+
+
+def _theta(spec, variables):
+    """The variables as one NumPy vector: log-parameters (spec order), then the
+    window starts ``(k0_s, kd0_s)`` window by window (free initial states)."""
+    u, x0 = variables
+    parts = [np.asarray(u[name], np.float64).ravel() for name in spec.names]
+    if x0 is not None:
+        parts.append(np.concatenate([np.asarray(x0[0]), np.asarray(x0[1])], axis=1).ravel())
+    return np.concatenate(parts)
+
+
+def _variables(spec, theta, like, dtype):
+    """Inverse of :func:`_theta` (``like``: variables of the same structure)."""
+    u, i = {}, 0
+    for name, size in zip(spec.names, spec.sizes()):
+        u[name] = jnp.asarray(theta[i : i + size], dtype)
+        i += size
+    if like[1] is None:
+        return u, None
+    S, m = like[1][0].shape
+    X = theta[i:].reshape(S, 2 * m)
+    return u, (jnp.asarray(X[:, :m], dtype), jnp.asarray(X[:, m:], dtype))
+
+
+def _rollout_residuals(P, J: _RolloutJacobian):
+    """Dense residual vector r and its Jacobian (loss = |r|^2 / 2) from the
+    per-window blocks, columns in the order of :func:`_theta`."""
+    err = np.asarray(J.err)
+    S, Wp, m = err.shape
+    se = 1.0 / math.sqrt(err.size)
+    free = J.err_x is not None
+    nx = 0 if not free else np.asarray(J.err_x).shape[-1]
+    ncol = P + S * nx
+    Je = np.zeros((S, Wp * m, ncol))
+    Je[:, :, :P] = np.asarray(J.err_u).reshape(S, Wp * m, P) * se
+    rows = [err.ravel() * se]
+    if free:
+        ex = np.asarray(J.err_x).reshape(S, Wp * m, nx) * se
+        for s in range(S):
+            Je[s, :, P + s * nx : P + (s + 1) * nx] = ex[s]
+    blocks = [Je.reshape(S * Wp * m, ncol)]
+    if J.gap is not None:
+        sg = math.sqrt(float(J.c_gap))
+        gap = np.asarray(J.gap)
+        Jg = np.zeros((S - 1, nx, ncol))
+        Jg[:, :, :P] = np.asarray(J.gap_u) * sg
+        gx = np.asarray(J.gap_x) * sg
+        nxt = -np.diag(np.asarray(J.gap_scale)) * sg
+        for s in range(S - 1):
+            Jg[s, :, P + s * nx : P + (s + 1) * nx] = gx[s]
+            Jg[s, :, P + (s + 1) * nx : P + (s + 2) * nx] = nxt
+        rows.append(gap.ravel() * sg)
+        blocks.append(Jg.reshape((S - 1) * nx, ncol))
+    return np.concatenate(rows), np.concatenate(blocks, axis=0)
+
+
+def _least_squares_problem(robot0, key, variables, aux):
+    """``theta -> (loss, r, J)`` on the host (loss = |r|^2 / 2) and theta0."""
+    spec = key.spec
+    P = sum(spec.sizes())
+    dtype = robot0.dtype
+    if key.method == "rollout":
+        evaluate = _rollout_eval_fn(robot0, key)
+
+        def problem(theta):
+            value, _, J = evaluate(_variables(spec, theta, variables, dtype), aux)
+            r, Jm = _rollout_residuals(P, J)
+            return float(value), r, Jm
+
+    else:
+        reg = aux[1]
+        A, b = np.asarray(reg.A, np.float64), np.asarray(reg.b, np.float64)
+        sc = 1.0 / math.sqrt(b.shape[0])
+
+        def problem(theta):
+            z = np.exp(theta)
+            r = (A @ z + b) * sc
+            return 0.5 * float(r @ r), r, A * (z * sc)[None, :]
+
+    return problem, _theta(spec, variables)
+
+
+def _levenberg_marquardt(problem, theta, steps, gtol, xtol, n_log, max_log_step=0.5):
+    """Levenberg-Marquardt with Marquardt's column scaling and Nielsen's damping
+    update. Every step is one evaluation of ``(loss, r, J)``; a rejected trial
+    raises the damping and is not an iterate.
+
+    Returns:
+      ``(thetas, losses, status fields)``: the accepted iterates (start first).
+    """
+    value, r, J = problem(theta)
+    evals, lam, nu = 1, 1e-3, 2.0
+    thetas, losses = [theta], [value]
+    converged, message, k = False, f"stopped after {steps} steps", 0
+    gnorm = math.inf
+    for k in range(steps):
+        if not math.isfinite(value):
+            message = f"loss not finite at step {k}"
+            break
+        g = J.T @ r
+        gnorm = float(np.max(np.abs(g)))
+        if gnorm <= gtol:
+            converged, message = True, f"gradient below gtol at step {k}"
+            break
+        d = np.sqrt(np.sum(J**2, axis=0))
+        d = np.maximum(d, 1e-12 * max(float(d.max()), 1e-300))
+        Js = J / d[None, :]
+        A, gs = Js.T @ Js, Js.T @ r
+        y = -np.linalg.solve(A + lam * np.eye(A.shape[0]), gs)
+        step = y / d
+        big = float(np.max(np.abs(step[:n_log]))) / max_log_step
+        if big > 1.0:  # a trust region on the log-parameters: at most a factor e^0.5
+            y, step = y / big, step / big
+        if float(np.max(np.abs(step))) <= xtol:
+            converged, message = True, f"step below xtol at step {k}"
+            break
+        predicted = -(gs @ y) - 0.5 * (y @ A @ y)
+        trial = theta + step
+        value2, r2, J2 = problem(trial)
+        evals += 1
+        rho = (value - value2) / predicted if predicted > 0 and math.isfinite(value2) else -1.0
+        if _DEBUG:
+            print(f"LM {k}: loss {value:.3e} -> {value2:.3e} rho {rho:.3f} lam {lam:.1e} |g| {gnorm:.1e} |step| {np.max(np.abs(step)):.1e}")
+        if rho > 0:
+            theta, value, r, J = trial, value2, r2, J2
+            thetas.append(theta)
+            losses.append(value)
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+        else:
+            lam *= nu
+            nu *= 2.0
+            if lam > 1e16:
+                converged = True
+                message = f"no decrease at step {k} (the loss is stationary to round-off)"
+                break
+    return thetas, losses, converged, (k + 1 if not converged else k), float(value), gnorm, evals, message
+
+
+def _fit_lm(robot0, key, variables, aux, steps, gtol, xtol) -> FitResult:
+    spec = key.spec
+    problem, theta0 = _least_squares_problem(robot0, key, variables, aux)
+    thetas, losses, converged, nsteps, value, gnorm, evals, message = _levenberg_marquardt(
+        problem, theta0, steps, gtol, xtol, sum(spec.sizes())
+    )
+    hist = {n: [] for n in spec.names}
+    for th in thetas:
+        vals = _values(spec, _variables(spec, th, variables, robot0.dtype)[0])
+        for n in spec.names:
+            hist[n].append(np.asarray(vals[n]))
+    best = int(np.nanargmin(np.where(np.isfinite(losses), losses, np.inf)))
+    u = _variables(spec, thetas[best], variables, robot0.dtype)[0]
+    robot = robot0.replace(**{n: np.asarray(v) for n, v in _values(spec, u).items()})
+    status = FitStatus(
+        converged=converged, steps=nsteps, loss=float(losses[best]), grad_norm=gnorm,
+        grad_evals=evals, message=message,
+    )
+    return FitResult(robot=robot, losses=np.asarray(losses), status=status,
+                     history={n: np.stack(v) for n, v in hist.items()})
+
+
 def fit_parameters(
     robot0: Robot,
     data: MotionData,
@@ -838,7 +1176,10 @@ def fit_parameters(
       optimizer: an optax ``GradientTransformation`` on the log-parameters;
         ``None``: Adam (step 0.03, halved every 100 steps). ``optax.lbfgs()``
         converges in far fewer evaluations here. The same object reuses its
-        compiled steps across calls.
+        compiled steps across calls. Or ``"levenberg_marquardt"``: the built-in
+        Levenberg-Marquardt solver (module docstring), the fastest here; each of
+        its ``steps`` is one evaluation of the residual Jacobian, and
+        ``losses``/``history`` hold its accepted iterates.
       steps: maximum optimiser steps.
       window: rollout: steps per shooting window (``(T - 1) // window`` windows;
         the trailing samples are not used).
@@ -867,13 +1208,19 @@ def fit_parameters(
             raise ValueError(f"{name}: must be a number >= 0, got {v!r}")
     if optimizer is None:
         optimizer = _DEFAULT_ADAM
-    if not isinstance(optimizer, optax.GradientTransformation):
-        raise ValueError(f"optimizer: expected an optax GradientTransformation, got {type(optimizer).__name__}")
+    lm = isinstance(optimizer, str) and optimizer == LEVENBERG_MARQUARDT
+    if not lm and not isinstance(optimizer, optax.GradientTransformation):
+        raise ValueError(
+            f"optimizer: expected an optax GradientTransformation or {LEVENBERG_MARQUARDT!r}, "
+            f"got {type(optimizer).__name__}"
+        )
     key, variables, aux = _prepare(
         robot0, data, params, shared, method, window, free_initial_states, continuity,
         (filter_window, filter_order),
     )
     spec = key.spec
+    if lm:
+        return _fit_lm(robot0, key, variables, aux, steps, gtol, xtol)
     state = optimizer.init(variables)
     linesearch = _uses_linesearch(optimizer, state)
     step = _step_fn(robot0, key, optimizer, linesearch)

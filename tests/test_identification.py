@@ -8,9 +8,19 @@ recovered values are compared with them. The held-out record is a second motion
 (another reference, another start) of the same robot.
 """
 
+import json
 import math
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import jax
+
+if __name__ == "__main__":  # a case run by _run_optimised (conftest.py is not loaded)
+    jax.config.update("jax_enable_x64", True)
+    jax.config.update("jax_numpy_rank_promotion", "raise")
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -156,6 +166,15 @@ def test_equation_error_with_noise(train, held_out):
     assert rms_fit < 0.2 * rms_nominal, (rms_fit, rms_nominal)
 
 
+def test_equation_error_levenberg_marquardt(train):
+    res = fit_parameters(NOMINAL, train, optimizer="levenberg_marquardt", **EE)
+    assert res.status.converged and res.status.grad_evals <= 10, res.status  # measured: 5
+    assert np.abs(rel_err(res.robot)).max() < 1e-4, rel_err(res.robot)
+    res = fit_parameters(NOMINAL, noisy(train), optimizer="levenberg_marquardt", **EE_NOISY)
+    assert res.status.converged, res.status
+    assert np.abs(rel_err(res.robot)).max() < 0.02, rel_err(res.robot)
+
+
 def test_equation_error_shared_subset_and_loss_gradient(train):
     # a subset; the damping shared (one value for the one segment is the same value)
     loss = make_loss(NOMINAL, train, params=("mass", "bend_damping"), shared=("bend_damping",), **EE)
@@ -178,6 +197,7 @@ def test_equation_error_shared_subset_and_loss_gradient(train):
 
 SHORT = 201  # samples of the rollout records below (4 windows of 50 steps)
 WINDOW = 50
+LM = "levenberg_marquardt"
 
 
 def head(data, size=SHORT):
@@ -185,7 +205,13 @@ def head(data, size=SHORT):
     return MotionData(t=data.t[:size], q=data.q[:size], f=data.f[:size], qd=qd)
 
 
-@pytest.mark.slow  # the reverse-mode gradient of the rollout compiles in about a minute
+# The rollout tests are in the slow tier: the forward-mode Jacobian of the rollout
+# compiles in 30-45 s at O0 on the 2 loaded cores, and at O0 one evaluation
+# (4 windows of 50 steps, 5 tangents) takes 1-4 s, about 25x the optimised build's
+# time. The first two share one compiled function.
+
+
+@pytest.mark.slow  # measured 126 s (compile, then 12 evaluations at O0; load 5)
 def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(train):
     data = head(train)
     at_true = make_loss(TRUE, data, method="rollout", window=WINDOW)
@@ -206,8 +232,47 @@ def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(tra
         assert float(g[0][name][0]) == pytest.approx(fd, rel=1e-5), name
 
 
-@pytest.mark.slow
-def test_rollout_noise_free_recovers_parameters(train):
+@pytest.mark.slow  # measured 26 s after the test above (6 evaluations at O0)
+def test_rollout_noise_free_recovers_parameters_levenberg_marquardt(train):
+    res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LM,
+                         steps=30)
+    assert res.status.converged, res.status
+    err = rel_err(res.robot)
+    assert np.abs(err).max() < 1e-4, (err, res.status)
+    assert res.status.grad_evals <= 15, res.status  # measured: 6
+    assert res.losses[0] > 1e10 * res.losses[-1]
+
+
+@pytest.mark.slow  # a second compilation (free initial states), ~6 s per evaluation at O0
+def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
+    data = head(train)
+    loss = make_loss(NOMINAL, data, method="rollout", window=WINDOW, free_initial_states=True)
+    v, g = loss.value_and_grad(loss.variables, loss.aux)
+    f = jax.jit(loss.fn)  # the plain rollout (value only)
+    assert float(f(loss.variables, loss.aux)) == pytest.approx(float(v), rel=1e-12)
+    # jax.grad of loss.fn goes through its custom_vjp (the same forward-mode gradient)
+    g2 = jax.jit(jax.grad(loss.fn))(loss.variables, loss.aux)
+    for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
+    u, (k0, kd0) = loss.variables
+    for name in NAMES:
+        h = 1e-5
+        vals = [float(f(({**u, name: u[name] + s * h}, (k0, kd0)), loss.aux)) for s in (1, -1)]
+        assert float(g[0][name][0]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-5), name
+    for j in range(3):
+        h = 1e-7
+        vals = [float(f((u, (k0.at[1, j].add(s * h), kd0)), loss.aux)) for s in (1, -1)]
+        assert float(g[1][0][1, j]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-5)
+        vals = [float(f((u, (k0, kd0.at[2, j].add(s * h))), loss.aux)) for s in (1, -1)]
+        assert float(g[1][1][2, j]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-5)
+    res = fit_parameters(NOMINAL, data, method="rollout", window=WINDOW, free_initial_states=True,
+                         optimizer=LM, steps=60)
+    assert res.status.converged, res.status
+    assert np.abs(rel_err(res.robot)).max() < 1e-4, (rel_err(res.robot), res.status)
+
+
+@pytest.mark.slow  # optax.lbfgs: its zoom line search traces the loss inside the update
+def test_rollout_noise_free_recovers_parameters_lbfgs(train):
     res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LBFGS,
                          steps=200)
     assert res.status.converged, res.status
@@ -215,17 +280,58 @@ def test_rollout_noise_free_recovers_parameters(train):
     assert np.abs(err).max() < 1e-4, (err, res.status)
 
 
-@pytest.mark.slow
-def test_rollout_with_noise_from_the_equation_error_fit(train, held_out):
+ROLLOUT_NOISY = dict(method="rollout", window=100, free_initial_states=True, optimizer=LM, steps=30,
+                     filter_window=201, filter_order=4)
+
+
+def _noisy_rollout_case():
+    """The noisy rollout fit on the whole 3 s record (30 windows of 100 steps, free
+    starts), from the equation-error fit. On 1 or 2 s the weakly excited axial
+    damping is off by 3 % (seeds 0 and 1, measured), on 3 s by 0.7 % (seed 1)."""
+    t0 = time.perf_counter()
+    train, held = (motion_data_from_trajectory(record(r)) for r in (TRAIN_REF, HELD_OUT_REF))
+    t_data = time.perf_counter() - t0
     data = noisy(train)
-    ee = fit_parameters(NOMINAL, data, optimizer=LBFGS, steps=200, **EE_NOISY)
-    res = fit_parameters(ee.robot, head(data, 1001), method="rollout", window=WINDOW,
-                         free_initial_states=True, optimizer=LBFGS, steps=100,
-                         filter_window=201, filter_order=4)
-    err = rel_err(res.robot)
-    assert np.abs(err).max() < 0.02, (err, res.status)
-    rms_fit, rms_nominal = (prediction_rms(r, held_out) for r in (res.robot, NOMINAL))
-    assert rms_fit < 5e-3 and rms_fit < 0.2 * rms_nominal, (rms_fit, rms_nominal)
+    ee = fit_parameters(NOMINAL, data, optimizer=LM, **EE_NOISY)
+    t0 = time.perf_counter()
+    res = fit_parameters(ee.robot, data, **ROLLOUT_NOISY)
+    t_fit = time.perf_counter() - t0
+    return dict(
+        ee_err=rel_err(ee.robot).tolist(),
+        err=rel_err(res.robot).tolist(),
+        status=res.status._asdict(),
+        rms=dict(fit=prediction_rms(res.robot, held), ee=prediction_rms(ee.robot, held),
+                 nominal=prediction_rms(NOMINAL, held)),
+        seconds=dict(data=t_data, rollout_fit=t_fit),
+    )
+
+
+def _run_optimised(*args):
+    """Runs ``python <args>`` (default: a case of this file) in a fresh
+    interpreter with XLA's default optimisation level (conftest.py lowers it to
+    O0 for this process: quick compiles, but the rollout Jacobian then runs ~25x
+    slower, and these runs evaluate it on 20-30 windows). Returns the last
+    stdout line parsed as JSON."""
+    env = dict(os.environ)
+    env["XLA_FLAGS"] = env.get("XLA_FLAGS", "").replace("--xla_backend_optimization_level=0", "").strip()
+    root = str(Path(__file__).resolve().parents[1])
+    env["PYTHONPATH"] = os.pathsep.join([root] + [p for p in [env.get("PYTHONPATH")] if p])
+    out = subprocess.run([sys.executable, *args], env=env, capture_output=True, text=True,
+                         timeout=1800, check=False)
+    assert out.returncode == 0, out.stderr[-4000:]
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+@pytest.mark.slow  # a subprocess at the default XLA level: data, compile, 9 evaluations
+def test_rollout_with_noise_from_the_equation_error_fit():
+    m = _run_optimised(__file__, "noisy_rollout")
+    err = np.array(m["err"])
+    assert m["status"]["converged"], m
+    assert np.abs(err).max() < 0.02, m
+    # held-out open-loop prediction error [rad or m]: the nominal model's is ~4e-2
+    rms = m["rms"]
+    assert rms["fit"] < 2e-4 and rms["fit"] < 0.01 * rms["nominal"], m
+    print(json.dumps(m))
 
 
 # ---------------------------------------------------------------------------
@@ -312,22 +418,23 @@ def test_zero_initial_value_cannot_be_fitted_in_log_space():
 
 @pytest.mark.slow
 def test_experiment_small(tmp_path):
-    """experiments/identify.py --small end to end: files, and the fits it reports."""
-    import importlib.util
-    import json
-    from pathlib import Path
-
+    """experiments/identify.py --small end to end (a subprocess at the default XLA
+    level): files, and the fits it reports."""
     path = Path(__file__).resolve().parents[1] / "experiments" / "identify.py"
-    spec = importlib.util.spec_from_file_location("identify_experiment", path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    assert module.main(["--small", "--out", str(tmp_path), "--seed", "0"]) == 0
+    _run_optimised(str(path), "--small", "--out", str(tmp_path), "--seed", "0", "--json")
     for name in ("loss.png", "parameters.png", "heldout.png", "metrics.json"):
         assert (tmp_path / name).stat().st_size > 0, name
     m = json.loads((tmp_path / "metrics.json").read_text())
     nominal_err = max(abs(e) for v in m["nominal_rel_error"].values() for e in v)
     assert 0.2 <= nominal_err <= 0.4
-    # seed 0 (measured once, 2 cores): equation error within 0.7 % except the
-    # weakly excited axial damping (-8.5 %), held-out RMS 3.8e-4 vs 5.8e-2 nominal
-    assert m["heldout_rms"]["equation error"] < 0.2 * m["heldout_rms"]["nominal"], m["heldout_rms"]
     assert set(m["status"]) == {"equation error", "rollout"}
+    assert m["status"]["rollout"]["converged"], m["status"]
+    for label in ("equation error", "rollout"):
+        assert m["heldout_rms"][label] < 0.02 * m["heldout_rms"]["nominal"], m["heldout_rms"]
+    print(json.dumps({k: m[k] for k in ("max_abs_rel_error", "heldout_rms", "timings_s")}))
+
+
+CASES = {"noisy_rollout": _noisy_rollout_case}
+
+if __name__ == "__main__":
+    print(json.dumps(CASES[sys.argv[1]]()))
