@@ -851,7 +851,8 @@ class FitStatus(NamedTuple):
       loss: the loss at the returned parameters.
       grad_norm: inf-norm of the gradient there.
       grad_evals: loss-and-gradient evaluations (line-search evaluations
-        included).
+        included; Levenberg-Marquardt: residual-Jacobian evaluations, rejected
+        trials included).
       message: a one-line reason.
     """
 
@@ -868,7 +869,8 @@ class FitResult(NamedTuple):
 
     Attributes:
       robot: the fitted robot (robot0 with the selected fields replaced).
-      losses: (E,) NumPy loss at every evaluated iterate, the start first.
+      losses: (E,) NumPy loss at every evaluated iterate, the start first
+        (Levenberg-Marquardt: at every accepted iterate).
       status: :class:`FitStatus`.
       history: dict name -> (E, n) NumPy parameter values at the same iterates.
     """
@@ -884,8 +886,6 @@ _DEFAULT_ADAM = optax.adam(optax.exponential_decay(3e-2, transition_steps=100, d
 steps (one module-level object, so its compiled steps are reused)."""
 
 _STEP_CACHE: dict = {}
-import os as _os
-_DEBUG = bool(_os.environ.get('PCCJAX_LM_DEBUG'))
 
 
 def _uses_linesearch(optimizer, state) -> bool:
@@ -1105,8 +1105,6 @@ def _levenberg_marquardt(problem, theta, steps, gtol, xtol, n_log, max_log_step=
         value2, r2, J2 = problem(trial)
         evals += 1
         rho = (value - value2) / predicted if predicted > 0 and math.isfinite(value2) else -1.0
-        if _DEBUG:
-            print(f"LM {k}: loss {value:.3e} -> {value2:.3e} rho {rho:.3f} lam {lam:.1e} |g| {gnorm:.1e} |step| {np.max(np.abs(step)):.1e}")
         if rho > 0:
             theta, value, r, J = trial, value2, r2, J2
             thetas.append(theta)

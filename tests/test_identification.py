@@ -9,7 +9,6 @@ recovered values are compared with them. The held-out record is a second motion
 """
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -162,8 +161,9 @@ def test_equation_error_with_noise(train, held_out):
     assert np.abs(err).max() < 0.02, err
     rms_fit, rms_nominal, rms_true = (prediction_rms(r, held_out) for r in (res.robot, NOMINAL, TRUE))
     assert rms_true < 1e-12
-    assert rms_fit < 5e-3, rms_fit  # [rad or m]; the nominal model's error is ~10x that
-    assert rms_fit < 0.2 * rms_nominal, (rms_fit, rms_nominal)
+    # [rad or m]; measured (seed 0): 4.4e-5, the nominal model's 4.2e-2
+    assert rms_fit < 2e-4, rms_fit
+    assert rms_fit < 0.01 * rms_nominal, (rms_fit, rms_nominal)
 
 
 def test_equation_error_levenberg_marquardt(train):
