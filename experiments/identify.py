@@ -8,7 +8,7 @@ model) and the optimal allocation; the record is simulated by
 added to the measured configurations (no velocities are measured). From the
 nominal guess:
 
-1. ``method="equation_error"`` (L-BFGS) on Savitzky-Golay derivatives;
+1. ``method="equation_error"`` (optax L-BFGS) on Savitzky-Golay derivatives;
 2. ``method="rollout"`` (Levenberg-Marquardt, multiple shooting over windows of
    100 steps, free window initial states with a continuity penalty, started from
    the Savitzky-Golay fit of the record), started from the equation-error fit,
@@ -18,8 +18,8 @@ nominal guess:
    damping -51 %).
 
 Both fits then predict a held-out motion (another reference and start) open loop,
-from its measured initial state with its measured forces, compared with the
-measurement. Writes into ``--out`` (default ``results/identify/``):
+from its initial state with its measured forces, compared with the noise-free
+record. Writes into ``--out`` (default ``results/identify/``):
 
 - ``loss.png``: loss against iteration for both fits;
 - ``parameters.png``: relative error of every parameter against iteration;
@@ -210,10 +210,14 @@ def run(out: Path, seed: int, small: bool) -> dict:
     )
     timings["rollout"] = time.perf_counter() - t0
 
-    # held-out: predict from the *measured* (noisy) start; velocities from the
-    # noise-free record (a velocity estimate at the very first sample is poor)
-    predictions = {label: predict(r.robot, held_meas, dt) for label, r in fits.items()}
-    predictions["nominal"] = predict(nominal, held_meas, dt)
+    # held-out: predict from the record's exact initial state, so that the error
+    # measures the model alone. (From the noisy q[0] the open-loop drift of that
+    # 1 mm start error dominates: measured, --small seed 0, the true model's own
+    # RMS is then 7.3e-4, the rollout fit's 7.6e-4 and the equation-error fit's
+    # 3.8e-4 -- below the true model's, as its 8 % low axial damping happens to
+    # damp the start error.)
+    predictions = {label: predict(r.robot, heldout, dt) for label, r in fits.items()}
+    predictions["nominal"] = predict(nominal, heldout, dt)
     rms = {label: float(np.sqrt(np.mean((k - heldout.q) ** 2))) for label, k in predictions.items()}
 
     out.mkdir(parents=True, exist_ok=True)
@@ -234,6 +238,7 @@ def run(out: Path, seed: int, small: bool) -> dict:
         },
         "heldout_rms": rms,
         "heldout_rms_units": "curvature-chart q: rad for kx, ky; m for dL (vs the noise-free record)",
+        "heldout_rms_note": "open loop from the record's exact initial state, its measured forces played back",
         "status": {label: r.status._asdict() for label, r in fits.items()},
         "timings_s": timings,
         "machine": {"platform": platform.platform(), "python": sys.version.split()[0],

@@ -208,10 +208,11 @@ def head(data, size=SHORT):
 # The rollout tests are in the slow tier: the forward-mode Jacobian of the rollout
 # compiles in 30-45 s at O0 on the 2 loaded cores, and at O0 one evaluation
 # (4 windows of 50 steps, 5 tangents) takes 1-4 s, about 25x the optimised build's
-# time. The first two share one compiled function.
+# time. The first two share one compiled function. Durations below: one run of
+# `pytest -m "slow or not slow" -n 0`, 2 cores, load average 4-8.
 
 
-@pytest.mark.slow  # measured 126 s (compile, then 12 evaluations at O0; load 5)
+@pytest.mark.slow  # 114 s (compile, then 12 evaluations at O0)
 def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(train):
     data = head(train)
     at_true = make_loss(TRUE, data, method="rollout", window=WINDOW)
@@ -232,7 +233,7 @@ def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(tra
         assert float(g[0][name][0]) == pytest.approx(fd, rel=1e-5), name
 
 
-@pytest.mark.slow  # measured 26 s after the test above (6 evaluations at O0)
+@pytest.mark.slow  # 9.5 s after the test above (6 evaluations at O0)
 def test_rollout_noise_free_recovers_parameters_levenberg_marquardt(train):
     res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LM,
                          steps=30)
@@ -243,7 +244,7 @@ def test_rollout_noise_free_recovers_parameters_levenberg_marquardt(train):
     assert res.losses[0] > 1e10 * res.losses[-1]
 
 
-@pytest.mark.slow  # a second compilation (free initial states), ~6 s per evaluation at O0
+@pytest.mark.slow  # 210 s: two more compilations (free starts; jax.grad), 30 LM evaluations
 def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
     data = head(train)
     loss = make_loss(NOMINAL, data, method="rollout", window=WINDOW, free_initial_states=True)
@@ -271,7 +272,7 @@ def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
     assert np.abs(rel_err(res.robot)).max() < 1e-4, (rel_err(res.robot), res.status)
 
 
-@pytest.mark.slow  # optax.lbfgs: its zoom line search traces the loss inside the update
+@pytest.mark.slow  # 537 s: optax.lbfgs's zoom line search traces the loss inside the update; 80 evaluations
 def test_rollout_noise_free_recovers_parameters_lbfgs(train):
     res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LBFGS,
                          steps=200)
@@ -322,7 +323,7 @@ def _run_optimised(*args):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-@pytest.mark.slow  # a subprocess at the default XLA level: data, compile, 9 evaluations
+@pytest.mark.slow  # 220 s: a subprocess at the default XLA level (data, compile, 15 evaluations)
 def test_rollout_with_noise_from_the_equation_error_fit():
     m = _run_optimised(__file__, "noisy_rollout")
     err = np.array(m["err"])
@@ -416,7 +417,7 @@ def test_zero_initial_value_cannot_be_fitted_in_log_space():
         fit_parameters(robot0, _good())
 
 
-@pytest.mark.slow
+@pytest.mark.slow  # 157 s
 def test_experiment_small(tmp_path):
     """experiments/identify.py --small end to end (a subprocess at the default XLA
     level): files, and the fits it reports."""
@@ -429,8 +430,12 @@ def test_experiment_small(tmp_path):
     assert 0.2 <= nominal_err <= 0.4
     assert set(m["status"]) == {"equation error", "rollout"}
     assert m["status"]["rollout"]["converged"], m["status"]
+    # seed 0 (measured, 2 cores): equation error 8.5 % off (the weakly excited axial
+    # damping), rollout 0.23 %; held-out RMS 5.6e-4 and 7.4e-5 against 5.8e-2 nominal
+    assert m["max_abs_rel_error"]["rollout"] < 0.02, m["max_abs_rel_error"]
     for label in ("equation error", "rollout"):
         assert m["heldout_rms"][label] < 0.02 * m["heldout_rms"]["nominal"], m["heldout_rms"]
+    assert m["heldout_rms"]["rollout"] < 2e-4, m["heldout_rms"]
     print(json.dumps({k: m[k] for k in ("max_abs_rel_error", "heldout_rms", "timings_s")}))
 
 
