@@ -22,7 +22,18 @@ line search; Adam, step 0.03 halved every 100 steps) it reports, in one run:
   ``jax.value_and_grad`` (reverse mode) of the plain rollout, the former way.
 
 Each figure is one timed run after compilation; the machine may be shared, so
-rerun for stable numbers. Run from the repository root::
+rerun for stable numbers.
+
+Measured (``--no-adam --reverse``, 2 shared cores, load average 5-9, default XLA
+level; wall after compilation, first-call compile in brackets):
+
+- equation error: Levenberg-Marquardt 5 evaluations, 0.057 s (+21 s); L-BFGS 51
+  evaluations, 0.21 s (+24 s); NumPy lstsq 0.060 s; all within 1e-7.
+- rollout, 20 windows of 50 steps: Levenberg-Marquardt 6 evaluations, 2.9 s
+  (+52 s); L-BFGS 80 evaluations, 47 s (+66 s; it was +228 s with the former
+  reverse-mode gradient); both within 2e-8. One forward-mode gradient 1.3 s, 10
+  central-difference loss evaluations 1.9 s; reverse mode 0.6 s a gradient but
+  217 s to trace and compile. Run from the repository root::
 
     python benchmarks/bench_identify.py            # several minutes on 2 cores
     python benchmarks/bench_identify.py --steps 200 --no-adam   # quick
