@@ -272,13 +272,23 @@ def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
     assert np.abs(rel_err(res.robot)).max() < 1e-4, (rel_err(res.robot), res.status)
 
 
-@pytest.mark.slow  # 537 s: optax.lbfgs's zoom line search traces the loss inside the update; 80 evaluations
-def test_rollout_noise_free_recovers_parameters_lbfgs(train):
+def _lbfgs_rollout_case():
+    """The noise-free rollout fit by optax.lbfgs (its zoom line search compiled with
+    the loss inside the update)."""
+    train = motion_data_from_trajectory(record(TRAIN_REF))
+    t0 = time.perf_counter()
     res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LBFGS,
                          steps=200)
-    assert res.status.converged, res.status
-    err = rel_err(res.robot)
-    assert np.abs(err).max() < 1e-4, (err, res.status)
+    return dict(err=rel_err(res.robot).tolist(), status=res.status._asdict(),
+                seconds=time.perf_counter() - t0)
+
+
+@pytest.mark.slow  # 117 s: a subprocess at the default XLA level (537 s in-process at O0)
+def test_rollout_noise_free_recovers_parameters_lbfgs():
+    m = _run_optimised(__file__, "lbfgs_rollout")
+    assert m["status"]["converged"], m
+    assert np.abs(np.array(m["err"])).max() < 1e-4, m
+    print(json.dumps(m))
 
 
 ROLLOUT_NOISY = dict(method="rollout", window=100, free_initial_states=True, optimizer=LM, steps=30,
@@ -439,7 +449,7 @@ def test_experiment_small(tmp_path):
     print(json.dumps({k: m[k] for k in ("max_abs_rel_error", "heldout_rms", "timings_s")}))
 
 
-CASES = {"noisy_rollout": _noisy_rollout_case}
+CASES = {"noisy_rollout": _noisy_rollout_case, "lbfgs_rollout": _lbfgs_rollout_case}
 
 if __name__ == "__main__":
     print(json.dumps(CASES[sys.argv[1]]()))
