@@ -23,7 +23,8 @@ Two ways of fitting it to a record :class:`MotionData` ``(t, q, f, qd)``:
   from the raw samples. With noisy data the starts should be free: fixed starts
   carry the estimation error of the smoothed state into every window and bias
   the parameters (measured on the test record, 1 mm noise, 1 s: axial damping
-  -51 % with fixed starts, +3 % free, 0.2 % for the other parameters). The
+  -51 % with fixed starts, +3 % free, 0.2 % for the other parameters; free on
+  the whole 3 s record, every parameter within 0.72 %). The
   integrator is :func:`pccjax.simulate`'s RK4 with the record's own step, so a
   record produced by :func:`pccjax.simulate` is reproduced exactly by the true
   parameters.
@@ -74,8 +75,8 @@ update and a trust region of a factor ``e^0.5`` per step on the parameters. It
 runs the one compiled Jacobian function and solves the small normal equations
 with NumPy on the host, so nothing else is compiled, and it converges in a
 handful of evaluations (measured: equation error 5, rollout noise-free 6 with
-fixed starts, 30 with free starts from the nominal guess, 9 for the noisy record
-from the equation-error fit), where L-BFGS needed tens to hundreds and its line
+fixed starts, 30 with free starts from the nominal guess, 9-15 for the noisy
+record from the equation-error fit), where L-BFGS needed tens to hundreds and its line
 search must be compiled with the loss inside it.
 
 The losses are pure, jittable functions of the parameters; :func:`make_loss`
@@ -473,7 +474,7 @@ def _window_sim(robot0, spec, window, w: _Windows):
 
 
 def _rollout_loss(robot0, spec, window, free, continuity, variables, w: _Windows):
-    """The rollout loss (value only; :func:`_rollout_eval` has its gradient)."""
+    """The rollout loss (value only; :func:`_rollout_jacobian` gives its gradient)."""
     u, x0 = variables
     k0, kd0 = (x0 if free else (w.k0, w.kd0))
     m = w.q.shape[-1]
