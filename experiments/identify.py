@@ -8,7 +8,7 @@ model) and the optimal allocation; the record is simulated by
 added to the measured configurations (no velocities are measured). From the
 nominal guess:
 
-1. ``method="equation_error"`` (optax L-BFGS) on Savitzky-Golay derivatives;
+1. ``method="equation_error"`` (Levenberg-Marquardt) on Savitzky-Golay derivatives;
 2. ``method="rollout"`` (Levenberg-Marquardt, multiple shooting over windows of
    100 steps, free window initial states with a continuity penalty, started from
    the Savitzky-Golay fit of the record), started from the equation-error fit,
@@ -49,7 +49,6 @@ jax.config.update("jax_enable_x64", True)
 
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-import optax  # noqa: E402
 
 import pccjax as pj  # noqa: E402
 from pccjax._control import PDController, Reference, State, default_gains  # noqa: E402
@@ -74,9 +73,9 @@ def settings(small: bool) -> dict:
     common = dict(dt=1e-3, window=100, filter_window=201, filter_order=4, rollout_steps=30)
     if small:
         return dict(common, segments=1, train_steps=2000, heldout_steps=1000,
-                    rollout_samples=2001, ee_steps=200)
+                    rollout_samples=2001, ee_steps=100)
     return dict(common, segments=2, train_steps=4000, heldout_steps=2000,
-                rollout_samples=2001, ee_steps=300)
+                rollout_samples=2001, ee_steps=100)
 
 
 def make_robots(n: int, rng):
@@ -196,7 +195,7 @@ def run(out: Path, seed: int, small: bool) -> dict:
     timings, fits = {"data": t_data}, {}
     t0 = time.perf_counter()
     fits["equation error"] = fit_parameters(
-        nominal, train_meas, method="equation_error", optimizer=optax.lbfgs(),
+        nominal, train_meas, method="equation_error", optimizer="levenberg_marquardt",
         steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
     )
     timings["equation_error"] = time.perf_counter() - t0
