@@ -46,6 +46,7 @@ import os
 import platform
 import sys
 import time
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))  # this checkout's pccjax, not an installed one
 
 import jax
 

@@ -43,6 +43,8 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 import argparse  # noqa: E402
 import json  # noqa: E402
 import time  # noqa: E402
+import sys  # noqa: E402
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))  # this checkout's pccjax, not an installed one
 from pathlib import Path  # noqa: E402
 
 import jax  # noqa: E402
