@@ -687,15 +687,19 @@ def grow_box(
             # the cuts did not clear it: the largest box on the segment from the anchor
             # box to this one that passes (bisection; t = 0 is the anchor box)
             g_lb, g_ub = lb, ub
+
+            def toward_anchor(t):
+                return a_lb + t * (g_lb - a_lb), a_ub + t * (g_ub - a_ub)
+
             good, bad = 0.0, 1.0
             for _ in range(n_shrink):
                 t = 0.5 * (good + bad)
-                if final_check(a_lb + t * (g_lb - a_lb), a_ub + t * (g_ub - a_ub)).all_feasible:
+                if final_check(*toward_anchor(t)).all_feasible:
                     good = t
                 else:
                     bad = t
                 n_repairs += 1
-            lb, ub = a_lb + good * (g_lb - a_lb), a_ub + good * (g_ub - a_ub)
+            lb, ub = toward_anchor(good)
             if good == 0.0 and not final_check(lb, ub).all_feasible:
                 nan = np.full((m,), np.nan)
                 return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval,
