@@ -12,9 +12,10 @@ most 1/10 of Alg. 1's checks. For each scenario this script runs
    to (``grow_equal``) the configurations that Alg. 1 actually evaluated
    (``n_evaluated``, already reduced by Alg. 1's early rejection of a candidate at its
    first infeasible sample round; the nominal ``n_checked x N_check`` is ~100x larger).
-   60 % of the budget goes to the growth, 25 % to the final check's samples; its 2^(3n)
-   corners and gradient steps come on top, so ``grow_tenth`` overshoots 1/10 (all
-   evaluations are counted and reported);
+   Everything grow_box evaluates counts against its budget, final checks included
+   (budget/10 samples each + 2^(3n) corners + face centres + gradient steps; the
+   anchor box's and up to two of the grown box's); a budget that cannot pay for them
+   is reported as "budget too small", not exceeded;
 3. :func:`pccjax._search.certify_box` on every box found (``--samples`` fresh
    samples, default 10^6, + 2^(3n) corners + face centres + gradient search).
 
@@ -86,10 +87,16 @@ def run(args):
         a1 = out["alg1_anchored"]
         for label, budget in (("grow_tenth", a1["n_evaluated"] // 10), ("grow_equal", a1["n_evaluated"])):
             t = time.perf_counter()
-            # growth gets 60 % of the budget, the final check 25 % of it in samples; the
-            # final check's corners and gradient steps come on top (all counted)
-            g = grow_box(jax.random.fold_in(key, 1), robot, scen, n_check_budget=max(1, int(budget * 0.6)),
-                         n_final=max(64, int(budget * 0.25)), final_starts=2, final_pgd_steps=30)
+            # everything inside the budget: each final check has budget/10 samples (at
+            # least 64) + 2^(3n) corners + face centres + 2 x 2 x 31 gradient steps; the
+            # growth leaves room for two of them after the anchor box's
+            try:
+                g = grow_box(jax.random.fold_in(key, 1), robot, scen, n_check_budget=max(1, budget),
+                             n_final=max(64, budget // 10), final_starts=2, final_pgd_steps=30, final_reserve=2)
+            except ValueError as e:  # the budget does not pay for the anchor box and the final checks
+                out[label] = dict(objective=float("nan"), status="budget too small", n_evaluated=0, budget=budget,
+                                  seconds=0.0, reason=str(e))
+                continue
             out[label] = dict(objective=g.objective, status=g.status, n_evaluated=int(g.n_evaluated), budget=budget,
                               n_repairs=g.n_repairs, seconds=time.perf_counter() - t,
                               q_lb=np.asarray(g.q_lb).tolist(), q_ub=np.asarray(g.q_ub).tolist())

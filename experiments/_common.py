@@ -21,15 +21,22 @@ import numpy as np
 SIZES = ("small", "full")
 
 # grow_box settings of every experiment: balanced rounds down to 2^-10 of each face's
-# room, and a final check (with repairs) of 2^16 samples, the block size of
-# certify_box, so that both share one compiled executable
-GROW = dict(schedule="rounds", n_bisect=10, n_final=2**16)
-CERTIFY_BLOCK = {"small": 2**12, "full": 2**16}
+# room, and final checks (inside the budget) of as many samples as certify_box's
+# block, so that both share one compiled executable; the budget is 1/10 of Alg. 1's
+# nominal one at the full size (10^3 trials x 10^3 checks); at the small size it is
+# what the final checks need (the anchor box's and three of the grown box's) plus
+# about 20 slab tests
+GROW = {"small": dict(schedule="rounds", n_bisect=10, final_starts=4, final_pgd_steps=40),
+        "full": dict(schedule="rounds", n_bisect=10)}
+CERTIFY_BLOCK = {"small": 2**9, "full": 2**13}
+GROW_BUDGET = {"small": 8000, "full": 100_000}
 
 
 def grow_options(size: str) -> dict:
-    """GROW, with the final check's sample count equal to certify_box's block size."""
-    return {**GROW, "n_final": CERTIFY_BLOCK[check_size(size)]}
+    """grow_box's keyword arguments at a size: GROW, the budget and the final check's
+    sample count (certify_box's block size)."""
+    size = check_size(size)
+    return {**GROW[size], "n_check_budget": GROW_BUDGET[size], "n_final": CERTIFY_BLOCK[size]}
 
 
 def setup_precision(float32: bool = False) -> str:

@@ -17,24 +17,24 @@ import numpy as np
 
 import _common
 
-# Per size: Alg. 1 budget, motion timing [s], step [s] and the simulated horizon [s]:
+# Per size: motion timing [s], step [s] and the simulated horizon [s]:
 # every task of a size is simulated over the same horizon (the last waypoint held
 # after the path ends), so that all rollouts of a size share one compilation
 SIZES = {
-    "small": dict(n_trials=200, n_check=200, move_time=1.0, dwell_time=0.4, dt=1e-3, horizon=8.0),
-    "full": dict(n_trials=1000, n_check=1000, move_time=2.0, dwell_time=1.0, dt=1e-3, horizon=17.0),
+    "small": dict(move_time=1.0, dwell_time=0.4, dt=1e-3, horizon=8.0),
+    "full": dict(move_time=2.0, dwell_time=1.0, dt=1e-3, horizon=17.0),
 }
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
 
 
 def find_box(robot, scenario, key, size):
     """I_ref: the face-by-face growth from the scenario's target configurations and
-    the IK solutions of its target boxes, with a tenth of Alg. 1's budget (anchored
+    the IK solutions of its target boxes, with a tenth of Alg. 1's full-size budget,
+    final checks included (``_common.GROW_BUDGET``; anchored
     Alg. 1 finds no box for these scenarios at the paper's budget: see fig6)."""
     from pccjax._search import grow_box
 
-    b = SIZES[size]
-    return grow_box(key, robot, scenario, n_check_budget=b["n_trials"] * b["n_check"] // 10, **_common.grow_options(size))
+    return grow_box(key, robot, scenario, **_common.grow_options(size))
 
 
 def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.0):
@@ -128,7 +128,8 @@ def task(name: str, size: str, seed: int, profile: str):
     out = track(robot, scenario, box, targets, q_start, profile=profile, size=size)
     out["status"] = "ok"
     out["box"] = {"q_lb": box[0].tolist(), "q_ub": box[1].tolist(), "objective": float(res.objective),
-                  "n_checked": int(res.n_checked)}
+                  "n_checked": int(res.n_checked), "n_evaluated": int(res.n_evaluated),
+                  "budget": int(_common.GROW_BUDGET[size])}
     out["robot"], out["scenario"] = robot, scenario
     return out
 

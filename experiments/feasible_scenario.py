@@ -1,6 +1,7 @@
 """A feasible box for a scenario file: Alg. 1 (anchored when the scenario has a target
 configuration, the paper's sampling otherwise) and the face-by-face growth
-(:func:`pccjax._search.grow_box`) with a tenth of Alg. 1's budget; the larger box
+(:func:`pccjax._search.grow_box`) with a tenth of Alg. 1's budget at the full size,
+final checks included (``_common.GROW_BUDGET``); the larger box
 found is certified; a figure of its tip workspace among the obstacles and targets,
 and ``metrics.json``.
 
@@ -41,9 +42,10 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     k_box, k_cert, k_ws, k_grow = jax.random.split(key, 4)
     with _common.Stopwatch() as sw:
         alg1 = find_feasible_box(k_box, robot, scenario, n_trials=b["n_trials"], n_check=b["n_check"], mode=mode)
-    budget = b["n_trials"] * b["n_check"] // 10
+    grow_options = _common.grow_options(size)
+    budget = grow_options["n_check_budget"]
     with _common.Stopwatch() as sw_grow:
-        grown = grow_box(k_grow, robot, scenario, n_check_budget=budget, **_common.grow_options(size))
+        grown = grow_box(k_grow, robot, scenario, **grow_options)
     m = {"budget": {k: b[k] for k in ("n_trials", "n_check")},
          "alg1": {"mode": mode, "status": alg1.status, "objective": float(alg1.objective),
                   "n_checked": int(alg1.n_checked), "n_evaluated": int(getattr(alg1, "n_evaluated", -1)),

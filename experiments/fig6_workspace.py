@@ -8,7 +8,7 @@ for the short one). Alg. 1 runs in both modes on the same budget: ``"paper"``
 (boxes drawn as on Alg. 1 lines 4-5; they essentially never contain a set of
 measure zero, so we expect no box) and ``"anchored"`` (boxes around the target
 configuration); the face-by-face growth (:func:`pccjax._search.grow_box`) gets a
-tenth of that budget. The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
+tenth of that budget at the full size, final checks included (``_common.GROW_BUDGET``). The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
 uniform samples of the box (10^4 at the small size).
 """
 
@@ -105,9 +105,10 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
                                         n_trials=budget["n_trials"], n_check=budget["n_check"], mode=mode)
             case[mode] = {**_box_dict(res), "wall_time_s": sw.seconds}
             _common.progress(f"  {label} {mode}: {res.status}, objective {case[mode]['objective']}, {sw.seconds:.1f} s")
-        budget_grow = budget["n_trials"] * budget["n_check"] // 10
+        grow_options = _common.grow_options(size)
+        budget_grow = grow_options["n_check_budget"]
         with _common.Stopwatch() as sw:
-            res = grow_box(jax.random.fold_in(key, 50 + i), robot, scenario, n_check_budget=budget_grow, **_common.grow_options(size))
+            res = grow_box(jax.random.fold_in(key, 50 + i), robot, scenario, **grow_options)
         case["grow"] = {**_box_dict(res), "n_evaluated": int(res.n_evaluated), "budget": budget_grow,
                         "wall_time_s": sw.seconds}
         _common.progress(f"  {label} grow: {res.status}, objective {case['grow']['objective']}, {sw.seconds:.1f} s")
@@ -115,8 +116,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
             # the target configuration cannot be held: grow instead from the most feasible
             # sample of the limits, without the target configuration (reported separately)
             free = make_scenario(robot)
-            res = grow_box(jax.random.fold_in(key, 300 + i), robot, free, q_best, n_check_budget=budget_grow,
-                           **_common.grow_options(size))
+            res = grow_box(jax.random.fold_in(key, 300 + i), robot, free, q_best, **grow_options)
             case["grow_without_target_configuration"] = {**_box_dict(res), "anchor": q_best.tolist(),
                                                          "n_evaluated": int(res.n_evaluated)}
             _common.progress(f"  {label} grow from a feasible sample: {res.status}, objective "

@@ -37,7 +37,11 @@ from pccjax import (certify_box, config_margins, find_feasible_box, grow_box, is
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 N_TRIALS = N_CHECK = 100 if SMALL else 1000
 N_CERTIFY = 2**12 if SMALL else 1_000_000
-BLOCK = 2**12 if SMALL else 2**16  # samples per device call: the final check and the certification share it
+BLOCK = 2**9 if SMALL else 2**13  # samples per device call: the final checks and the certification share it
+# grow_box's budget counts its final checks too: a tenth of Alg. 1's at the full size,
+# at the small one what four cheaper final checks need plus a few slab tests
+GROW = (dict(n_check_budget=8000, n_final=BLOCK, final_starts=4, final_pgd_steps=40) if SMALL
+        else dict(n_check_budget=N_TRIALS * N_CHECK // 10, n_final=BLOCK))
 
 # %% [markdown]
 # A user-defined robot (three shorter segments, lighter and stiffer than the paper's)
@@ -62,14 +66,14 @@ print("straight pose feasible:", bool(is_feasible(m)))
 # %% [markdown]
 # Alg. 1 in the paper's sampling and anchored at the straight pose (design.md section 8),
 # then the face-by-face growth from the straight pose and an IK solution reaching the
-# target, with a tenth of the budget:
+# target, with a tenth of the budget (its own final checks included):
 
 # %%
 key = jax.random.PRNGKey(0)
 for mode in ("paper", "anchored"):
     alg1 = find_feasible_box(key, robot, scenario, n_trials=N_TRIALS, n_check=N_CHECK, mode=mode)
     print(mode, alg1.status, "objective", alg1.objective, "configurations evaluated", alg1.n_evaluated)
-res = grow_box(key, robot, scenario, n_check_budget=N_TRIALS * N_CHECK // 10, n_final=BLOCK)
+res = grow_box(key, robot, scenario, **GROW)
 print("grow", res.status, "objective", res.objective, "configurations evaluated", res.n_evaluated)
 if alg1.objective > res.objective:
     res = alg1

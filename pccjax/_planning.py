@@ -484,8 +484,13 @@ def plan_waypoints(
     dtype = jnp.result_type(float)
     lb, ub, x_targets, q0 = (jnp.asarray(a, dtype) for a in (lb, ub, x_targets, q0))
     q_start = jnp.clip(q0, lb, ub)
-    ik = _sequential_ik(robot, lb, ub, x_targets, q_start, dt, damping, max_step, tol,
+    # the targets padded (repeating the last) to a multiple of 8: paths of up to 8
+    # targets share one executable; the padded solutions are dropped
+    k = x_targets.shape[0]
+    padded = jnp.concatenate([x_targets, jnp.repeat(x_targets[-1:], -k % 8, axis=0)])
+    ik = _sequential_ik(robot, lb, ub, padded, q_start, dt, damping, max_step, tol,
                         steps=int(steps), n_backtrack=int(n_backtrack), n_passes=int(n_passes))
+    ik = jax.tree.map(lambda x: x[:k], ik)
     w = jnp.concatenate([q_start[None, :], ik.q], axis=0)
     path = waypoint_trajectory(w, move_time=move_time, dwell_time=dwell_time, profile=profile,
                                t_start=t_start, box=(lb, ub))

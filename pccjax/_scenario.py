@@ -178,8 +178,11 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
     Padding: obstacle boxes from +inf to -inf (empty: at +inf distance, see
     :func:`pccjax.box_signed_distance`), spheres of radius -inf at the origin (at
     +inf), target boxes from -inf to +inf (always reached). The real entries come
-    first; the padded ones follow them in each field. Not validated (the padding
-    would not pass the constructor's checks). Idempotent.
+    first; the padded ones follow them in each field. The target configurations,
+    which no evaluation kernel reads (they are checked on the host against a box's
+    bounds), are dropped (shape (0, 3n)), so that scenarios with and without them
+    share the kernels too. Not validated (the padding would not pass the
+    constructor's checks). Idempotent.
     """
     dtype = jnp.asarray(scenario.q_lower).dtype
     inf = jnp.asarray(jnp.inf, dtype)
@@ -197,6 +200,7 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
         sphere_centers=pad(scenario.sphere_centers, bucket_size(scenario.n_spheres), jnp.zeros((3,), dtype)),
         sphere_radii=pad(scenario.sphere_radii, bucket_size(scenario.n_spheres), -inf),
         targets=pad(scenario.targets, bucket_size(scenario.n_targets), always),
+        target_configurations=jnp.zeros((0,) + jnp.shape(scenario.target_configurations)[1:], dtype),
     )
     leaves = [fields.get(name, getattr(scenario, name)) for name in _FIELDS]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(scenario), leaves)

@@ -30,9 +30,10 @@ a given configuration), it extends one face of the box at a time — the ``2 * 3
 faces in order of decreasing room to the limits — to the largest extent found by
 bisection on that face, testing only the new slab (the other coordinates spanning
 the current box) with ``n_slab`` samples. The slabs accepted so far tile the box, so
-every part of it was sampled when it was added. A final check of ``n_final`` samples
-over the whole box shrinks it (cutting the face that loses the least objective) to
-exclude any violation it finds.
+every part of it was sampled when it was added. Final checks of the whole box (a
+small :func:`certify_box`, inside the budget: the anchor box's before the growth,
+the grown box's after it) cut off any violation they find, or shrink the box back
+towards the anchor box.
 """
 
 from __future__ import annotations
@@ -76,6 +77,19 @@ def _point_eval(robot: Robot, scenario: Scenario, q):
 def _family_min(robot, scenario, q, family: int):
     act, clear, _ = _point_eval(robot, scenario, q)
     return act if family == 0 else clear
+
+
+_points_jit = jax.jit(jax.vmap(_point_eval, in_axes=(None, None, 0)))
+
+
+def _eval_points(robot, scenario, qs):
+    """:func:`_point_eval` of a few configurations (k, 3n), the rows padded to a
+    power of two >= 16 (one executable for any k up to 16): host (act, clear, reached)."""
+    k = qs.shape[0]
+    pad = max(16, 1 << max(k - 1, 0).bit_length()) - k
+    x = jnp.asarray(qs, dtype=robot.dtype)
+    x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
+    return tuple(np.asarray(v)[:k] for v in _points_jit(robot, scenario, x))
 
 
 @functools.lru_cache(maxsize=32)
@@ -124,35 +138,58 @@ def _draw(key, q_lb, q_ub, j0, *, block: int):
     return jax.vmap(lambda jj: _uniform_in_box(key, jj, q_lb, q_ub))(j)
 
 
-@functools.partial(jax.jit, static_argnames=("steps",))
-def _pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, *, steps: int):
+PGD_STARTS = 2  # starts per call of the gradient search: one executable for every caller
+
+
+@jax.jit
+def _pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
     """Projected sign-gradient descent of each start's family margin; returns the best
-    (value, configuration) seen along each path: (S,), (S, 3n)."""
+    (value, configuration) seen along each path: (S,), (S, 3n).
+
+    ``steps`` is traced (a while loop), so the slab tests of :func:`grow_box` and the
+    searches of :func:`certify_box` share one executable per scenario shape; callers
+    pass :data:`PGD_STARTS` starts (see :func:`_pgd_search`). Step k of ``steps``
+    moves by ``eta0 (eta1 / eta0)^(k / (steps - 1))`` of the box's widths.
+    """
     width = q_ub - q_lb
-    rates = eta0 * (eta1 / eta0) ** (jnp.arange(steps, dtype=q_lb.dtype) / max(steps - 1, 1))
+    span = jnp.maximum(steps - 1, 1).astype(q_lb.dtype)
+    value = [functools.partial(_family_min, robot, scenario, family=f) for f in (0, 1)]
+    value_grad = [jax.value_and_grad(v) for v in value]
 
     def one(q0, fam):
-        vg = [jax.value_and_grad(functools.partial(_family_min, robot, scenario, family=f)) for f in (0, 1)]
-
-        def value_grad(q):
-            return jax.lax.switch(fam, vg, q)
-
-        def body(carry, eta):
+        def body(k, carry):
             q, best_v, best_q = carry
-            v, g = value_grad(q)
+            v, g = jax.lax.switch(fam, value_grad, q)
             better = v < best_v
             best_v, best_q = jnp.where(better, v, best_v), jnp.where(better, q, best_q)
             g = jnp.where(jnp.isfinite(g), g, 0.0)
+            eta = eta0 * (eta1 / eta0) ** (k.astype(q_lb.dtype) / span)
             q = jnp.clip(q - eta * width * jnp.sign(g), q_lb, q_ub)
-            return (q, best_v, best_q), None
+            return q, best_v, best_q
 
-        v0 = jax.lax.switch(fam, [functools.partial(_family_min, robot, scenario, family=f) for f in (0, 1)], q0)
-        (q, best_v, best_q), _ = jax.lax.scan(body, (q0, v0, q0), rates)
-        v_last = jax.lax.switch(fam, [functools.partial(_family_min, robot, scenario, family=f) for f in (0, 1)], q)
+        v0 = jax.lax.switch(fam, value, q0)
+        q, best_v, best_q = jax.lax.fori_loop(0, steps, body, (q0, v0, q0))
+        v_last = jax.lax.switch(fam, value, q)
         better = v_last < best_v
         return jnp.where(better, v_last, best_v), jnp.where(better, q, best_q)
 
     return jax.vmap(one)(starts, families)
+
+
+def _pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps: int):
+    """:func:`_pgd` over any number of starts, :data:`PGD_STARTS` per call (the last
+    call padded by repeating its last start): host arrays (S,), (S, 3n)."""
+    S = starts.shape[0]
+    vs, qs = [], []
+    for s0 in range(0, S, PGD_STARTS):
+        st, fa = starts[s0:s0 + PGD_STARTS], families[s0:s0 + PGD_STARTS]
+        pad = PGD_STARTS - st.shape[0]
+        if pad:
+            st, fa = jnp.concatenate([st, jnp.repeat(st[-1:], pad, 0)]), jnp.concatenate([fa, jnp.repeat(fa[-1:], pad)])
+        v, q = _pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
+        vs.append(np.asarray(v, dtype=np.float64)[:PGD_STARTS - pad])
+        qs.append(np.asarray(q, dtype=np.float64)[:PGD_STARTS - pad])
+    return np.concatenate(vs), np.concatenate(qs)
 
 
 # --------------------------------------------------------------------------- validation
@@ -299,7 +336,7 @@ def certify_box(
       block_size: samples per device call (one compiled shape; memory is flat in
         ``n_samples``).
       n_starts: gradient-search starts per constraint family (the worst points).
-      pgd_steps: projected-gradient steps per start (static).
+      pgd_steps: projected-gradient steps per start.
       eta: first and last step, as fractions of the box's widths.
       devices: devices to shard the samples over (default ``jax.devices()``).
 
@@ -358,10 +395,9 @@ def certify_box(
             families += [f] * int(ok[:n_starts].sum())
         starts = np.concatenate(starts)
         if starts.shape[0]:
-            v, q = _pgd(robot, scen, q_lb, q_ub, jnp.asarray(starts, dtype=dtype),
-                        jnp.asarray(families, dtype=jnp.int32), eta0, eta1, steps=pgd_steps)
+            v, q = _pgd_search(robot, scen, q_lb, q_ub, jnp.asarray(starts, dtype=dtype),
+                               jnp.asarray(families, dtype=jnp.int32), eta0, eta1, pgd_steps)
             n_grad = starts.shape[0] * (pgd_steps + 1)
-            v, q = np.asarray(v, dtype=np.float64), np.asarray(q, dtype=np.float64)
             fam = np.asarray(families)
             worst.add([(v[fam == f], q[fam == f]) for f in (0, 1)])
 
@@ -427,30 +463,31 @@ class GrowResult(NamedTuple):
     n_repairs: int
 
 
-@functools.lru_cache(maxsize=32)
-def _slab_fn(n: int, pgd_steps: int):
+@functools.partial(jax.jit, static_argnames=("n",))
+def _slab_samples(robot, scenario, key, lo, hi, *, n: int):
+    """n uniform samples of a box: (worst margin, where, the worst sample of each
+    family (2, 3n), reached (n_t,))."""
+    j = jnp.arange(n, dtype=jnp.uint32)
+    qs = jax.vmap(lambda jj: _uniform_in_box(key, jj, lo, hi))(j)
+    act, clear, reached = jax.vmap(lambda q: _point_eval(robot, scenario, q))(qs)
+    worst = jnp.minimum(act, clear)
+    i = jnp.argmin(worst)
+    starts = jnp.stack([qs[jnp.argmin(act)], qs[jnp.argmin(clear)]])
+    return worst[i], qs[i], starts, jnp.any(reached, axis=0)[:-1]
+
+
+def _slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
     """Test of a box by n uniform samples, then ``pgd_steps`` projected-gradient steps
-    from the worst sample on its worst constraint family: (worst margin, where,
-    reached (n_t,))."""
-
-    @jax.jit
-    def run(robot, scenario, key, lo, hi):
-        j = jnp.arange(n, dtype=jnp.uint32)
-        qs = jax.vmap(lambda jj: _uniform_in_box(key, jj, lo, hi))(j)
-        act, clear, reached = jax.vmap(lambda q: _point_eval(robot, scenario, q))(qs)
-        worst = jnp.minimum(act, clear)
-        i = jnp.argmin(worst)
-        w, q = worst[i], qs[i]
-        if pgd_steps:  # from the worst sample of each family
-            starts = jnp.stack([qs[jnp.argmin(act)], qs[jnp.argmin(clear)]])
-            v, qp = _pgd(robot, scenario, lo, hi, starts, jnp.array([0, 1], dtype=jnp.int32), 0.5, 1e-3,
-                         steps=pgd_steps)
-            k = jnp.argmin(v)
-            better = v[k] < w
-            w, q = jnp.where(better, v[k], w), jnp.where(better, qp[k], q)
-        return w, q, jnp.any(reached, axis=0)[:-1]
-
-    return run
+    from the worst sample of each constraint family: (worst margin, where, reached
+    (n_t,)) as host values."""
+    w, q, starts, reached = _slab_samples(robot, scenario, key, lo, hi, n=n)
+    w, q = float(w), np.asarray(q, dtype=np.float64)
+    if pgd_steps:
+        v, qp = _pgd(robot, scenario, lo, hi, starts, jnp.arange(PGD_STARTS, dtype=jnp.int32), 0.5, 1e-3, pgd_steps)
+        k = int(jnp.argmin(v))
+        if float(v[k]) < w:
+            w, q = float(v[k]), np.asarray(qp[k], dtype=np.float64)
+    return w, q, np.asarray(reached)
 
 
 def _ik_candidates(robot, scenario, key, t, bases, n_starts):
@@ -486,6 +523,7 @@ def grow_box(
     schedule: str = "rounds",
     max_repairs: int = 8,
     n_shrink: int = 4,
+    final_reserve: int = 3,
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
 ) -> GrowResult:
@@ -503,35 +541,49 @@ def grow_box(
     or the budget is spent — every face grows a little before any grows a lot, which
     keeps the box from being spent on the first faces (e.g. a full phi range at a
     single dL). ``"greedy"``: each face in turn is pushed to its largest extent, the
-    whole room first, then ``n_bisect`` bisection steps. Each test draws ``n_slab`` samples in the new slab only and passes when all are
-    feasible (actuation and clearance margins >= 0). Tests stop when the budget of
-    evaluated configurations would be exceeded. Finally ``n_final`` samples over the
-    whole box are checked (repeated after each repair, at most ``max_repairs`` times);
-    a violation found is cut off by moving the face across which the margin improves
-    fastest (never into the anchor box) past the violating configuration, by 10 % of
-    the box's width; if ``max_repairs`` cuts do not clear it, the box is shrunk
-    towards the anchor box (``n_shrink`` bisection steps on the segment between
-    them) to the largest one whose final check passes. A ``"found"`` box has passed
-    its final check; an anchor box that fails it gives ``"anchor infeasible"``.
+    whole room first, then ``n_bisect`` bisection steps. Each test draws ``n_slab``
+    samples in the new slab only, then runs ``n_pgd`` projected-gradient steps from
+    the worst sample of each constraint family, and passes when every margin seen is
+    >= 0 (actuation and clearance).
+
+    Final checks (``n_final > 0``): a :func:`certify_box` of the box with ``n_final``
+    samples, its corners and face centres and ``final_starts`` gradient searches per
+    family of ``final_pgd_steps`` steps. The anchor box gets one before the growth
+    (failing it gives ``"anchor infeasible"``); the growth stops while the budget
+    still pays for ``final_reserve`` more. Then the grown box is checked; a violation
+    found is cut off by moving the face across which the margin improves fastest
+    (never into the anchor box) past the violating configuration, by 10 % of the
+    box's width, and the box checked again (at most ``max_repairs`` cuts); if the
+    cuts do not clear it, the box is shrunk towards the anchor box (at most
+    ``n_shrink`` bisection steps on the segment between them) to the largest one
+    whose final check passes. Every evaluation — IK candidates, slab tests and
+    final checks — counts against ``n_check_budget``, and no test or check starts
+    that the budget cannot pay for, so ``n_evaluated <= n_check_budget``; when it is
+    spent the last box that passed a final check is returned (at worst the anchor
+    box). A ``"found"`` box has passed its final check.
 
     Args:
       key: a PRNG key.
       robot, scenario: the robot and the scenario.
       anchor: optional (3n,) feasible configuration the box must contain.
-      n_check_budget: configurations the growth may evaluate (slab tests).
+      n_check_budget: configurations the search may evaluate, final checks included
+        (must pay for ``1 + final_reserve`` final checks).
       n_slab: samples per slab test (static shape).
       n_bisect: bisection steps per face (``"greedy"``); the smallest step is
         ``2^-n_bisect`` of the face's room (``"rounds"``).
       schedule: ``"rounds"`` or ``"greedy"`` (above).
-      n_final: samples of each final check of the whole box (0 to skip).
+      n_final: samples of each final check of the whole box (0 to skip the final
+        checks: the box then only passed its slab tests).
+      final_starts, final_pgd_steps: the final checks' gradient search.
       max_repairs: most cuts made by the final check (before the bisection towards the anchor box).
       n_shrink: bisection steps towards the anchor box when the cuts did not clear it.
+      final_reserve: final checks of the grown box the growth leaves budget for.
       n_ik_starts: IK starts per target box.
       max_hull_tests: feasible IK solutions tried per target box (smallest hull with
         the other anchors first; the first whose hull passes a test is kept).
 
     Returns:
-      :class:`GrowResult` (``n_evaluated`` counts the slab tests and the final checks).
+      :class:`GrowResult` (``n_evaluated`` counts every evaluated configuration).
     """
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: must be one of {SCHEDULES}, got {schedule!r}")
@@ -542,8 +594,24 @@ def grow_box(
     n_final = _positive_int("n_final", n_final, 0)
     max_repairs = _positive_int("max_repairs", max_repairs, 0)
     n_shrink = _positive_int("n_shrink", n_shrink, 0)
+    final_reserve = _positive_int("final_reserve", final_reserve, 1)
+    final_starts = _positive_int("final_starts", final_starts, 0)
+    final_pgd_steps = _positive_int("final_pgd_steps", final_pgd_steps, 0)
     n_ik_starts = _positive_int("n_ik_starts", n_ik_starts)
     m = 3 * robot.n_segments
+    # most configurations one final check evaluates (certify_box's counts)
+    final_cost = n_final + 2**m + 2 * m + 1 + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
+    test_cost = n_slab + 2 * n_pgd
+    n_t = scenario.n_targets
+    # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
+    anchor_cost = (n_t * (n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
+                   + scenario.n_target_configurations + n_t + test_cost)
+    need = anchor_cost + (1 + final_reserve) * final_cost
+    if n_check_budget < need:
+        raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
+                         f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
+                         f"{final_cost} (n_final + 2^(3n) corners + face centres + gradient steps): {need} in all; "
+                         f"raise it or lower n_final, final_starts or final_pgd_steps")
     lo, hi = _check_box(robot, scenario, (scenario.q_lower, scenario.q_upper), "scenario limits")
     dtype = robot.dtype
     scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario))
@@ -557,22 +625,21 @@ def grow_box(
             raise ValueError("anchor: must lie inside the scenario's limits")
         anchors.append(a)
     anchors += list(np.asarray(scenario.target_configurations, dtype=np.float64))
-    n_t = scenario.n_targets
     if not anchors and not n_t:
         raise ValueError("grow_box: needs an anchor, a target configuration or a target box")
-    slab = _slab_fn(n_slab, n_pgd)
     counter = itertools.count()
     n_eval = n_tests = n_pass = 0
 
     def test(t_lo, t_hi):
         nonlocal n_eval, n_tests, n_pass
         k = jax.random.fold_in(key, next(counter))
-        w, q, rch = slab(robot, scen, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype))
+        w, q, rch = _slab_test(robot, scen, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
+                               n_slab, n_pgd)
         n_eval += n_slab + 2 * n_pgd
         n_tests += 1
-        ok = float(w) >= 0
+        ok = w >= 0
         n_pass += ok
-        return ok, float(w), np.asarray(q, dtype=np.float64), np.asarray(rch)[:n_t]
+        return ok, w, q, rch[:n_t]
 
     # for each target box, a feasible IK solution whose hull with the anchors so far
     # passes a slab test (all these evaluations are counted)
@@ -581,9 +648,9 @@ def grow_box(
         cands = _ik_candidates(robot, scenario, ik_key, t, anchors, n_ik_starts)
         if not cands.shape[0]:
             continue
-        act, clear, _ = jax.vmap(lambda q: _point_eval(robot, scen, q))(jnp.asarray(cands, dtype=dtype))
+        act, clear, _ = _eval_points(robot, scen, cands)
         n_eval += cands.shape[0]
-        cands = cands[np.minimum(np.asarray(act), np.asarray(clear)) >= 0]
+        cands = cands[np.minimum(act, clear) >= 0]
         # smallest hull with the anchors so far first; the first hull that passes is kept
         base = np.stack(anchors) if anchors else cands[:1]
         size = [np.sum((np.maximum(base.max(0), q) - np.minimum(base.min(0), q)) ** 2) for q in cands]
@@ -599,20 +666,31 @@ def grow_box(
     A = np.stack(anchors)
     a_lb, a_ub = np.clip(A.min(axis=0), lo, hi), np.clip(A.max(axis=0), lo, hi)
     # the anchors themselves, then the anchor box
-    act, clear, rch = jax.vmap(lambda q: _point_eval(robot, scen, q))(jnp.asarray(A, dtype=dtype))
+    act, clear, rch = _eval_points(robot, scen, A)
     n_eval += A.shape[0]
-    anchors_ok = bool(np.all(np.minimum(np.asarray(act), np.asarray(clear)) >= 0))
-    reached = np.asarray(rch)[:, :n_t].any(axis=0)
+    anchors_ok = bool(np.all(np.minimum(act, clear) >= 0))
+    reached = rch[:, :n_t].any(axis=0)
     ok_box, _, _, rch_box = test(a_lb, a_ub)
-    if not (anchors_ok and ok_box and np.all(reached | rch_box)):
+    ok_box = anchors_ok and ok_box and np.all(reached | rch_box)
+
+    def final_check(b_lb, b_ub):
+        nonlocal n_eval
+        c = certify_box(jax.random.fold_in(key, next(counter)), robot, scenario, (b_lb, b_ub), n_samples=n_final,
+                        block_size=n_final, n_starts=final_starts, pgd_steps=final_pgd_steps)
+        n_eval += c.n_samples + c.n_points + c.n_gradient
+        return c
+
+    if ok_box and n_final:
+        ok_box = final_check(a_lb, a_ub).all_feasible
+    if not ok_box:
         nan = np.full((m,), np.nan)
         return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval, a_lb, a_ub, 0)
+    grow_limit = n_check_budget - final_reserve * final_cost  # what the growth may spend
 
     lb, ub = a_lb.copy(), a_ub.copy()
     faces = [(i, side) for i in range(m) for side in (0, 1)]
     room = lambda f: (lb[f[0]] - lo[f[0]]) if f[1] == 0 else (hi[f[0]] - ub[f[0]])
     faces.sort(key=lambda f: -room(f))
-    test_cost = n_slab + 2 * n_pgd
 
     def slab_box(i, side, d):
         s_lo, s_hi = lb.copy(), ub.copy()
@@ -633,7 +711,7 @@ def grow_box(
             r = room((i, side))
             if r <= 0:
                 continue
-            if n_eval + test_cost > n_check_budget:
+            if n_eval + test_cost > grow_limit:
                 break
             good, bad = 0.0, r
             ok, *_ = test(*slab_box(i, side, r))
@@ -641,7 +719,7 @@ def grow_box(
                 good = r
             else:
                 for _ in range(n_bisect):
-                    if n_eval + test_cost > n_check_budget:
+                    if n_eval + test_cost > grow_limit:
                         break
                     mid = 0.5 * (good + bad)
                     ok, *_ = test(*slab_box(i, side, mid))
@@ -654,12 +732,12 @@ def grow_box(
     else:  # "rounds": every face in turn tries a step; a failed step halves that face's step
         step = {f: 0.5 * room(f) for f in faces}
         floor = {f: room(f) * 2.0**-n_bisect for f in faces}
-        while n_eval + test_cost <= n_check_budget:
+        while n_eval + test_cost <= grow_limit:
             live = [f for f in faces if room(f) > 0 and step[f] >= floor[f] and step[f] > 0]
             if not live:
                 break
             for f in live:
-                if n_eval + test_cost > n_check_budget:
+                if n_eval + test_cost > grow_limit:
                     break
                 d = min(step[f], room(f))
                 ok, *_ = test(*slab_box(f[0], f[1], d))
@@ -670,22 +748,15 @@ def grow_box(
 
     n_repairs = 0
     if n_final:
-
-        def final_check(b_lb, b_ub):
-            nonlocal n_eval
-            c = certify_box(jax.random.fold_in(key, next(counter)), robot, scenario, (b_lb, b_ub), n_samples=n_final,
-                            block_size=n_final, n_starts=final_starts, pgd_steps=final_pgd_steps)
-            n_eval += c.n_samples + c.n_points + c.n_gradient
-            return c
-
-        c = final_check(lb, ub)
-        while not c.all_feasible and n_repairs < max_repairs:
+        affordable = lambda: n_eval + final_cost <= n_check_budget  # noqa: E731
+        c = final_check(lb, ub)  # the reserve pays for it
+        while not c.all_feasible and n_repairs < max_repairs and affordable():
             lb, ub = _cut(robot, scen, lb, ub, a_lb, a_ub, c.violating_q)
             n_repairs += 1
             c = final_check(lb, ub)
         if not c.all_feasible:
-            # the cuts did not clear it: the largest box on the segment from the anchor
-            # box to this one that passes (bisection; t = 0 is the anchor box)
+            # the largest box on the segment from the anchor box (t = 0, passed its
+            # final check) to this one that passes (bisection while the budget lasts)
             g_lb, g_ub = lb, ub
 
             def toward_anchor(t):
@@ -693,6 +764,8 @@ def grow_box(
 
             good, bad = 0.0, 1.0
             for _ in range(n_shrink):
+                if not affordable():
+                    break
                 t = 0.5 * (good + bad)
                 if final_check(*toward_anchor(t)).all_feasible:
                     good = t
@@ -700,10 +773,6 @@ def grow_box(
                     bad = t
                 n_repairs += 1
             lb, ub = toward_anchor(good)
-            if good == 0.0 and not final_check(lb, ub).all_feasible:
-                nan = np.full((m,), np.nan)
-                return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval,
-                                  a_lb, a_ub, n_repairs)
     d = ub - lb
     return GrowResult(lb, ub, float(0.5 * d @ d), n_tests, n_pass, STATUS_FOUND, n_eval, a_lb, a_ub, n_repairs)
 

@@ -186,13 +186,14 @@ def test_certify_validates_inputs():
 
 
 def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
-    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=2000, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**13,
+    budget = 12000  # 4 final checks of 2^11 + 15 points + 8 x 41 gradient steps, ~2400 for the growth
+    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**11,
                  final_starts=4, final_pgd_steps=40)
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
     assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
     assert np.all(g.q_lb >= np.asarray(SCEN.q_lower)) and np.all(g.q_ub <= np.asarray(SCEN.q_upper))
     np.testing.assert_allclose(g.objective, 0.5 * np.sum((g.q_ub - g.q_lb) ** 2), rtol=1e-12)
-    assert g.n_evaluated <= 2000 + (g.n_repairs + 1) * (2**13 + 15 + 8 * 41)
+    assert g.n_evaluated <= budget  # final checks included
     cert = certify_box(jax.random.key(12), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
     assert cert.certified, cert
     q = _fresh(np.random.default_rng(6), g.q_lb, g.q_ub, 10**5)
@@ -202,11 +203,37 @@ def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
     assert g.n_evaluated < alg1_box.n_evaluated
 
 
+def test_grow_box_budget_pays_for_the_final_checks():
+    # checked before any computation: the anchor box and 1 + final_reserve final checks
+    with pytest.raises(ValueError, match="n_check_budget.*final checks"):
+        grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=20000, n_final=2**13, final_reserve=3)
+    with pytest.raises(ValueError, match="final_reserve"):
+        grow_box(jax.random.key(1), ONE, SCEN, final_reserve=0)
+
+
 def test_grow_box_reports_an_infeasible_anchor():
     # an obstacle around the backbone of the anchor (the target configuration)
     bad = make_scenario(ONE, obstacles=[([-0.5, -0.5, 0.2], [0.5, 0.5, 0.6])], target_configurations=Q_T)
     g = grow_box(jax.random.key(1), ONE, bad, n_check_budget=500, n_slab=32, n_pgd=16, n_final=0)
     assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb)) and g.objective == -np.inf
+
+
+def test_grow_box_anchor_box_must_pass_a_final_check():
+    # two feasible target configurations bent to either side (phi = 0 and pi): their
+    # hull sweeps phi over [0, pi], and a small obstacle sits at the tip of phi = pi/2.
+    # A 4-sample slab test misses it (n_final=0 reports "found"); the anchor box's
+    # final check (its face centres have phi = pi/2) does not
+    mid = np.array([np.pi / 2, 0.4, -0.2])
+    tip = np.asarray(p.tip_position(ONE, mid))
+    scen = make_scenario(ONE, obstacles=[(tip - 0.03, tip + 0.03)],
+                         target_configurations=np.array([[0.0, 0.4, -0.2], [np.pi, 0.4, -0.2]]))
+    opts = dict(n_slab=4, n_pgd=0)
+    careless = grow_box(jax.random.key(0), ONE, scen, n_check_budget=400, n_final=0, **opts)
+    assert careless.status == STATUS_FOUND
+    g = grow_box(jax.random.key(0), ONE, scen, n_check_budget=20000, n_final=2**11, final_starts=4,
+                 final_pgd_steps=40, **opts)
+    assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb))
+    assert g.n_evaluated < 2 * (2**11 + 15 + 8 * 41)  # stopped after the anchor box's final check
 
 
 @pytest.mark.slow
@@ -242,9 +269,11 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     # a careless growth (4 samples per slab, no gradient search) ends in a box that
     # fails the final check; with no cuts allowed, the bisection towards the anchor box
     # must return a box that passes it
-    g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=400, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
-                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4)
-    assert g.status == STATUS_FOUND
+    final = 2**13 + 15 + 8 * 41  # one final check: samples, corners + face centres + centre, gradient steps
+    budget = 400 + 6 * final  # the anchor box's check, the grown box's, 4 bisection steps
+    g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
+                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5)
+    assert g.status == STATUS_FOUND and g.n_evaluated <= budget
     assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
     assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
     cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
