@@ -135,17 +135,10 @@ def task(name: str, size: str, seed: int, profile: str):
 
 
 def _square_targets(robot, scenario, box):
-    """Five targets forming a square of side 0.3 m in the horizontal plane through the
-    tip at the box centre: four corners and back to the first."""
-    import jax.numpy as jnp
-
-    import pccjax as p
-
-    centre_q = 0.5 * (box[0] + box[1])
-    c = np.asarray(p.tip_position(robot, jnp.asarray(centre_q)))
-    a = 0.15
-    corners = [(-a, -a), (a, -a), (a, a), (-a, a), (-a, -a)]
-    return np.array([c + np.array([u, v, 0.0]) for u, v in corners])
+    """The centres of the scenario's four corner target boxes (a square in a
+    horizontal plane; the box reaches each of them), in order and back to the first."""
+    c = np.asarray(scenario.targets).mean(axis=1)
+    return np.concatenate([c, c[:1]])
 
 
 def _box_targets(robot, scenario, box):

@@ -1,5 +1,7 @@
-"""Paper Fig. 8: five tip targets forming a square in free space, tracked by the full
-pipeline (Alg. 1 box -> IK (eq. 20) -> quintic trajectory -> eq. 17 -> allocation -> plant).
+"""Paper Fig. 8: five tip targets forming a square in free space (the four corners of
+``scenarios/track_square.toml``, side 0.2 m, and the first again), tracked by the full
+pipeline (box grown to reach the corners -> IK (eq. 20) -> quintic trajectory -> eq. 17 ->
+allocation -> plant).
 
 Figure: a 3-D sequence of robot poses with the tip path (simulated, solid) and the
 reference tip path (dashed), targets marked. Metrics: IK errors, RMS / maximum

@@ -429,9 +429,22 @@ def quintic_trajectory(q_start, q_end, t_fin: float, *, t_start: float = 0.0, bo
 @functools.partial(jax.jit, static_argnames=("steps", "n_backtrack", "n_passes"))
 def _sequential_ik(robot, lb, ub, x_targets, q0, dt, damping, max_step, tol, *, steps, n_backtrack, n_passes):
     fn = functools.partial(_ik_single, steps=steps, n_backtrack=n_backtrack, n_passes=n_passes)
+    solve = jax.vmap(lambda x, q: fn(robot, lb, ub, x, q, dt=dt, damping=damping, max_step=max_step, tol=tol),
+                     in_axes=(None, 0))
+    n = robot.n_segments
+    turns = jnp.arange(8, dtype=q0.dtype) * (jnp.pi / 4)
 
     def body(q, x):
-        r = fn(robot, lb, ub, x, q, dt=dt, damping=damping, max_step=max_step, tol=tol)
+        # from the previous solution, and from it with every segment's bending plane
+        # turned to one of 8 directions phi (a descent from q alone can end at a
+        # straight segment, theta = 0, where the tip no longer depends on phi); the
+        # previous solution's result unless it failed and a turned start reached
+        turned = jnp.repeat(q[None, :], 8, axis=0).reshape(8, n, 3)
+        turned = turned.at[:, :, 0].set(jnp.broadcast_to(turns[:, None], (8, n))).reshape(8, 3 * n)
+        starts = jnp.concatenate([q[None, :], jnp.clip(turned, lb[None, :], ub[None, :])])
+        r = solve(x, starts)
+        j = jnp.where(r.reached[0], 0, jnp.argmin(jnp.where(jnp.isfinite(r.error), r.error, jnp.inf)))
+        r = jax.tree.map(lambda v: v[j], r)
         return r.q, r
 
     _, res = jax.lax.scan(body, q0, x_targets)
@@ -459,7 +472,9 @@ def plan_waypoints(
     """Plans a tip path through targets: eq. 20 for each target, then a waypoint trajectory.
 
     Each target's IK starts from the previous target's solution (the first from
-    ``q0``), as the paper's steady state of eq. 20 does when the reference moves.
+    ``q0``), as the paper's steady state of eq. 20 does when the reference moves;
+    if that does not reach the target, the best of 8 more starts (the previous
+    solution with every segment's bending direction phi turned to k pi / 4) is taken.
     The trajectory starts at ``clip(q0)`` and visits every IK solution (for an
     unreachable target, the closest point found; see the result's ``status``).
 

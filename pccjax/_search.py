@@ -49,6 +49,7 @@ import numpy as np
 
 from ._batching import batched
 from ._feasible import config_margins
+from ._kinematics import tip_position
 from ._planning import constrained_ik
 from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation
@@ -490,10 +491,14 @@ def _slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
     return w, q, np.asarray(reached)
 
 
+_tips_jit = jax.jit(jax.vmap(tip_position, in_axes=(None, 0)))
+
+
 def _ik_candidates(robot, scenario, key, t, bases, n_starts):
     """IK solutions (inside the limits) with the tip at target box t's centre, from
     starts near the base anchors (theta nudged off 0, where the paper chart is
-    singular) and random ones: (k, 3n), only those that reached it."""
+    singular; the straight segments bent towards the target, the best of 8
+    directions phi) and random ones: (k, 3n), only those that reached it."""
     lo, hi = np.asarray(scenario.q_lower, dtype=np.float64), np.asarray(scenario.q_upper, dtype=np.float64)
     m = lo.size
     box = np.asarray(scenario.targets[t], dtype=np.float64)
@@ -502,7 +507,12 @@ def _ik_candidates(robot, scenario, key, t, bases, n_starts):
     q0 = lo[None, :] + (hi - lo)[None, :] * (0.1 + 0.8 * u)  # away from theta = 0 and the limits
     nudge = np.tile([0.0, 0.05, 0.0], m // 3)
     for j, b in enumerate(bases[: n_starts // 2]):
-        q0[j] = np.clip(b + nudge, lo, hi)
+        c = np.repeat(np.clip(b + nudge, lo, hi)[None, :], 8, axis=0)
+        straight = np.abs(b[1::3]) < 1e-9
+        c[:, 0::3] = np.where(straight[None, :], np.clip(np.arange(8)[:, None] * (np.pi / 4), lo[0::3], hi[0::3]),
+                              c[:, 0::3])
+        tips = np.asarray(_tips_jit(robot, jnp.asarray(c, dtype=robot.dtype)))
+        q0[j] = c[np.argmin(np.sum((tips - x) ** 2, axis=1))]
     res = constrained_ik(robot, (lo, hi), np.repeat(x[None, :], n_starts, axis=0), q0, steps=60, tol=1e-6)
     return np.asarray(res.q, dtype=np.float64)[np.asarray(res.reached)]
 

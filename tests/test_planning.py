@@ -254,3 +254,18 @@ def test_plan_waypoints_square_of_five_targets():
     tips = ref.tip_position(np.stack([np.asarray(path(t)) for t in path.arrival_times[1:]]), L0)
     np.testing.assert_allclose(tips, targets, atol=1e-6)
     assert _inside(path.waypoints, LB, UB)
+
+
+def test_plan_waypoints_turns_the_bending_plane_when_the_descent_straightens():
+    # a square of side 0.2 m (Fig. 8's corners) from the straight pose, in a box with
+    # little room in theta: from the second corner the descent from the previous
+    # solution alone straightens the robot (theta -> 0, where the tip does not depend
+    # on phi) and stops at the centre; a start with phi turned reaches the corner
+    lb = np.array([0.0, 0.0, -0.5] * 3)
+    ub = np.array([2 * np.pi, 0.1096, -0.2183, 2 * np.pi, 0.0523, -0.1965, 2 * np.pi, 1.0903, -0.173])
+    c = np.array([[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1], [-0.1, -0.1]])
+    targets = np.concatenate([c, np.full((5, 1), 1.78)], axis=1)
+    _, ik = plan_waypoints(PAPER, (lb, ub), targets, np.array([0.0, 0.0, -0.4] * 3), move_time=1.0)
+    assert np.all(np.asarray(ik.reached)), ik.error
+    np.testing.assert_allclose(ref.tip_position(np.asarray(ik.q), L0), targets, atol=1e-6)
+    assert _inside(np.asarray(ik.q), lb, ub)
