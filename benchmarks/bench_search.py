@@ -13,8 +13,8 @@ most 1/10 of Alg. 1's checks. For each scenario this script runs
    (``n_evaluated``, already reduced by Alg. 1's early rejection of a candidate at its
    first infeasible sample round; the nominal ``n_checked x N_check`` is ~100x larger).
    Everything grow_box evaluates counts against its budget, final checks included
-   (budget/10 samples each + 2^(3n) corners + face centres + gradient steps; the
-   anchor box's and up to two of the grown box's); a budget that cannot pay for them
+   (budget/20 samples each + 2^(3n) corners + face centres + gradient steps; the
+   anchor box's and up to four of the grown box's); a budget that cannot pay for them
    is reported as "budget too small", not exceeded;
 3. :func:`pccjax._search.certify_box` on every box found (``--samples`` fresh
    samples, default 10^6, + 2^(3n) corners + face centres + gradient search).
@@ -87,12 +87,12 @@ def run(args):
         a1 = out["alg1_anchored"]
         for label, budget in (("grow_tenth", a1["n_evaluated"] // 10), ("grow_equal", a1["n_evaluated"])):
             t = time.perf_counter()
-            # everything inside the budget: each final check has budget/10 samples (at
+            # everything inside the budget: each final check has budget/20 samples (at
             # least 64) + 2^(3n) corners + face centres + 2 x 2 x 31 gradient steps; the
-            # growth leaves room for two of them after the anchor box's
+            # growth leaves room for four of them after the anchor box's
             try:
                 g = grow_box(jax.random.fold_in(key, 1), robot, scen, n_check_budget=max(1, budget),
-                             n_final=max(64, budget // 10), final_starts=2, final_pgd_steps=30, final_reserve=2)
+                             n_final=max(64, budget // 20), final_starts=2, final_pgd_steps=30)
             except ValueError as e:  # the budget does not pay for the anchor box and the final checks
                 out[label] = dict(objective=float("nan"), status="budget too small", n_evaluated=0, budget=budget,
                                   seconds=0.0, reason=str(e))

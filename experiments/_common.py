@@ -24,12 +24,12 @@ SIZES = ("small", "full")
 # room, and final checks (inside the budget) of as many samples as certify_box's
 # block, so that both share one compiled executable; the budget is 1/10 of Alg. 1's
 # nominal one at the full size (10^3 trials x 10^3 checks); at the small size it is
-# what the anchors (IK for up to four target boxes) and four final checks need
-# (~7500) plus about 40 slab tests
+# what the anchors (IK for up to four target boxes) and five final checks need
+# (~8700) plus about 60 slab tests
 GROW = {"small": dict(schedule="rounds", n_bisect=10, final_starts=4, final_pgd_steps=40),
         "full": dict(schedule="rounds", n_bisect=10)}
-CERTIFY_BLOCK = {"small": 2**9, "full": 2**13}
-GROW_BUDGET = {"small": 12_000, "full": 100_000}
+CERTIFY_BLOCK = {"small": 2**9, "full": 2**12}
+GROW_BUDGET = {"small": 16_000, "full": 100_000}
 
 
 def grow_options(size: str) -> dict:

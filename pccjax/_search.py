@@ -533,7 +533,7 @@ def grow_box(
     schedule: str = "rounds",
     max_repairs: int = 8,
     n_shrink: int = 4,
-    final_reserve: int = 3,
+    final_reserve: int = 4,
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
 ) -> GrowResult:
@@ -563,10 +563,11 @@ def grow_box(
     still pays for ``final_reserve`` more. Then the grown box is checked; a violation
     found is cut off by moving the face across which the margin improves fastest
     (never into the anchor box) past the violating configuration, by 10 % of the
-    box's width, and the box checked again (at most ``max_repairs`` cuts); if the
-    cuts do not clear it, the box is shrunk towards the anchor box (at most
-    ``n_shrink`` bisection steps on the segment between them) to the largest one
-    whose final check passes. Every evaluation — IK candidates, slab tests and
+    box's width, and the box checked again (at most ``max_repairs`` cuts, while more
+    than ``min(n_shrink, 2)`` final checks remain affordable); if the cuts do not
+    clear it, the box is shrunk towards the anchor box (at most ``n_shrink``
+    bisection steps on the segment between them) to the largest one whose final
+    check passes. Every evaluation — IK candidates, slab tests and
     final checks — counts against ``n_check_budget``, and no test or check starts
     that the budget cannot pay for, so ``n_evaluated <= n_check_budget``; when it is
     spent the last box that passed a final check is returned (at worst the anchor
@@ -758,9 +759,10 @@ def grow_box(
 
     n_repairs = 0
     if n_final:
-        affordable = lambda: n_eval + final_cost <= n_check_budget  # noqa: E731
+        checks_left = lambda: (n_check_budget - n_eval) // final_cost  # noqa: E731
+        keep = min(n_shrink, 2)  # checks kept for the bisection
         c = final_check(lb, ub)  # the reserve pays for it
-        while not c.all_feasible and n_repairs < max_repairs and affordable():
+        while not c.all_feasible and n_repairs < max_repairs and checks_left() > keep:
             lb, ub = _cut(robot, scen, lb, ub, a_lb, a_ub, c.violating_q)
             n_repairs += 1
             c = final_check(lb, ub)
@@ -774,7 +776,7 @@ def grow_box(
 
             good, bad = 0.0, 1.0
             for _ in range(n_shrink):
-                if not affordable():
+                if checks_left() < 1:
                     break
                 t = 0.5 * (good + bad)
                 if final_check(*toward_anchor(t)).all_feasible:

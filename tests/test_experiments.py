@@ -77,6 +77,8 @@ def test_tracking_claims(reproduced, name):
     assert m["rms_tip_error_m"] <= 0.05
     if name == "fig9_box":
         assert m["min_clearance_m"] > 0.0 and m["min_backbone_clearance_m"] > 0.0
+    if name == "fig8_square":  # the box reaches the four corners (target boxes), so the IK does
+        assert all(m["ik_reached"]), m["ik_tip_error_m"]
 
 
 def test_fig10_quintic_against_linear(reproduced):

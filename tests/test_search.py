@@ -186,7 +186,7 @@ def test_certify_validates_inputs():
 
 
 def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
-    budget = 12000  # 4 final checks of 2^11 + 15 points + 8 x 41 gradient steps, ~2400 for the growth
+    budget = 14000  # 5 final checks of 2^11 + 15 points + 8 x 41 gradient steps (2391 each), ~2000 for the growth
     g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**11,
                  final_starts=4, final_pgd_steps=40)
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
