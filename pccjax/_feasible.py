@@ -53,7 +53,7 @@ from . import _chain
 from ._dynamics import _stiffness_diag
 from ._kinematics import _segment_rt, to_curvature
 from ._robot import Robot
-from ._scenario import Scenario, bucket_size as _bucket_size, padded_for_evaluation as _padded_for_evaluation
+from ._scenario import Scenario, padded_for_evaluation as _padded_for_evaluation, unpadded as _unpadded
 from ._trig import sincos
 
 SINGULAR_MARGIN = -1.0
@@ -401,10 +401,8 @@ def config_margins(
         raise ValueError(f"q: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
     tol = _default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
     m = _margins_jit(robot, _padded_for_evaluation(scenario), q, variant=variant, singular_tol=tol)
-    n_obs, n_sph = scenario.n_obstacles, scenario.n_spheres
-    b_obs = _bucket_size(n_obs)
-    clearance = jnp.concatenate([m.clearance[:n_obs], m.clearance[b_obs:b_obs + n_sph]], axis=0)
-    return m._replace(clearance=clearance, target=m.target[: scenario.n_targets])
+    clearance, target = _unpadded(scenario, m.clearance, m.target)
+    return m._replace(clearance=clearance, target=target)
 
 
 # scenarios padded to bucketed counts share one executable (padded_for_evaluation)

@@ -206,6 +206,16 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(scenario), leaves)
 
 
+def unpadded(scenario: Scenario, clearance, target):
+    """The entries of the real obstacles, spheres and targets in per-entry results
+    computed on :func:`padded_for_evaluation` ``(scenario)``: ``clearance`` (obstacle
+    boxes then spheres on the leading axis) and ``target`` (target boxes)."""
+    n_obs, n_sph = scenario.n_obstacles, scenario.n_spheres
+    b_obs = bucket_size(n_obs)
+    clearance = jnp.concatenate([clearance[:n_obs], clearance[b_obs:b_obs + n_sph]], axis=0)
+    return clearance, target[: scenario.n_targets]
+
+
 def _flatten_with_keys(s: Scenario):
     return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), ()
 
