@@ -84,6 +84,7 @@ from ._planning import quintic_trajectory as quintic_trajectory
 from ._planning import waypoint_trajectory as waypoint_trajectory
 from ._search import Certificate as Certificate
 from ._search import GrowResult as GrowResult
+from ._search import aligned_points as aligned_points
 from ._search import box_points as box_points
 from ._search import certify_box as certify_box
 from ._search import grow_box as grow_box

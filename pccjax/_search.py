@@ -10,8 +10,9 @@ actuation constraint (eq. 18) and the obstacle clearance of the check points —
    blocks (``vmap`` in chunks, sharded over ``jax.devices()`` by
    :func:`pccjax.batched`), reduced on the device, so memory does not grow with
    ``n_samples``;
-2. every corner (``2^(3n)``; 512 for three segments), every face centre (``2 * 3n``)
-   and the centre of the box;
+2. every corner (``2^(3n)``; 512 for three segments), every face centre (``2 * 3n``),
+   the centre of the box and the ``2 * 16`` points of :func:`aligned_points` (all
+   segments bent in one plane, theta at its upper bound);
 3. a projected-gradient search for the worst margin inside the box: from the
    ``n_starts`` worst points of each constraint family (actuation, clearance),
    ``pgd_steps`` steps ``q <- clip(q - eta_k (q_ub - q_lb) * sign(grad m(q)))``
@@ -253,6 +254,28 @@ def box_points(q_lb, q_ub):
     return np.concatenate([corners, faces, mid[None, :]], axis=0)
 
 
+ALIGNED_PHI = 16  # bending directions of :func:`aligned_points`
+
+
+def aligned_points(q_lb, q_ub, n_phi: int = ALIGNED_PHI):
+    """Every segment bent in one common plane: phi_i = 2 pi k / n_phi (clipped to
+    each segment's range), theta_i at its upper bound, and all dL_i at their lower or
+    all at their upper bound: (2 n_phi, 3n), k-major.
+
+    The moment of gravity on the lower segments is largest when the segments bend in
+    one plane, and the actuation cone is narrowest between chambers: these points
+    are where the actuation margin tends to be smallest, and neither the corners
+    (phi at its bounds) nor uniform samples in 3n dimensions hit them (a violation
+    of -0.52 N m at phi_i = 7 pi / 4 escaped 2^16 samples in Fig. 7(a)).
+    """
+    lb, ub = np.asarray(q_lb, dtype=np.float64), np.asarray(q_ub, dtype=np.float64)
+    phi = 2 * np.pi * np.arange(n_phi) / n_phi
+    pts = np.repeat(ub[None, :], 2 * n_phi, axis=0)
+    pts[:, 0::3] = np.clip(np.repeat(phi, 2)[:, None], lb[None, 0::3], ub[None, 0::3])
+    pts[0::2, 2::3] = lb[None, 2::3]
+    return pts
+
+
 # --------------------------------------------------------------------------- certification
 
 
@@ -367,7 +390,7 @@ def certify_box(
     q_lb, q_ub = jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype)
 
     run = _block_fn(k, chunk_size, devs)
-    pts = box_points(lb, ub)
+    pts = np.concatenate([box_points(lb, ub), aligned_points(lb, ub)])
     for p0 in range(0, pts.shape[0], block_size):  # padded to the block shape: one compilation
         chunk = pts[p0:p0 + block_size]
         pad = block_size - chunk.shape[0]
@@ -611,7 +634,8 @@ def grow_box(
     n_ik_starts = _positive_int("n_ik_starts", n_ik_starts)
     m = 3 * robot.n_segments
     # most configurations one final check evaluates (certify_box's counts)
-    final_cost = n_final + 2**m + 2 * m + 1 + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
+    n_points = 2**m + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
+    final_cost = n_final + n_points + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
     test_cost = n_slab + 2 * n_pgd
     n_t = scenario.n_targets
     # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
@@ -621,7 +645,7 @@ def grow_box(
     if n_check_budget < need:
         raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
                          f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
-                         f"{final_cost} (n_final + 2^(3n) corners + face centres + gradient steps): {need} in all; "
+                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient steps): {need} in all; "
                          f"raise it or lower n_final, final_starts or final_pgd_steps")
     lo, hi = _check_box(robot, scenario, (scenario.q_lower, scenario.q_upper), "scenario limits")
     dtype = robot.dtype

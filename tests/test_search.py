@@ -26,6 +26,7 @@ from pccjax._search import (
     STATUS_FOUND,
     Certificate,
     GrowResult,
+    aligned_points,
     box_points,
     certify_box,
     grow_box,
@@ -81,7 +82,7 @@ def test_alg1_box_certified_and_fresh_samples_feasible(alg1_box):
     box = (alg1_box.q_lb, alg1_box.q_ub)
     cert = certify_box(jax.random.key(11), ONE, SCEN, box, n_samples=2**15, **CERT)
     assert isinstance(cert, Certificate)
-    assert cert.n_samples == 2**15 and cert.n_points == 2**3 + 6 + 1 and cert.n_gradient > 0
+    assert cert.n_samples == 2**15 and cert.n_points == 2**3 + 6 + 1 + 32 and cert.n_gradient > 0
     assert cert.within_limits and cert.contains_targets and not cert.singular_inside
     assert cert.certified, cert
     assert np.all(np.isnan(cert.violating_q))
@@ -159,6 +160,17 @@ def test_singular_angles_and_box_points():
     np.testing.assert_array_equal(pts[8:14], [[0, 1, 1.5], [1, 1, 1.5], [0.5, 0, 1.5], [0.5, 2, 1.5],
                                               [0.5, 1, 0], [0.5, 1, 3]])
     np.testing.assert_array_equal(pts[-1], [0.5, 1.0, 1.5])
+    # all segments in one bending plane: phi = 2 pi k / 16 clipped per segment, theta at
+    # its upper bound, dL all at the lower, then all at the upper bound
+    lb, ub = np.array([0.0, 0.1, -0.4, 1.0, 0.0, -0.3]), np.array([2 * np.pi, 0.5, -0.2, 2.0, 0.3, -0.1])
+    al = aligned_points(lb, ub)
+    assert al.shape == (32, 6)
+    k = np.repeat(np.arange(16), 2)
+    np.testing.assert_allclose(al[:, 0], 2 * np.pi * k / 16)
+    np.testing.assert_allclose(al[:, 3], np.clip(2 * np.pi * k / 16, 1.0, 2.0))
+    np.testing.assert_array_equal(al[:, [1, 4]], np.broadcast_to([0.5, 0.3], (32, 2)))
+    np.testing.assert_array_equal(al[0::2][:, [2, 5]], np.broadcast_to([-0.4, -0.3], (16, 2)))
+    np.testing.assert_array_equal(al[1::2][:, [2, 5]], np.broadcast_to([-0.2, -0.1], (16, 2)))
 
 
 def test_certify_reports_singular_and_out_of_limit_boxes_uncertified():
@@ -186,7 +198,7 @@ def test_certify_validates_inputs():
 
 
 def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
-    budget = 14000  # 5 final checks of 2^11 + 15 points + 8 x 41 gradient steps (2391 each), ~2000 for the growth
+    budget = 14000  # 5 final checks of 2^11 + 47 points + 8 x 41 gradient steps (2423 each), ~1900 for the growth
     g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**11,
                  final_starts=4, final_pgd_steps=40)
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
@@ -233,7 +245,7 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
     g = grow_box(jax.random.key(0), ONE, scen, n_check_budget=20000, n_final=2**11, final_starts=4,
                  final_pgd_steps=40, **opts)
     assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb))
-    assert g.n_evaluated < 2 * (2**11 + 15 + 8 * 41)  # stopped after the anchor box's final check
+    assert g.n_evaluated < 2 * (2**11 + 15 + 32 + 8 * 41)  # stopped after the anchor box's final check
 
 
 @pytest.mark.slow
@@ -262,14 +274,14 @@ def test_certify_paper_size_and_two_devices_agree():
         outs.append(r.stdout.split())
     assert outs[0][0] == "1" and outs[1][0] == "2"
     assert outs[0][1:] == outs[1][1:]
-    assert int(outs[0][4]) >= 10**6 and int(outs[0][5]) == 512 + 18 + 1
+    assert int(outs[0][4]) >= 10**6 and int(outs[0][5]) == 512 + 18 + 1 + 32
 
 
 def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     # a careless growth (4 samples per slab, no gradient search) ends in a box that
     # fails the final check; with no cuts allowed, the bisection towards the anchor box
     # must return a box that passes it
-    final = 2**13 + 15 + 8 * 41  # one final check: samples, corners + face centres + centre, gradient steps
+    final = 2**13 + 15 + 32 + 8 * 41  # one final check: samples, corners + face centres + centre + aligned, gradient steps
     budget = 400 + 6 * final  # the anchor box's check, the grown box's, 4 bisection steps
     g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
                  final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5)
