@@ -146,7 +146,8 @@ PGD_STARTS = 2  # starts per call of the gradient search: one executable for eve
 @jax.jit
 def _pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
     """Projected sign-gradient descent of each start's family margin; returns the best
-    (value, configuration) seen along each path: (S,), (S, 3n).
+    (value, configuration) seen along each path and the gradient at the start:
+    (S,), (S, 3n), (S, 3n).
 
     ``steps`` is traced (a while loop), so the slab tests of :func:`grow_box` and the
     searches of :func:`certify_box` share one executable per scenario shape; callers
@@ -169,11 +170,11 @@ def _pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
             q = jnp.clip(q - eta * width * jnp.sign(g), q_lb, q_ub)
             return q, best_v, best_q
 
-        v0 = jax.lax.switch(fam, value, q0)
+        v0, g0 = jax.lax.switch(fam, value_grad, q0)
         q, best_v, best_q = jax.lax.fori_loop(0, steps, body, (q0, v0, q0))
         v_last = jax.lax.switch(fam, value, q)
         better = v_last < best_v
-        return jnp.where(better, v_last, best_v), jnp.where(better, q, best_q)
+        return jnp.where(better, v_last, best_v), jnp.where(better, q, best_q), g0
 
     return jax.vmap(one)(starts, families)
 
@@ -188,7 +189,7 @@ def _pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps
         pad = PGD_STARTS - st.shape[0]
         if pad:
             st, fa = jnp.concatenate([st, jnp.repeat(st[-1:], pad, 0)]), jnp.concatenate([fa, jnp.repeat(fa[-1:], pad)])
-        v, q = _pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
+        v, q, _ = _pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
         vs.append(np.asarray(v, dtype=np.float64)[:PGD_STARTS - pad])
         qs.append(np.asarray(q, dtype=np.float64)[:PGD_STARTS - pad])
     return np.concatenate(vs), np.concatenate(qs)
@@ -389,7 +390,7 @@ def certify_box(
     reached = np.zeros((scen.n_targets + 1,), dtype=bool)  # padded targets, then the extra column
     q_lb, q_ub = jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype)
 
-    run = _block_fn(k, chunk_size, devs)
+    run = _block_fn(max(k, 16), chunk_size, devs)  # one executable for n_starts <= 16
     pts = np.concatenate([box_points(lb, ub), aligned_points(lb, ub)])
     for p0 in range(0, pts.shape[0], block_size):  # padded to the block shape: one compilation
         chunk = pts[p0:p0 + block_size]
@@ -507,7 +508,7 @@ def _slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
     w, q, starts, reached = _slab_samples(robot, scenario, key, lo, hi, n=n)
     w, q = float(w), np.asarray(q, dtype=np.float64)
     if pgd_steps:
-        v, qp = _pgd(robot, scenario, lo, hi, starts, jnp.arange(PGD_STARTS, dtype=jnp.int32), 0.5, 1e-3, pgd_steps)
+        v, qp, _ = _pgd(robot, scenario, lo, hi, starts, jnp.arange(PGD_STARTS, dtype=jnp.int32), 0.5, 1e-3, pgd_steps)
         k = int(jnp.argmin(v))
         if float(v[k]) < w:
             w, q = float(v[k]), np.asarray(qp[k], dtype=np.float64)
@@ -813,22 +814,16 @@ def grow_box(
     return GrowResult(lb, ub, float(0.5 * d @ d), n_tests, n_pass, STATUS_FOUND, n_eval, a_lb, a_ub, n_repairs)
 
 
-@jax.jit
-def _worst_value_grad(robot, scenario, q):
-    """Value and gradient of the smaller family margin at q."""
-    act, clear, _ = _point_eval(robot, scenario, q)
-    fam = jnp.where(act <= clear, 0, 1)
-    fns = [jax.value_and_grad(functools.partial(_family_min, robot, scenario, family=f)) for f in (0, 1)]
-    return jax.lax.switch(fam, fns, q)
-
-
 def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
     """Moves one face to exclude the violating q, never into the anchor box [a_lb, a_ub]:
     the face across which the margin improves fastest (largest ``|dm/dq_i| (ub_i - lb_i)``;
     the lower face if the margin grows with q_i, else the upper one), to ``q_i`` plus
     ``frac`` of the width."""
-    _, g = _worst_value_grad(robot, scenario, jnp.asarray(q, dtype=robot.dtype))
-    g = np.asarray(g, dtype=np.float64)
+    act, clear, _ = _eval_points(robot, scenario, q[None, :])
+    fam = 0 if act[0] <= clear[0] else 1  # the smaller family margin's gradient at q
+    x = jnp.asarray(np.stack([q, q]), dtype=robot.dtype)
+    g = np.asarray(_pgd(robot, scenario, jnp.asarray(lb, dtype=robot.dtype), jnp.asarray(ub, dtype=robot.dtype), x,
+                        jnp.array([fam, fam], dtype=jnp.int32), 0.5, 1e-3, 0)[2][0], dtype=np.float64)
     w = ub - lb
     order = np.argsort(-np.abs(g) * w)
     for i in order:
