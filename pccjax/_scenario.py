@@ -170,9 +170,12 @@ def bucket_size(n: int) -> int:
     return 1 if n <= 1 else 1 << (n - 1).bit_length()
 
 
+MIN_TARGETS = 4  # target boxes are cheap to evaluate: 0 to 4 share one kernel
+
+
 def padded_for_evaluation(scenario: Scenario) -> Scenario:
     """The scenario with obstacle, sphere and target counts padded to
-    :func:`bucket_size` by inert entries, so that scenarios of similar size share one
+    :func:`bucket_size` (targets: at least :data:`MIN_TARGETS`) by inert entries, so that scenarios of similar size share one
     compiled kernel; verdicts and margins of the real entries are unchanged.
 
     Padding: obstacle boxes from +inf to -inf (empty: at +inf distance, see
@@ -199,7 +202,7 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
         obstacles=pad(scenario.obstacles, bucket_size(scenario.n_obstacles), never),
         sphere_centers=pad(scenario.sphere_centers, bucket_size(scenario.n_spheres), jnp.zeros((3,), dtype)),
         sphere_radii=pad(scenario.sphere_radii, bucket_size(scenario.n_spheres), -inf),
-        targets=pad(scenario.targets, bucket_size(scenario.n_targets), always),
+        targets=pad(scenario.targets, max(MIN_TARGETS, bucket_size(scenario.n_targets)), always),
         target_configurations=jnp.zeros((0,) + jnp.shape(scenario.target_configurations)[1:], dtype),
     )
     leaves = [fields.get(name, getattr(scenario, name)) for name in _FIELDS]
