@@ -61,6 +61,24 @@ Two ways of fitting it to a record :class:`MotionData` ``(t, q, f, qd)``:
   fast. The same system solved by linear least squares is
   :func:`equation_error_lstsq` (no optimiser; a reference and an initial guess).
 
+  ``formulation="momentum"`` (the default is ``"acceleration"``, the form above)
+  needs no accelerations. With ``p = B(k) kd`` and ``T = kd^T B kd / 2``, and the
+  Christoffel ``C``, eq. 1 reads ``dp/dt = h`` with
+  ``h = g(k) f - G - K k - D kd + dT/dk``. Integrated against a smooth kernel
+  ``w`` that vanishes at both ends (``sin^4`` over ``kernel_window`` samples,
+  kernels overlapping by half), ``int (w h + w' p) dt = 0`` by parts: one
+  residual per kernel and coordinate, still affine in the parameter values, from
+  ``k`` and ``kd`` only (Savitzky-Golay value and first derivative, so a narrow
+  filter suffices). The force held over each step is integrated with the same
+  4-point weights as above (exact to O(dt^4) here). On noisy records a second
+  derivative of ``q`` amplifies the noise, and a filter wide enough to suppress it
+  distorts the motion: on the two-segment records of ``experiments/identify.py``
+  (1 mm noise) the acceleration form was measured 14-320 % off (base bending
+  stiffness, windows 101-301 samples; the weak direction: that stiffness's torque
+  is a few percent of the gravity torque of both segments on the base), the
+  momentum form 0.5-5 % (filter 21, kernel 200, seeds 0-2). Noise-free, both
+  are exact to the round-off of the fit.
+
 Parameters are optimised in log space (``value = exp(u)``, so they stay positive
 and the gradient is scale free), any subset of :data:`FITTABLE`, each either per
 segment ((n,) values) or shared by all segments (one value). The optimiser is any
@@ -96,8 +114,9 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from . import _chain
 from ._control import State, _compensation
-from ._dynamics import _damping_diag, _stiffness_diag
+from ._dynamics import _damping_diag, _node_weights, _stiffness_diag
 from ._robot import Robot
 from ._simulation import applied_forces, simulate
 
@@ -434,7 +453,37 @@ def _scale(x):
     return np.maximum(s, floor)
 
 
-def _windows(data: MotionData, window: int, dtype, filt) -> _Windows:
+def _error_scales(data_q, qd, q_scale):
+    """``(q_scale, v_scale)`` (3n,) dividing the configuration errors and the
+    continuity gaps of :func:`_rollout_loss`.
+
+    ``q_scale=None``: the spread of each coordinate of the record. Else the given
+    scale (a scalar or (3n,), e.g. the sensor noise std), and the velocity gaps
+    scaled by the velocity spread times ``q_scale`` / configuration spread, so that
+    the continuity penalty keeps its weight against the errors.
+    """
+    spread_q, spread_v = _scale(data_q), _scale(qd)
+    if q_scale is None:
+        return spread_q, spread_v
+    qs = np.broadcast_to(np.asarray(q_scale, np.float64), spread_q.shape)
+    return qs, spread_v * qs / spread_q
+
+
+def _check_q_scale(q_scale, m):
+    if q_scale is None:
+        return None
+    try:
+        a = np.asarray(q_scale, dtype=np.float64)
+    except Exception:  # noqa: BLE001
+        raise ValueError(f"q_scale: expected None, a number or a ({m},) array, got {q_scale!r}") from None
+    if a.ndim > 1 or (a.ndim == 1 and a.shape[0] != m):
+        raise ValueError(f"q_scale: expected None, a number or a ({m},) array, got shape {a.shape}")
+    if not (np.all(np.isfinite(a)) and np.all(a > 0)):
+        raise ValueError(f"q_scale: must be finite and > 0, got {a}")
+    return a
+
+
+def _windows(data: MotionData, window: int, dtype, filt, q_scale=None) -> _Windows:
     T = data.t.shape[0]
     dt = float((data.t[-1] - data.t[0]) / (T - 1))
     S = (T - 1) // window
@@ -451,13 +500,14 @@ def _windows(data: MotionData, window: int, dtype, filt) -> _Windows:
         k_start = qs[starts]
     idx = starts[:, None] + np.arange(window + 1)[None, :]
     cast = lambda a: jnp.asarray(a, dtype)
+    scales = _error_scales(data.q, qd, q_scale)
     return _Windows(
         k0=cast(k_start),
         kd0=cast(qd[starts]),
         f=cast(data.f[idx[:, :-1]]),
         q=cast(data.q[idx]),
-        q_scale=cast(_scale(data.q)),
-        v_scale=cast(_scale(qd)),
+        q_scale=cast(scales[0]),
+        v_scale=cast(scales[1]),
         dt=cast(dt),
     )
 
@@ -651,8 +701,16 @@ def _equation_error_samples(data: MotionData, filt, dtype):
 _applied_batch = jax.jit(jax.vmap(applied_forces, in_axes=(None, 0, 0)))
 
 
-def _regression(robot0: Robot, data: MotionData, spec: _Spec, filt):
+def _regression(robot0: Robot, data: MotionData, spec: _Spec, filt, form=("acceleration", 200)):
     dtype = robot0.dtype
+    if form[0] == "momentum":
+        z0 = jnp.concatenate(
+            [
+                jnp.mean(getattr(robot0, n), keepdims=True) if s else jnp.asarray(getattr(robot0, n))
+                for n, s in zip(spec.names, spec.shared)
+            ]
+        ).astype(dtype)
+        return _momentum_regression(robot0, data, spec, filt, int(form[1]), z0)
     k, kd, kdd, fbar = _equation_error_samples(data, filt, dtype)
     # row weights: the spread of the measured generalized force per coordinate
     tau = np.asarray(_applied_batch(robot0, k, fbar))
@@ -667,6 +725,94 @@ def _regression(robot0: Robot, data: MotionData, spec: _Spec, filt):
     return _regression_jit(robot0, k, kd, kdd, fbar, weight, z0, spec=spec)
 
 
+def _momentum_sample(robot: Robot, k, kd, f):
+    """``(p, h)`` (3n,) at one sample: the momentum ``p = B(k) kd`` and the force
+    ``h = g(k) f - G(k) - K k - D kd + dT/dk`` with ``T = kd^T B(k) kd / 2``, so
+    that eq. 1 reads ``dp/dt = h`` (curvature chart)."""
+    s, mw = _node_weights(robot, k.dtype)
+    mass = lambda x: _chain.mass_matrix(robot, _chain.segments(robot, x, "curvature", s), mw)
+    segs = _chain.segments(robot, k, "curvature", s)
+    B = _chain.mass_matrix(robot, segs, mw)
+    dT = jax.grad(lambda x: 0.5 * kd @ (mass(x) @ kd))(k)
+    h = (
+        applied_forces(robot, k, f)
+        - _chain.gravity(robot, segs)
+        - _stiffness_diag(robot, "curvature") * k
+        - _damping_diag(robot, k, "curvature") * kd
+        + dT
+    )
+    return B @ kd, h
+
+
+def _momentum_impl(robot0, k, kd, f, z0, *, spec):
+    """Per-sample affine maps of the parameter values: ``p = Ap z + bp``,
+    ``h = Ah z + bh`` ((T, 3n, P) and (T, 3n))."""
+
+    def fn(z):
+        robot = _with_values(robot0, _flat_values(spec, z))
+        return jax.vmap(lambda a, b, c: _momentum_sample(robot, a, b, c))(k, kd, f)
+
+    (p0, h0), lin = jax.linearize(fn, z0)
+    Ap, Ah = jax.vmap(lin, out_axes=-1)(jnp.eye(z0.shape[0], dtype=z0.dtype))
+    return Ap, p0 - Ap @ z0, Ah, h0 - Ah @ z0
+
+
+_momentum_jit = jax.jit(_momentum_impl, static_argnames=("spec",))
+
+
+def _momentum_regression(robot0: Robot, data: MotionData, spec: _Spec, filt, kernel: int, z0):
+    """Eq. 1 in momentum form, integrated against smooth kernels (module docstring)."""
+    fw, fo = filt
+    dtype = robot0.dtype
+    T = data.t.shape[0]
+    dt = float((data.t[-1] - data.t[0]) / (T - 1))
+    lo = max(fw // 2, 2)
+    hi = T - 1 - max(fw // 2, 1)  # last usable sample
+    if hi - lo < kernel:
+        raise ValueError(
+            f"kernel_window: {kernel} samples do not fit in the {hi - lo + 1} interior samples of "
+            f"the record (filter_window {fw})"
+        )
+    ks, kd, _ = savgol(data.q, dt, window=fw, order=fo)
+    f = data.f
+    # sample j carries (-f[j-2] + 13 f[j-1] + 13 f[j] - f[j+1]) / 24: the 4-point rule
+    # for the integral of a smooth function times the force held over each step
+    fbar = np.zeros_like(f)
+    fbar[2:-1] = (-f[:-3] + 13.0 * f[1:-2] + 13.0 * f[2:-1] - f[3:]) / 24.0
+    cast = lambda a: jnp.asarray(a, dtype)
+    Ap, bp, Ah, bh = (np.asarray(a, np.float64) for a in
+                      _momentum_jit(robot0, cast(ks), cast(kd), cast(fbar), z0, spec=spec))
+    x = np.arange(kernel + 1) / kernel
+    # w = sin^4: w and its first three derivatives vanish at both ends, so the
+    # trapezoidal sums below have no end corrections to O(dt^4) (with sin^2 the
+    # second derivative at the ends leaves a relative error ~ pi^2 / (6 kernel^2))
+    w = np.sin(np.pi * x) ** 4
+    wd = 4.0 * np.pi * np.sin(np.pi * x) ** 3 * np.cos(np.pi * x) / (kernel * dt)
+    starts = np.arange(lo, hi - kernel + 1, max(kernel // 2, 1))
+    idx = starts[:, None] + np.arange(kernel + 1)[None, :]  # (R, kernel + 1)
+    # r = int (w h + w' p) dt  (= int w (h - dp/dt) dt: w vanishes at both ends)
+    A = dt * (np.einsum("t,rtip->rip", wd, Ap[idx]) + np.einsum("t,rtip->rip", w, Ah[idx]))
+    b = dt * (np.einsum("t,rti->ri", wd, bp[idx]) + np.einsum("t,rti->ri", w, bh[idx]))
+    # row weights: the spread of the kernel-filtered measured generalized force
+    tau = np.asarray(_applied_batch(robot0, cast(ks), cast(fbar)))
+    ft = dt * np.einsum("t,rti->ri", w, tau[idx])
+    weight = np.sqrt(np.mean(ft**2, axis=0)) + 1e-12
+    weight = np.maximum(weight, 1e-6 * weight.max())
+    A, b = A / weight[None, :, None], b / weight[None, :]
+    return _Regression(A=cast(A.reshape(-1, A.shape[-1])), b=cast(b.reshape(-1)))
+
+
+FORMULATIONS = ("acceleration", "momentum")
+"""Forms of eq. 1 for ``method="equation_error"`` (module docstring)."""
+
+
+def _check_formulation(formulation, kernel):
+    if formulation not in FORMULATIONS:
+        raise ValueError(f"formulation: must be one of {FORMULATIONS}, got {formulation!r}")
+    if isinstance(kernel, bool) or not isinstance(kernel, (int, np.integer)) or kernel < 4:
+        raise ValueError(f"kernel_window: must be an int >= 4, got {kernel!r}")
+
+
 def equation_error_lstsq(
     robot0: Robot,
     data: MotionData,
@@ -675,6 +821,8 @@ def equation_error_lstsq(
     shared=(),
     filter_window: int = 21,
     filter_order: int = 4,
+    formulation: str = "acceleration",
+    kernel_window: int = 200,
 ) -> Robot:
     """The equation-error fit solved exactly by linear least squares (no optimiser).
 
@@ -691,8 +839,9 @@ def equation_error_lstsq(
         a non-positive value (the record does not identify that parameter).
     """
     spec = _make_spec(robot0, params, shared, "equation_error")
+    _check_formulation(formulation, kernel_window)
     data = check_motion_data(data, robot0.n_segments)
-    reg = _regression(robot0, data, spec, (filter_window, filter_order))
+    reg = _regression(robot0, data, spec, (filter_window, filter_order), (formulation, kernel_window))
     A, b = np.asarray(reg.A, np.float64), np.asarray(reg.b, np.float64)
     z, *_ = np.linalg.lstsq(A, -b, rcond=None)
     vals = _flat_values(spec, jnp.asarray(z, robot0.dtype))
@@ -787,6 +936,9 @@ def make_loss(
     continuity: float = 100.0,
     filter_window: int = 21,
     filter_order: int = 4,
+    q_scale=None,
+    formulation: str = "acceleration",
+    kernel_window: int = 200,
 ) -> Loss:
     """The loss :func:`fit_parameters` minimises, for inspection and testing.
 
@@ -797,7 +949,7 @@ def make_loss(
     """
     key, variables, aux = _prepare(
         robot0, data, params, shared, method, window, free_initial_states, continuity,
-        (filter_window, filter_order),
+        (filter_window, filter_order), q_scale, (formulation, kernel_window),
     )
     fn = _loss_fn(robot0, key)
     spec = key.spec
@@ -808,7 +960,8 @@ def make_loss(
     )
 
 
-def _prepare(robot0, data, params, shared, method, window, free, continuity, filt):
+def _prepare(robot0, data, params, shared, method, window, free, continuity, filt, q_scale=None,
+             form=("acceleration", 200)):
     if not isinstance(robot0, Robot):
         raise ValueError(f"robot0: expected a Robot, got {type(robot0).__name__}")
     if method not in METHODS:
@@ -824,14 +977,16 @@ def _prepare(robot0, data, params, shared, method, window, free, continuity, fil
             raise ValueError(f"window: must be a positive int, got {window!r}")
         if not (isinstance(continuity, (int, float)) and continuity >= 0 and math.isfinite(continuity)):
             raise ValueError(f"continuity: must be a finite number >= 0, got {continuity!r}")
+    q_scale = _check_q_scale(q_scale, 3 * robot0.n_segments)
+    _check_formulation(*form)
     data = check_motion_data(data, robot0.n_segments)
     u0 = _initial_u(robot0, spec)
     if method == "rollout":
-        w = _windows(data, int(window), robot0.dtype, filt)
+        w = _windows(data, int(window), robot0.dtype, filt, q_scale)
         x0 = (w.k0, w.kd0) if free else None
         key = _LossKey(method, spec, int(window), bool(free), float(continuity))
         return key, (u0, x0), (robot0, w)
-    reg = _regression(robot0, data, spec, filt)
+    reg = _regression(robot0, data, spec, filt, form)
     key = _LossKey(method, spec, 0, False, 0.0)
     return key, (u0, None), (robot0, reg)
 
@@ -1158,6 +1313,9 @@ def fit_parameters(
     continuity: float = 100.0,
     filter_window: int = 21,
     filter_order: int = 4,
+    q_scale=None,
+    formulation: str = "acceleration",
+    kernel_window: int = 200,
     gtol: float = 1e-10,
     xtol: float = 1e-12,
 ) -> FitResult:
@@ -1188,6 +1346,22 @@ def fit_parameters(
       filter_window, filter_order: Savitzky-Golay window (odd, samples) and degree
         for the derivatives (equation error; rollout initial velocities when
         ``data.qd`` is None).
+      formulation: equation error: ``"acceleration"`` (eq. 1 on filtered
+        accelerations) or ``"momentum"`` (eq. 1 integrated against smooth
+        kernels, velocities only; module docstring).
+      kernel_window: ``formulation="momentum"``: samples per kernel (>= 4).
+      q_scale: rollout: what each configuration error is divided by. ``None``:
+        the spread (std) of that coordinate over the record, so that every
+        coordinate weighs alike whatever its units or amplitude. A number or a
+        (3n,) array [rad, m]: that scale, e.g. the sensor noise std per
+        coordinate, which makes the loss the Gaussian negative log-likelihood
+        (maximum likelihood) for independent noise; where the noise is the same
+        on every coordinate and the spreads differ, this gives the smaller
+        parameter errors (linearised, two segments, 2 s, 1 mm / 1 mrad noise,
+        worst parameter: std 0.91 % with the spreads, 0.56 % with the noise
+        std). The velocity gaps of the continuity penalty are then divided by
+        the velocity spread times ``q_scale`` / configuration spread, so that
+        the penalty keeps its weight against the errors.
       gtol: stop when the inf-norm of the gradient (log space; the loss is a
         normalised, dimensionless mean square) is below this.
       xtol: stop when the inf-norm of a step is below this.
@@ -1215,7 +1389,7 @@ def fit_parameters(
         )
     key, variables, aux = _prepare(
         robot0, data, params, shared, method, window, free_initial_states, continuity,
-        (filter_window, filter_order),
+        (filter_window, filter_order), q_scale, (formulation, kernel_window),
     )
     spec = key.spec
     if lm:
