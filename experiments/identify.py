@@ -8,11 +8,13 @@ model) and the optimal allocation; the record is simulated by
 added to the measured configurations (no velocities are measured). From the
 nominal guess:
 
-1. ``method="equation_error"`` (Levenberg-Marquardt) on Savitzky-Golay derivatives;
+1. ``method="equation_error"`` (Levenberg-Marquardt), momentum form on
+   Savitzky-Golay velocities;
 2. ``method="rollout"`` (Levenberg-Marquardt, multiple shooting over windows of
    100 steps, free window initial states with a continuity penalty, started from
-   the Savitzky-Golay fit of the record), started from the equation-error fit,
-   on the first ``rollout_samples`` samples of the record. The free initial
+   the Savitzky-Golay fit of the record, the errors divided by the noise std),
+   started from the equation-error fit, on the first ``rollout_samples`` samples
+   of the record. The free initial
    states matter: with the window starts fixed at the smoothed record the
    errors in those starts bias the fit (measured, one segment, 1 s: axial
    damping -51 %).
@@ -29,8 +31,8 @@ record. Writes into ``--out`` (default ``results/identify/``):
 
 Run from the repository root::
 
-    python experiments/identify.py            # two segments, about 10 minutes on 2 cores
-    python experiments/identify.py --small    # one segment, 2 s record, a few minutes
+    python experiments/identify.py            # two segments, 15 min on 2 cores at load average 7
+    python experiments/identify.py --small    # one segment, 2 s record, 5 min at load average 7
 """
 
 from __future__ import annotations
@@ -66,16 +68,24 @@ NOISE = 1e-3  # [m] on dL, [rad] on kx, ky
 
 
 def settings(small: bool) -> dict:
-    """Record sizes (1 kHz sampling), filter and optimiser settings. The equation
-    error with 1 mm noise needs a wide filter (+-100 ms: narrower ones amplify the
-    noise in the accelerations and bias the fit); the rollout fit uses the first
-    ``rollout_samples`` samples of the record (its cost grows with the length)."""
-    common = dict(dt=1e-3, window=100, filter_window=201, filter_order=4, rollout_steps=30)
+    """Record sizes (1 kHz sampling), filter and optimiser settings.
+
+    The equation error is the momentum form (``formulation="momentum"``: eq. 1
+    integrated against 200-sample kernels, velocities from a 21-sample
+    Savitzky-Golay fit, no accelerations): on the two-segment records with 1 mm
+    noise the acceleration form is biased by the noise in the filtered
+    accelerations (narrow filters) or by the filter's distortion of the motion
+    (wide filters), by tens of percent on the base bending stiffness. The rollout
+    fit uses the first ``rollout_samples`` samples of the record (its cost grows
+    with the length) and divides the configuration errors by the noise std
+    (``q_scale``: maximum likelihood)."""
+    common = dict(dt=1e-3, window=100, filter_window=21, filter_order=4, kernel_window=200,
+                  rollout_steps=30)
     if small:
         return dict(common, segments=1, train_steps=2000, heldout_steps=1000,
                     rollout_samples=2001, ee_steps=100)
     return dict(common, segments=2, train_steps=4000, heldout_steps=2000,
-                rollout_samples=2001, ee_steps=100)
+                rollout_samples=3001, ee_steps=100)
 
 
 def make_robots(n: int, rng):
@@ -91,12 +101,24 @@ def make_robots(n: int, rng):
     return nominal, nominal.replace(**changes)
 
 
-def sines(rng, n: int):
-    """A random sum-of-sines reference t -> (3n,) (curvature chart), two tones per
-    coordinate: bending 0.1-0.4 rad at 1.5-7 rad/s, dL -0.25 m +- 3-5 cm."""
-    amp = np.concatenate([rng.uniform(0.1, 0.4, (n, 2, 2)), rng.uniform(0.02, 0.04, (n, 1, 2))], 1)
-    freq = np.concatenate([rng.uniform(1.5, 7.0, (n, 2, 2)), rng.uniform(4.0, 11.0, (n, 1, 2))], 1)
-    phase = rng.uniform(0, 2 * math.pi, (n, 3, 2))
+def sines(rng, n: int, tones: int = 3):
+    """A random sum-of-sines reference t -> (3n,) (curvature chart), three tones per
+    coordinate: bending 0.15-0.5 rad at 1.5-10 rad/s, dL -0.25 m with 3-6 cm tones
+    at 10-30 rad/s.
+
+    The excitation is sized by the parameters' linearised standard errors (the
+    rollout fit's residual Jacobian at the true parameters, two segments, 2 s,
+    1 mm noise). The former reference (two tones, bending 0.1-0.4 rad at 1.5-7
+    rad/s, dL 2-4 cm at 4-11 rad/s) left the axial dampings (the damping force is
+    about 1 % of the axial force at those speeds) and the base bending stiffness
+    (its torque is a few percent of the gravity torque of both segments on the
+    base) weakly determined: standard error 5.2 % (axial damping[0]) and 3.5 %
+    (bend stiffness[0]) for seed 0, where the fit was measured 4.5 % off; with
+    this reference 0.4-0.9 % (seeds 0-2), and 0.5-1.0 % with the errors divided
+    by the noise std instead of the coordinates' spreads."""
+    amp = np.concatenate([rng.uniform(0.15, 0.5, (n, 2, tones)), rng.uniform(0.03, 0.06, (n, 1, tones))], 1)
+    freq = np.concatenate([rng.uniform(1.5, 10.0, (n, 2, tones)), rng.uniform(10.0, 30.0, (n, 1, tones))], 1)
+    phase = rng.uniform(0, 2 * math.pi, (n, 3, tones))
     offset = np.tile([0.0, 0.0, -0.25], n).reshape(n, 3)
     amp, freq, phase, offset = (jnp.asarray(a.reshape(3 * n, -1) if a.ndim == 3 else a.reshape(3 * n))
                                 for a in (amp, freq, phase, offset))
@@ -197,6 +219,7 @@ def run(out: Path, seed: int, small: bool) -> dict:
     fits["equation error"] = fit_parameters(
         nominal, train_meas, method="equation_error", optimizer="levenberg_marquardt",
         steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
+        formulation="momentum", kernel_window=cfg["kernel_window"],
     )
     timings["equation_error"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -205,13 +228,14 @@ def run(out: Path, seed: int, small: bool) -> dict:
     fits["rollout"] = fit_parameters(
         fits["equation error"].robot, head, method="rollout", optimizer="levenberg_marquardt",
         steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True,
-        filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
+        filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], q_scale=NOISE,
     )
     timings["rollout"] = time.perf_counter() - t0
 
     # held-out: predict from the record's exact initial state, so that the error
     # measures the model alone. (From the noisy q[0] the open-loop drift of that
-    # 1 mm start error dominates: measured, --small seed 0, the true model's own
+    # 1 mm start error dominates: measured, --small seed 0 (the former two-tone
+    # excitation), the true model's own
     # RMS is then 7.3e-4, the rollout fit's 7.6e-4 and the equation-error fit's
     # 3.8e-4 -- below the true model's, as its 8 % low axial damping happens to
     # damp the start error.)
