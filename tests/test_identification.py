@@ -5,7 +5,8 @@ driven by the closed-loop PD controller (eq. 17 + allocation, with the nominal
 model) along a sum-of-sines reference, simulated by pccjax.simulate (RK4, 1 ms,
 zero-order hold, 3 s). The true parameters are the independent reference: the
 recovered values are compared with them. The held-out record is a second motion
-(another reference, another start) of the same robot.
+(another reference, another start) of the same robot. The two-segment tests (slow
+tier, at the end) use a two-segment robot and the experiment's richer excitation.
 """
 
 import json
@@ -414,6 +415,10 @@ def test_bad_data_raises(change, match):
         (dict(optimizer="adam"), "optimizer"),
         (dict(filter_window=4), "filter_window"),
         (dict(filter_window=5, filter_order=5), "filter_order"),
+        (dict(formulation="jerk"), "formulation"),
+        (dict(kernel_window=2), "kernel_window"),
+        (dict(q_scale=np.ones(2)), "q_scale"),
+        (dict(q_scale=0.0), "q_scale"),
     ],
 )
 def test_bad_arguments_raise(kwargs, match):
@@ -440,8 +445,9 @@ def test_experiment_small(tmp_path):
     assert 0.2 <= nominal_err <= 0.4
     assert set(m["status"]) == {"equation error", "rollout"}
     assert m["status"]["rollout"]["converged"], m["status"]
-    # seed 0 (measured, 2 cores): equation error 8.5 % off (the weakly excited axial
-    # damping), rollout 0.23 %; held-out RMS 5.6e-4 and 7.4e-5 against 5.8e-2 nominal
+    # seed 0 (measured, 2 cores, the three-tone excitation): equation error (momentum
+    # form) 2.1 % off (axial damping), rollout 0.12 %; held-out RMS 1.7e-3 and
+    # 6.2e-5 against 0.25 nominal
     assert m["max_abs_rel_error"]["rollout"] < 0.02, m["max_abs_rel_error"]
     for label in ("equation error", "rollout"):
         assert m["heldout_rms"][label] < 0.02 * m["heldout_rms"]["nominal"], m["heldout_rms"]
@@ -449,7 +455,183 @@ def test_experiment_small(tmp_path):
     print(json.dumps({k: m[k] for k in ("max_abs_rel_error", "heldout_rms", "timings_s")}))
 
 
-CASES = {"noisy_rollout": _noisy_rollout_case, "lbfgs_rollout": _lbfgs_rollout_case}
+# ---------------------------------------------------------------------------
+# Two segments (the experiment's full size)
+# ---------------------------------------------------------------------------
+
+NOMINAL2 = p.make_robot(
+    2, mass=0.4, bend_stiffness=0.1, axial_stiffness=100.0, bend_damping=0.02, axial_damping=0.2
+)
+# each parameter 20-40 % off the nominal, signs mixed
+TRUE2 = NOMINAL2.replace(
+    mass=np.array([0.5, 0.3]),  # +25 %, -25 %
+    bend_stiffness=np.array([0.13, 0.075]),  # +30 %, -25 %
+    axial_stiffness=np.array([80.0, 125.0]),  # -20 %, +25 %
+    bend_damping=np.array([0.028, 0.015]),  # +40 %, -25 %
+    axial_damping=np.array([0.27, 0.15]),  # +35 %, -25 %
+)
+TRUE2_VALUES = np.concatenate([np.asarray(getattr(TRUE2, n)) for n in NAMES])
+STEPS2 = 3000
+# three tones per coordinate, as experiments/identify.py: bending 0.15-0.5 rad at
+# 1.5-10 rad/s, dL -0.25 m with 3-6 cm tones at 10-30 rad/s (a weaker excitation
+# leaves the axial dampings and the base bending stiffness poorly determined:
+# see experiments/identify.py, sines)
+TRAIN_REF2 = _sines(
+    [[0.4, 0.2, 0.15], [0.3, 0.25, 0.15], [0.05, 0.04, 0.03],
+     [0.35, 0.2, 0.15], [0.45, 0.2, 0.15], [0.06, 0.04, 0.03]],
+    [[1.7, 4.3, 8.9], [2.3, 5.9, 9.7], [11.0, 17.0, 27.0],
+     [1.9, 3.7, 7.9], [2.9, 6.7, 9.1], [12.0, 19.0, 29.0]],
+    [[0.0, 1.0, 2.0], [0.5, 1.5, 2.5], [0.0, 2.0, 4.0],
+     [1.0, 2.0, 3.0], [1.5, 0.5, 3.5], [1.0, 3.0, 5.0]],
+    [0.0, 0.0, -0.25, 0.0, 0.0, -0.25],
+)
+HELD_OUT_REF2 = _sines(
+    [[0.3, 0.25, 0.1], [0.4, 0.15, 0.1], [0.04, 0.03, 0.03],
+     [0.3, 0.3, 0.1], [0.4, 0.2, 0.1], [0.05, 0.03, 0.03]],
+    [[1.3, 3.1, 7.1], [2.1, 4.9, 8.3], [10.0, 15.0, 23.0],
+     [1.5, 3.3, 6.1], [2.7, 5.3, 8.7], [13.0, 21.0, 25.0]],
+    [[0.3, 1.0, 0.0], [0.0, 2.0, 1.0], [1.0, 0.0, 2.0],
+     [0.7, 1.3, 0.2], [0.1, 2.1, 1.1], [2.0, 1.0, 0.0]],
+    [0.1, -0.1, -0.2, -0.1, 0.1, -0.3],
+)
+
+
+def record2(ref_fn, steps=STEPS2):
+    ts = jnp.arange(steps) * DT
+    ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
+    controller = PDController(default_gains(NOMINAL2, bandwidth=8.0), model=NOMINAL2)
+    x0 = State(ref.k[0], jnp.zeros(6))
+    traj = simulate(TRUE2, controller, x0, dt=DT, steps=steps, reference=ref)
+    assert bool(traj.finite)
+    return motion_data_from_trajectory(traj)
+
+
+def rel_err2(robot):
+    return np.concatenate([np.asarray(getattr(robot, n)) for n in NAMES]) / TRUE2_VALUES - 1.0
+
+
+def prediction_rms2(robot, data):
+    steps = data.t.shape[0] - 1
+    traj = simulate(robot, ForcePlayback(jnp.asarray(data.f[:-1]), DT),
+                    State(jnp.asarray(data.q[0]), jnp.asarray(data.qd[0])), dt=DT, steps=steps)
+    return float(np.sqrt(np.mean((np.asarray(traj.k) - data.q) ** 2)))
+
+
+MOMENTUM = dict(method="equation_error", formulation="momentum", kernel_window=200)
+
+
+@pytest.mark.slow  # 216 s (2 cores, load average 5): data, three regressions, at O0
+def test_two_segments_equation_error():
+    """Both forms of the equation error exact on noise-free two-segment data; the
+    momentum form on noisy data (a usable start for the rollout fit, where the
+    acceleration form is tens of percent off); its loss gradient against central
+    differences."""
+    train = record2(TRAIN_REF2)
+    for form in (dict(EE, formulation="acceleration"), dict(MOMENTUM, filter_window=9, filter_order=6)):
+        res = fit_parameters(NOMINAL2, train, optimizer=LM, **form)
+        assert res.status.converged, (form, res.status)
+        assert np.abs(rel_err2(res.robot)).max() < 1e-4, (form, rel_err2(res.robot))
+    ls = equation_error_lstsq(NOMINAL2, train, filter_window=9, filter_order=6, formulation="momentum")
+    np.testing.assert_allclose(rel_err2(ls), rel_err2(res.robot), atol=1e-8)
+    data = noisy(train)
+    res = fit_parameters(NOMINAL2, data, optimizer=LM, filter_window=21, **MOMENTUM)
+    assert res.status.converged, res.status
+    err = rel_err2(res.robot)
+    # measured: 5.8 % (bend_damping[0]; axial dampings -5.3 %, -4.6 %), the others
+    # within 1.5 %: a start for the rollout fit, not the 2 % of that fit
+    assert np.abs(err).max() < 0.1, err
+    loss = make_loss(NOMINAL2, data, filter_window=21, **MOMENTUM)
+    v, g = loss.value_and_grad(loss.variables, loss.aux)
+    f = jax.jit(loss.fn)
+    u = loss.variables[0]
+    h = 1e-6
+    for name in NAMES:
+        for i in range(2):
+            vals = [float(f(({**u, name: u[name].at[i].add(s * h)}, None), loss.aux)) for s in (1, -1)]
+            fd = (vals[0] - vals[1]) / (2 * h)
+            assert float(g[0][name][i]) == pytest.approx(fd, rel=1e-5), (name, i)
+
+
+ROLLOUT2 = dict(method="rollout", window=100, free_initial_states=True, optimizer=LM, steps=30,
+                filter_window=21, filter_order=4, q_scale=NOISE)
+
+
+def _two_segment_noisy_rollout_case():
+    """Two segments, 1 mm noise: the momentum-form equation error, then the rollout
+    fit (free starts, errors divided by the noise std) on the first second (10
+    windows; experiments/identify.py fits 3 s, about 15 min on 2 loaded cores)."""
+    t0 = time.perf_counter()
+    train, held = record2(TRAIN_REF2), record2(HELD_OUT_REF2, steps=2000)
+    t_data = time.perf_counter() - t0
+    data = noisy(train)
+    ee = fit_parameters(NOMINAL2, data, optimizer=LM, filter_window=21, **MOMENTUM)
+    t0 = time.perf_counter()
+    res = fit_parameters(ee.robot, head(data, 1001), **ROLLOUT2)
+    t_fit = time.perf_counter() - t0
+    return dict(
+        ee_err=rel_err2(ee.robot).tolist(),
+        err=rel_err2(res.robot).tolist(),
+        status=res.status._asdict(),
+        rms=dict(fit=prediction_rms2(res.robot, held), ee=prediction_rms2(ee.robot, held),
+                 nominal=prediction_rms2(NOMINAL2, held), true=prediction_rms2(TRUE2, held)),
+        seconds=dict(data=t_data, rollout_fit=t_fit),
+    )
+
+
+@pytest.mark.slow  # 400-560 s at load average 6-7 (data 70-145 s, fit 250-285 s): over the ~4 min of a slow test
+def test_two_segments_rollout_with_noise():
+    m = _run_optimised(__file__, "two_segment_noisy_rollout")
+    print(json.dumps(m))
+    err = np.array(m["err"])
+    assert m["status"]["converged"], m
+    assert np.abs(err).max() < 0.02, m
+    rms = m["rms"]
+    assert rms["true"] < 1e-12, m
+    # measured: worst parameter 1.23 % (axial_damping[1]; the linearised std on 1 s
+    # is about 1 %), loss 0.49 (the noise floor is 0.5), 22 evaluations.
+    # held-out open-loop prediction error [rad or m] over 2 s; measured 2.6e-4
+    # against 0.37 for the nominal model (the fit on 1 s; the experiment's 3 s
+    # fits reach 2-5e-5)
+    assert rms["fit"] < 5e-4 and rms["fit"] < 2e-3 * rms["nominal"], m
+
+
+def _two_segment_clean_rollout_case():
+    """Two segments, noise-free, 4 windows of 50 steps: zero loss at the truth, the
+    gradient against central differences, the fit from the nominal guess."""
+    data = head(record2(TRAIN_REF2))
+    at_true = make_loss(TRUE2, data, method="rollout", window=WINDOW)
+    v_true = float(at_true.value_and_grad(at_true.variables, at_true.aux)[0])
+    loss = make_loss(NOMINAL2, data, method="rollout", window=WINDOW)
+    v, g = loss.value_and_grad(loss.variables, loss.aux)
+    u = loss.variables[0]
+    fd_rel = []
+    for name in NAMES:
+        for i in range(2):
+            h = 1e-5
+            vals = [float(loss.value_and_grad(({**u, name: u[name].at[i].add(s * h)}, None), loss.aux)[0])
+                    for s in (1, -1)]
+            fd = (vals[0] - vals[1]) / (2 * h)
+            fd_rel.append(abs(float(g[0][name][i]) - fd) / abs(fd))
+    res = fit_parameters(NOMINAL2, data, method="rollout", window=WINDOW, optimizer=LM, steps=30)
+    return dict(v_true=v_true, fd_rel=fd_rel, err=rel_err2(res.robot).tolist(), status=res.status._asdict())
+
+
+@pytest.mark.slow  # 263 s at load average 6 (a subprocess: data, two compilations, 30 evaluations)
+def test_two_segments_rollout_noise_free_and_gradient():
+    m = _run_optimised(__file__, "two_segment_clean_rollout")
+    assert m["v_true"] < 1e-24, m
+    assert max(m["fd_rel"]) < 1e-5, m
+    assert m["status"]["converged"], m
+    assert np.abs(np.array(m["err"])).max() < 1e-4, m
+    print(json.dumps(m))
+
+
+CASES = {
+    "noisy_rollout": _noisy_rollout_case,
+    "lbfgs_rollout": _lbfgs_rollout_case,
+    "two_segment_noisy_rollout": _two_segment_noisy_rollout_case,
+    "two_segment_clean_rollout": _two_segment_clean_rollout_case,
+}
 
 if __name__ == "__main__":
     print(json.dumps(CASES[sys.argv[1]]()))
