@@ -9,6 +9,9 @@ the .py source (converted in memory), so a stale .ipynb cannot hide an error."""
 
 import json
 import os
+import re
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -18,10 +21,24 @@ from pccjax import cli
 ROOT = Path(__file__).resolve().parents[1]
 
 
+def _run_env(**extra):
+    """The environment of the experiment and notebook processes: XLA's CPU backend at
+    optimisation level 1, not the suite's 0 (tests/conftest.py). The 8000-step
+    tracking rollouts run 6x faster at level 1 (about 0.3 against 1.9 ms per step)
+    for the same compile time; measured on `reproduce --size small`: 119 s against
+    161 s. Both share the run's compilation cache (the same flags, so the notebooks
+    load what the experiments compiled)."""
+    flags = re.sub(r"--xla_backend_optimization_level=\d+", "", os.environ.get("XLA_FLAGS", ""))
+    return {**os.environ, "XLA_FLAGS": (flags + " --xla_backend_optimization_level=1").strip(), **extra}
+
+
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
-    assert cli.main(["reproduce", "--size", "small", "--out", str(out)]) == 0
+    # the command line itself, in its own process (see _run_env)
+    r = subprocess.run([sys.executable, "-m", "pccjax.cli", "reproduce", "--size", "small", "--out", str(out)],
+                       cwd=ROOT, env=_run_env(), capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     return out
 
 
@@ -127,7 +144,7 @@ def execute(path: Path, size: str):
     jupytext = pytest.importorskip("jupytext")
     nbclient = pytest.importorskip("nbclient")
     nb = jupytext.read(path)
-    env = {"PCCJAX_NOTEBOOK_SIZE": size, "XLA_FLAGS": os.environ.get("XLA_FLAGS", "")}
+    env = {"PCCJAX_NOTEBOOK_SIZE": size, "XLA_FLAGS": _run_env()["XLA_FLAGS"]}
     old = {k: os.environ.get(k) for k in env}
     os.environ.update(env)  # the kernel inherits them (and the compilation cache)
     try:
