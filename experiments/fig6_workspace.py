@@ -8,7 +8,8 @@ for the short one). Alg. 1 runs in both modes on the same budget: ``"paper"``
 (boxes drawn as on Alg. 1 lines 4-5; they essentially never contain a set of
 measure zero, so we expect no box) and ``"anchored"`` (boxes around the target
 configuration); the face-by-face growth (:func:`pccjax._search.grow_box`) gets a
-tenth of that budget at the full size, final checks included (``_common.GROW_BUDGET``). The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
+tenth of that budget at the full size, final checks included (``_common.GROW_BUDGET``).
+The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
 uniform samples of the box (10^4 at the small size).
 """
 

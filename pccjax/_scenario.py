@@ -175,8 +175,9 @@ MIN_TARGETS = 4  # target boxes are cheap to evaluate: 0 to 4 share one kernel
 
 def padded_for_evaluation(scenario: Scenario) -> Scenario:
     """The scenario with obstacle, sphere and target counts padded to
-    :func:`bucket_size` (targets: at least :data:`MIN_TARGETS`) by inert entries, so that scenarios of similar size share one
-    compiled kernel; verdicts and margins of the real entries are unchanged.
+    :func:`bucket_size` (targets: at least :data:`MIN_TARGETS`) by inert entries, so
+    that scenarios of similar size share one compiled kernel; verdicts and margins
+    of the real entries are unchanged.
 
     Padding: obstacle boxes from +inf to -inf (empty: at +inf distance, see
     :func:`pccjax.box_signed_distance`), spheres of radius -inf at the origin (at

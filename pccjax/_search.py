@@ -646,7 +646,8 @@ def grow_box(
     if n_check_budget < need:
         raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
                          f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
-                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient steps): {need} in all; "
+                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient "
+                         f"steps): {need} in all; "
                          f"raise it or lower n_final, final_starts or final_pgd_steps")
     lo, hi = _check_box(robot, scenario, (scenario.q_lower, scenario.q_upper), "scenario limits")
     dtype = robot.dtype

@@ -281,7 +281,7 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     # a careless growth (4 samples per slab, no gradient search) ends in a box that
     # fails the final check; with no cuts allowed, the bisection towards the anchor box
     # must return a box that passes it
-    final = 2**13 + 15 + 32 + 8 * 41  # one final check: samples, corners + face centres + centre + aligned, gradient steps
+    final = 2**13 + 15 + 32 + 8 * 41  # one final check: samples, box and aligned points, gradient steps
     budget = 400 + 6 * final  # the anchor box's check, the grown box's, 4 bisection steps
     g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
                  final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5)
