@@ -53,7 +53,7 @@ from ._feasible import config_margins
 from ._kinematics import tip_position
 from ._planning import constrained_ik
 from ._robot import Robot
-from ._scenario import Scenario, padded_for_evaluation
+from ._scenario import Scenario, bucket_size, padded_for_evaluation
 
 STATUS_FOUND = "found"
 STATUS_ANCHOR_INFEASIBLE = "anchor infeasible"
@@ -88,7 +88,7 @@ def _eval_points(robot, scenario, qs):
     """:func:`_point_eval` of a few configurations (k, 3n), the rows padded to a
     power of two >= 16 (one executable for any k up to 16): host (act, clear, reached)."""
     k = qs.shape[0]
-    pad = max(16, 1 << max(k - 1, 0).bit_length()) - k
+    pad = max(16, bucket_size(k)) - k
     x = jnp.asarray(qs, dtype=robot.dtype)
     x = jnp.concatenate([x, jnp.repeat(x[-1:], pad, axis=0)]) if pad else x
     return tuple(np.asarray(v)[:k] for v in _points_jit(robot, scenario, x))
@@ -261,7 +261,8 @@ ALIGNED_PHI = 16  # bending directions of :func:`aligned_points`
 def aligned_points(q_lb, q_ub, n_phi: int = ALIGNED_PHI):
     """Every segment bent in one common plane: phi_i = 2 pi k / n_phi (clipped to
     each segment's range), theta_i at its upper bound, and all dL_i at their lower or
-    all at their upper bound: (2 n_phi, 3n), k-major.
+    all at their upper bound: (2 n_phi, 3n) in the paper chart (rad, rad, m per
+    segment), k-major; ``q_lb``, ``q_ub``: (3n,).
 
     The moment of gravity on the lower segments is largest when the segments bend in
     one plane, and the actuation cone is narrowest between chambers: these points
@@ -581,8 +582,8 @@ def grow_box(
     >= 0 (actuation and clearance).
 
     Final checks (``n_final > 0``): a :func:`certify_box` of the box with ``n_final``
-    samples, its corners and face centres and ``final_starts`` gradient searches per
-    family of ``final_pgd_steps`` steps. The anchor box gets one before the growth
+    samples, its corners, face centres and aligned points, and ``final_starts``
+    gradient searches per family of ``final_pgd_steps`` steps. The anchor box gets one before the growth
     (failing it gives ``"anchor infeasible"``); the growth stops while the budget
     still pays for ``final_reserve`` more. Then the grown box is checked; a violation
     found is cut off by moving the face across which the margin improves fastest
@@ -672,7 +673,7 @@ def grow_box(
         k = jax.random.fold_in(key, next(counter))
         w, q, rch = _slab_test(robot, scen, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
                                n_slab, n_pgd)
-        n_eval += n_slab + 2 * n_pgd
+        n_eval += test_cost
         n_tests += 1
         ok = w >= 0
         n_pass += ok
@@ -723,6 +724,7 @@ def grow_box(
         nan = np.full((m,), np.nan)
         return GrowResult(nan, nan.copy(), -np.inf, n_tests, n_pass, STATUS_ANCHOR_INFEASIBLE, n_eval, a_lb, a_ub, 0)
     grow_limit = n_check_budget - final_reserve * final_cost  # what the growth may spend
+    can_test = lambda: n_eval + test_cost <= grow_limit  # noqa: E731
 
     lb, ub = a_lb.copy(), a_ub.copy()
     faces = [(i, side) for i in range(m) for side in (0, 1)]
@@ -748,7 +750,7 @@ def grow_box(
             r = room((i, side))
             if r <= 0:
                 continue
-            if n_eval + test_cost > grow_limit:
+            if not can_test():
                 break
             good, bad = 0.0, r
             ok, *_ = test(*slab_box(i, side, r))
@@ -756,7 +758,7 @@ def grow_box(
                 good = r
             else:
                 for _ in range(n_bisect):
-                    if n_eval + test_cost > grow_limit:
+                    if not can_test():
                         break
                     mid = 0.5 * (good + bad)
                     ok, *_ = test(*slab_box(i, side, mid))
@@ -769,12 +771,12 @@ def grow_box(
     else:  # "rounds": every face in turn tries a step; a failed step halves that face's step
         step = {f: 0.5 * room(f) for f in faces}
         floor = {f: room(f) * 2.0**-n_bisect for f in faces}
-        while n_eval + test_cost <= grow_limit:
+        while can_test():
             live = [f for f in faces if room(f) > 0 and step[f] >= floor[f] and step[f] > 0]
             if not live:
                 break
             for f in live:
-                if n_eval + test_cost > grow_limit:
+                if not can_test():
                     break
                 d = min(step[f], room(f))
                 ok, *_ = test(*slab_box(f[0], f[1], d))
