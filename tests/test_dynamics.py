@@ -22,13 +22,31 @@ ROBOTS = {
         segment_lower=(0.0, 0.0, -0.2),
         quad_order=7,
     ),
+    # non-uniform like "four", cheap enough to compile for the default tier
+    "two": p.make_robot(
+        2,
+        rest_length=[0.7, 0.4],
+        mass=[0.25, 0.6],
+        bend_stiffness=[0.15, 0.08],
+        axial_stiffness=[90.0, 40.0],
+        bend_damping=[0.03, 0.0],
+        axial_damping=[0.0, 0.25],
+        segment_lower=(0.0, 0.0, -0.2),
+        quad_order=6,
+    ),
 }
 
 
-# (robot, chart) pairs for the expensive tests: both charts on the paper robot, the
-# 4-segment robot in the paper chart (compiling derivatives of B dominates the run time)
-# both charts and both robots in the default tier; the third combination in the slow tier
-CASES = [pytest.param("paper", "paper", marks=pytest.mark.slow), ("paper", "curvature"), ("four", "paper")]
+# (robot, chart) pairs for the expensive tests (compiling derivatives of B dominates the
+# run time): in the default tier the paper robot in the curvature chart and the
+# non-uniform two-segment robot in the paper chart; in the slow tier the paper robot in
+# the paper chart and the four-segment robot (15 s and 10 s a test at XLA level 0)
+CASES = [
+    pytest.param("paper", "paper", marks=pytest.mark.slow),
+    ("paper", "curvature"),
+    ("two", "paper"),
+    pytest.param("four", "paper", marks=pytest.mark.slow),
+]
 
 
 def random_states(robot, count, seed, zero_segment=None):
