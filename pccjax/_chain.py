@@ -192,6 +192,13 @@ def segments(robot: Robot, q, chart: str, s):
         dt_nodes = _mm(dt_nodes, E[:, None])
         omega_local = _mm(omega_local, E)
         dcen = _mm(dcen, E)
+    # materialise the local quantities once: each feeds many products downstream, and
+    # without the barrier XLA fuses (recomputes) them into their consumers (measured:
+    # forward_dynamics in the paper chart 15.5 us against 9.9 us, 2000 configurations
+    # on one core)
+    rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
+        (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
+    )
     Rws, ows = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
     for j in range(n):  # frames S_0 .. S_n
         ows.append(ows[j] + _mv(Rws[j], t_end[j]))
@@ -213,10 +220,14 @@ def mass_matrix(robot: Robot, segs: Segment, mw):
     Block (j, k), j <= k, of coordinates a of segment j and b of segment k: the
     segments i > k move rigidly under both, so they enter through their composite
     mass M, first moment h and inertia I about the origin,
-    ``M v0_a.v0_b + v0_a.(w_b x h) + v0_b.(w_a x h) + w_a^T I w_b``; the nodes of
+    ``M v0_a.v0_b + v0_a.(w_b x h) + w_a.(h x v0_b) + w_a^T I w_b``; the nodes of
     segment k add ``v0_a.U_b + w_a.X_b`` (j < k) with ``U = sum w u``,
-    ``X = sum w p x u``, or ``sum w u_a.u_b`` (j = k). Everything is vectorized over
-    the (j, k) pairs as fused multiply-adds.
+    ``X = sum w p x u``, or ``sum w u_a.u_b`` (j = k). So every block is
+    ``[v0_j; w_j]^T Z_k`` (a contraction of length 6) with
+    ``Z_k = [M v0_k + w_k x h + U_k; h x v0_k + I w_k + X_k]`` (U, X dropped on the
+    diagonal): computed per block (n (n + 1) / 2 of them) as multiply-adds, the
+    lower triangle by symmetry. (Measured, paper robot, 2000 configurations on one
+    core: 3.2 us against 5.5 us for the former all-pairs (j, k, 3, a, b) form.)
     """
     n = robot.n_segments
     p, u = segs.nodes, segs.node_vel  # (n, m, 3), (n, m, 3, c)
@@ -226,33 +237,30 @@ def mass_matrix(robot: Robot, segs: Segment, mw):
     h_seg = _sum(W * p, 1)  # (n, 3)
     P_seg = _sum(W[..., None] * p[..., :, None] * p[..., None, :], 1)  # (n, 3, 3)
     M = _rev_cumsum_exclusive(m_seg)  # beyond segment k
-    h = _rev_cumsum_exclusive(h_seg)
+    h = _rev_cumsum_exclusive(h_seg)[:, :, None]  # (n, 3, 1)
     P = _rev_cumsum_exclusive(P_seg)
     trP = P[:, 0, 0] + P[:, 1, 1] + P[:, 2, 2]
     inertia = trP[:, None, None] * jnp.eye(3, dtype=dtype)[None] - P  # (n, 3, 3)
     U = _sum(W[..., None] * u, 1)  # (n, 3, c)
     X = _sum(W[..., None] * _cross(p[..., None], u, axis=-2), 1)  # (n, 3, c)
     own = _sum(_sum(W[..., None, None] * u[..., :, None] * u[..., None, :], 2), 1)  # (n, c, c)
-    # pairs (j, k): row factors of segment j (axis 0), column factors of segment k (axis 1)
-    Vj, Oj = segs.v0[:, None, :, :, None], segs.omega[:, None, :, :, None]  # (j, 1, 3, a, 1)
-    Vk, Ok = segs.v0[None, :, :, None, :], segs.omega[None, :, :, None, :]  # (1, k, 3, 1, b)
-    hk = h[None, :, :, None, None]
-    IOk = _mm(inertia, segs.omega)[None, :, :, None, :]
-    dot = lambda x, y: _sum(x * y, 2)
-    T_rigid = (
-        M[None, :, None, None] * dot(Vj, Vk)
-        + dot(Vj, _cross(Ok, hk, axis=2))
-        + dot(Vk, _cross(Oj, hk, axis=2))
-        + dot(Oj, IOk)
-    )  # (j, k, a, b)
-    T_nodes = dot(Vj, U[None, :, :, None, :]) + dot(Oj, X[None, :, :, None, :])  # j < k only
-    j_idx = np.arange(n)
-    upper = (j_idx[:, None] < j_idx[None, :])[:, :, None, None]
-    on_diag = (j_idx[:, None] == j_idx[None, :])[:, :, None, None]
-    blocks = T_rigid + jnp.where(upper, T_nodes, jnp.where(on_diag, own[None, :], 0.0))
-    blocks = jnp.where(upper | on_diag, blocks, jnp.swapaxes(jnp.swapaxes(blocks, 0, 1), 2, 3))
-    c = blocks.shape[-1]
-    return jnp.swapaxes(blocks, 1, 2).reshape(n * c, n * c)
+    V, O = segs.v0, segs.omega  # (n, 3, c)
+    R = M[:, None, None] * V + _cross(O, h, axis=1)
+    Q = _cross(h, V, axis=1) + _mm(inertia, O)
+    A = jnp.concatenate([V, O], axis=1)  # (n, 6, c) row factors
+    Z_diag = jnp.concatenate([R, Q], axis=1)  # (n, 6, c) column factors
+    Z_upper = jnp.concatenate([R + U, Q + X], axis=1)
+
+    def block(j, k, Z):  # (c, c) = A_j^T Z_k
+        return _sum(A[j][:, :, None] * Z[k][:, None, :], 0)
+
+    T = {}
+    for k in range(n):
+        T[k, k] = block(k, k, Z_diag) + own[k]
+        for j in range(k):
+            T[j, k] = block(j, k, Z_upper)
+    rows = [jnp.concatenate([T[j, k] if j <= k else T[k, j].T for k in range(n)], axis=1) for j in range(n)]
+    return jnp.concatenate(rows, axis=0)
 
 
 def generalized_force(robot: Robot, segs: Segment, forces, moments, own):

@@ -223,37 +223,38 @@ def energy(robot: Robot, q, qd, *, chart: str = "paper"):
 def _cholesky_solve(A, b):
     """``A^-1 b`` for a small symmetric positive definite ``A`` (k, k), unrolled.
 
-    Right-looking Cholesky and the two triangular solves as vector multiply-adds, so
-    that under ``vmap`` it fuses like the rest of the model (measured here: about
-    1.5 us per 9 x 9 solve in the sharded, chunked batch of :func:`pccjax.batched`,
-    where forward_dynamics with the batched LAPACK factor and solve did not finish
-    a batch of 4000 in 5 minutes); it
-    differentiates like any other arithmetic.
+    Right-looking Cholesky ``A = L L^T`` and the two triangular solves, written entry
+    by entry (every entry of ``L`` is its own scalar expression, only the lower
+    triangle is formed). Under ``vmap`` every operation is then elementwise over the
+    batch, which XLA fuses without recomputation; the earlier column-vector form
+    (``A - l l^T`` on the whole matrix, k times) made XLA re-evaluate the chain of
+    updates for every output index: about 8 us per 9 x 9 solve in a batch of 50
+    robots, which was the largest single cost of a simulation step. It differentiates
+    like any other arithmetic.
     """
     k = A.shape[-1]
-    idx = np.arange(k)
-    cols, diag = [], []
+    a = [[A[i, l] for l in range(i + 1)] for i in range(k)]  # lower triangle, updated in place
+    L = [[None] * (i + 1) for i in range(k)]
+    diag = []
     for j in range(k):
-        d = jnp.sqrt(A[j, j])
-        col = jnp.where(idx >= j, A[:, j] / d, 0.0)  # column j of L
-        cols.append(col)
+        d = jnp.sqrt(a[j][j])
         diag.append(d)
-        if j + 1 < k:
-            A = A - col[:, None] * col[None, :]
-    y = b
-    ys = []
+        for i in range(j, k):
+            L[i][j] = a[i][j] / d
+        for i in range(j + 1, k):
+            for l in range(j + 1, i + 1):
+                a[i][l] = a[i][l] - L[i][j] * L[l][j]
+    y = [b[i] for i in range(k)]
     for j in range(k):  # L y = b
-        yj = y[j] / diag[j]
-        ys.append(yj)
-        y = y - cols[j] * yj
-    x = jnp.stack(ys)
-    L = jnp.stack(cols, axis=1)
-    out = [None] * k
+        y[j] = y[j] / diag[j]
+        for i in range(j + 1, k):
+            y[i] = y[i] - L[i][j] * y[j]
+    x = y
     for j in reversed(range(k)):  # L^T x = y
-        xj = x[j] / diag[j]
-        out[j] = xj
-        x = x - L[j] * xj  # row j of L
-    return jnp.stack(out)
+        x[j] = x[j] / diag[j]
+        for i in range(j):
+            x[i] = x[i] - L[j][i] * x[j]
+    return jnp.stack(x)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -287,4 +288,8 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
         straight = straight.at[:, 0].set(q.reshape(-1, 3)[:, 1] == 0).reshape(-1)
         B = B + jnp.diag(straight.astype(B.dtype))
         rhs = jnp.where(straight, 0.0, rhs)
+    # without the barrier XLA fuses B's computation into the solve's many scalar
+    # consumers and recomputes it (measured, 2000 configurations on one core: 13.8 us
+    # against 7.7 us per forward_dynamics)
+    B, rhs = jax.lax.optimization_barrier((B, rhs))
     return _cholesky_solve(B, rhs)
