@@ -37,7 +37,6 @@ from ._actuation import _alpha_inv_curvature
 from ._allocation import admissible_margin, allocate
 from ._dynamics import (
     _damping_diag,
-    _mass_points_fn,
     _node_weights,
     _stiffness_diag,
     mass_matrix,
@@ -165,19 +164,17 @@ def _check_gains(robot: Robot, gains) -> Gains:
 def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     """``B(q) qdd_ref + C(q, qd) qd_ref + G(q)`` in ``chart``, (3n,).
 
-    One chain evaluation (pccjax._chain) gives B and G; ``C(q, qd) qd_ref`` is
-    ``sum_nodes w m J^T (J_dot qd_ref)`` (the Christoffel form of
-    :func:`pccjax.coriolis_matrix`, for a metric built from point masses), with
-    ``J_dot qd_ref`` the mixed second derivative of the node positions along
-    ``qd_ref`` and ``qd`` (nested forward mode).
+    One forward-mode pass over the chain (pccjax._chain, along ``qd``) gives B, G
+    and ``C(q, qd) qd_ref = sum_nodes w m J^T (J_dot qd_ref)`` (the Christoffel form
+    of :func:`pccjax.coriolis_matrix`, for a metric built from point masses), with
+    ``J_dot qd_ref`` the node accelerations of :func:`pccjax._chain.node_accelerations`
+    evaluated with velocity argument ``qd_ref`` (they are linear in it).
     """
     s, mw = _node_weights(robot, q.dtype)
-    segs = _chain.segments(robot, q, chart, s)
-    points = _mass_points_fn(robot, chart, s)
-    along_ref = lambda x: jax.jvp(points, (x,), (qd_ref,))[1]
-    mixed = jax.jvp(along_ref, (q,), (qd,))[1]  # (n, m, 3)
+    segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
     B = _chain.mass_matrix(robot, segs, mw)
-    return B @ qdd_ref + _chain.coriolis_force(robot, segs, mw, mixed) + _chain.gravity(robot, segs)
+    c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd_ref))
+    return _chain._mv(B, qdd_ref) + c + _chain.gravity(robot, segs)
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):
