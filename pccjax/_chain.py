@@ -192,13 +192,15 @@ def segments(robot: Robot, q, chart: str, s):
         dt_nodes = _mm(dt_nodes, E[:, None])
         omega_local = _mm(omega_local, E)
         dcen = _mm(dcen, E)
-    # materialise the local quantities once: each feeds many products downstream, and
-    # without the barrier XLA fuses (recomputes) them into their consumers (measured:
-    # forward_dynamics in the paper chart 15.5 us against 9.9 us, 2000 configurations
-    # on one core)
-    rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
-        (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
-    )
+    if t_nodes.shape[1]:
+        # with nodes (the dynamics), materialise the local quantities once: each feeds
+        # many products downstream, and without the barrier XLA fuses (recomputes) them
+        # into their consumers (measured: forward_dynamics in the paper chart 15.5 us
+        # against 9.9 us, 2000 configurations on one core). Without nodes (gravity only,
+        # the feasibility checks) the barrier measured ~7 % slower, so none.
+        rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
+            (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
+        )
     Rws, ows = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
     for j in range(n):  # frames S_0 .. S_n
         ows.append(ows[j] + _mv(Rws[j], t_end[j]))
