@@ -178,15 +178,15 @@ def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):
+    compensation = _compensation(robot, q, qd, qd_ref, qdd_ref, chart)
+    return _pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart)
+
+
+def _pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart):
+    """Eq. 17 given ``compensation = B(q) qdd_ref + C(q, qd) qd_ref + G(q)``."""
     K = _stiffness_diag(robot, chart)
     D = _damping_diag(robot, q, chart)
-    return (
-        gains.kp * (q_ref - q)
-        + gains.kd * (qd_ref - qd)
-        + K * q_ref
-        + D * qd_ref
-        + _compensation(robot, q, qd, qd_ref, qdd_ref, chart)
-    )
+    return gains.kp * (q_ref - q) + gains.kd * (qd_ref - qd) + K * q_ref + D * qd_ref + compensation
 
 
 def pd_compensation(robot: Robot, gains: Gains, q, qd, q_ref, qd_ref, qdd_ref, *, chart: str = "curvature"):
@@ -289,9 +289,14 @@ def _as_reference(x, name="reference"):
 
 def _control_forces_curvature(robot: Robot, gains: Gains, state: State, reference: Reference):
     """The chain of Fig. 3 for curvature-chart state and reference (no checks)."""
-    n = robot.n_segments
     k, kd = state
     tau = _pd_compensation(robot, gains, k, kd, reference.k, reference.kd, reference.kdd, "curvature")
+    return _to_forces(robot, k, tau)
+
+
+def _to_forces(robot: Robot, k, tau):
+    """Sub-map 1 (``tau_xyz_i = alpha_k^-1(k_i) tau_i``) and the allocation: ``(f, info)``."""
+    n = robot.n_segments
     ainv = jax.vmap(_alpha_inv_curvature)(k.reshape(n, 3), robot.rest_length)
     tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
     f, feasible = allocate(robot, tau_xyz)

@@ -30,9 +30,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _chain
 from ._actuation import _alpha_curvature
-from ._control import Reference, State, _as_pair, _as_reference
-from ._dynamics import forward_dynamics
+from ._control import PDController, Reference, State, _as_pair, _as_reference, _pd_torque, _to_forces
+from ._dynamics import _cholesky_solve, _damping_diag, _node_weights, _stiffness_diag, forward_dynamics
 from ._kinematics import _check_chart, to_curvature
 from ._robot import Robot
 
@@ -150,6 +151,56 @@ def rk4_step(robot: Robot, state: State, f, dt) -> State:
     return State(k + dt * acc_k, kd + dt * acc_v)
 
 
+def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference, dt):
+    """:func:`closed_loop_step` for ``PDController(gains)`` with the exact model
+    (``model=None``): the controller shares the first RK4 stage's model evaluation.
+
+    Both see the state ``x_i``, so one forward-mode pass over the chain
+    (:func:`pccjax._chain.segments` and its derivative along ``kd``) gives ``B(k)``,
+    ``G(k)`` and the Coriolis terms of both: eq. 17 needs ``C(k, kd) kd_ref``, eq. 1
+    ``C(k, kd) kd``, each ``sum_nodes w m J^T (J_dot v)`` with ``J_dot v`` from
+    :func:`pccjax._chain.node_accelerations` (linear in ``v``). The four stages stay
+    one ``lax.scan`` (one copy of the dynamics in the executable); the controller
+    (eq. 17, sub-map 1, allocation) runs in a ``lax.cond`` on the stage index, which
+    is not batched under ``vmap``, so stages 2-4 skip it. Same equations as
+    ``controller(...)`` followed by :func:`rk4_step` (results agree to round-off).
+    """
+    k, kd = state
+    n = robot.n_segments
+    dtype = jnp.result_type(k, kd)
+    s, mw = _node_weights(robot, dtype)
+    K = _stiffness_diag(robot, "curvature")
+
+    def control(B, G, segs, dsegs):
+        c_ref = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, reference.kd))
+        compensation = _chain._mv(B, reference.kdd) + c_ref + G
+        tau = _pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
+        return _to_forces(robot, k, tau)
+
+    def stage(carry, xs):
+        acc_k, acc_v, prev_k, prev_v, f, info = carry
+        first, a, b = xs
+        ks, vs = k + (a * dt) * prev_k, kd + (a * dt) * prev_v
+        segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, "curvature", s), (ks,), (vs,))
+        B = _chain.mass_matrix(robot, segs, mw)
+        G = _chain.gravity(robot, segs)
+        f, info = jax.lax.cond(first, control, lambda *_: (f, info), B, G, segs, dsegs)
+        c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, vs))
+        tau = _applied(robot, ks, _local_wrench(robot, f).reshape(n, 3))
+        rhs = tau - c - G - K * ks - _damping_diag(robot, ks, "curvature") * vs
+        B, rhs = jax.lax.optimization_barrier((B, rhs))  # as in forward_dynamics
+        dv = _cholesky_solve(B, rhs)
+        return (acc_k + b * vs, acc_v + b * dv, vs, dv, f, info), None
+
+    f0, info0 = jax.tree.map(
+        lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(_to_forces, robot, k, k)
+    )
+    z = jnp.zeros_like(k)
+    xs = (jnp.arange(4) == 0, jnp.asarray(_RK4_A, dtype), jnp.asarray(_RK4_B, dtype))
+    (acc_k, acc_v, _, _, f, info), _ = jax.lax.scan(stage, (z, z, z, z, f0, info0), xs)
+    return State(k + dt * acc_k, kd + dt * acc_v), f, info
+
+
 def closed_loop_step(robot: Robot, controller, state: State, reference: Reference, t, dt):
     """One sampled-data step: ``f = controller(robot, t, state, reference)``, then
     :func:`rk4_step` with ``f`` held.
@@ -163,6 +214,9 @@ def closed_loop_step(robot: Robot, controller, state: State, reference: Referenc
     Returns:
       ``(next_state, f, info)``.
     """
+    if type(controller) is PDController and controller.model is None:
+        # the same computation, the model evaluation at x_i shared with the first stage
+        return _pd_closed_loop_step(robot, controller.gains, state, reference, dt)
     f, info = controller(robot, t, state, reference)
     return rk4_step(robot, state, f, dt), f, info
 

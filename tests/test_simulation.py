@@ -19,6 +19,7 @@ from pccjax._control import (
 from pccjax._simulation import (
     Trajectory,
     applied_forces,
+    closed_loop_step,
     rk4_step,
     simulate,
     trajectory_reference,
@@ -145,6 +146,39 @@ class Spring(NamedTuple):
         e = reference.k - state.k + 0.1 * (reference.kd - state.kd)
         f = -2.0 + self.gain * jnp.stack([e[1], -e[1], e[0], -e[0]]) + e[2]
         return f, t
+
+
+def test_fused_pd_step_equals_controller_then_rk4():
+    """closed_loop_step shares the model evaluation at x_i between eq. 17 and the
+    first RK4 stage for PDController(model=None): the same f, info and next state as
+    the controller followed by rk4_step, to 1e-12 relative (one segment, moving
+    reference; at rest on the straight pose with a reference that saturates the
+    allocation, and bent and moving)."""
+    robot = ONE
+    ctrl = PDController(default_gains(robot))
+    refs = [
+        reference_from_paper(jnp.array([0.5, 0.3, -0.2]), jnp.array([0.2, -0.4, 0.05]), jnp.array([1.0, 0.5, a]))
+        for a in (-0.1, 200.0)  # an extension at 200 m/s^2 needs pushing chambers: saturated
+    ]
+
+    @jax.jit
+    def both(k, kd, ref):
+        x = State(k, kd)
+        fused = closed_loop_step(robot, ctrl, x, ref, 0.0, 1e-2)
+        f, info = ctrl(robot, 0.0, x, ref)
+        return fused, (rk4_step(robot, x, f, 1e-2), f, info)
+
+    saturated = []
+    cases = [(jnp.zeros(3), jnp.zeros(3), refs[1]), (jnp.array([0.2, -0.1, -0.05]), jnp.array([0.3, 0.1, -0.2]), refs[0])]
+    for k, kd, ref in cases:
+        fused, plain = both(k, kd, ref)
+        saturated.append(not bool(plain[2].feasible.all()))
+        for a, b in zip(jax.tree.leaves(fused), jax.tree.leaves(plain)):
+            if a.dtype == bool:
+                np.testing.assert_array_equal(a, b)
+            else:
+                np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(np.abs(b).max()))
+    assert saturated == [True, False]
 
 
 def test_rk4_step_and_reference_forms_one_segment():
