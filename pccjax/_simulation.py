@@ -213,6 +213,10 @@ def closed_loop_step(robot: Robot, controller, state: State, reference: Referenc
 
     Returns:
       ``(next_state, f, info)``.
+
+    For :class:`pccjax.PDController` with the exact model (``model=None``) the same
+    computation runs with the model evaluation at ``x_i`` shared between the
+    controller and the first RK4 stage (``_pd_closed_loop_step``).
     """
     if type(controller) is PDController and controller.model is None:
         # the same computation, the model evaluation at x_i shared with the first stage

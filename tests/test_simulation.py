@@ -271,7 +271,12 @@ def check_gradient(robot, controller, x0, ref, steps, fields, rtol):
     for field in fields:
         value = np.asarray(getattr(robot, field))
         for i in range(value.shape[0]):
-            h = 1e-5 * value[i]
+            # step 1e-4 of the value: at 1e-5 the round-off of the loss dominates for
+            # parameters it barely depends on (measured, paper robot, bend_stiffness[1],
+            # dL/dk 1.4e-5 against L = 0.02: central differences off the gradient by
+            # -1.3e-7, -1.5e-6, +1.6e-5, +8.0e-5 relative at steps 1e-3, 1e-4, 1e-5, 1e-6;
+            # the other parameters within 2e-7 at 1e-4)
+            h = 1e-4 * value[i]
 
             def moved(d):
                 return robot.replace(**{field: getattr(robot, field).at[i].add(d)})
