@@ -608,13 +608,26 @@ def check_inclusion(
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
     _check_scenario(robot, scenario)
     _validate_box(robot, "q_lb", q_lb, "q_ub", q_ub)
-    dtype = robot.dtype
-    q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
-    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
     key = _raw_key(key)
     evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices), True)
     j = jnp.arange(int(n_check), dtype=jnp.uint32)
-    feasible, reached, worst = evaluate(robot, _padded_for_evaluation(scenario), key, j, q_lb, q_ub)
+    feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)
+    return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst)
+
+
+# The bookkeeping around the sample evaluator, each as one executable: run eagerly it
+# compiled 38 tiny executables on the first call (about 1.5 s of check_inclusion's
+# first-call time, measured with jax_log_compiles).
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
+    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
+    return scenario, _padded_for_evaluation(scenario), q_lb, q_ub
+
+
+@jax.jit
+def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst):
     reached = reached[:, : scenario.n_targets]
     contains, within = _box_checks(scenario, q_lb, q_ub)
     all_feasible = jnp.all(feasible)
