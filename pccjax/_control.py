@@ -173,8 +173,14 @@ def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     s, mw = _node_weights(robot, q.dtype)
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
     B = _chain.mass_matrix(robot, segs, mw)
+    return _compensation_terms(robot, segs, dsegs, mw, B, _chain.gravity(robot, segs), qd_ref, qdd_ref)
+
+
+def _compensation_terms(robot: Robot, segs, dsegs, mw, B, G, qd_ref, qdd_ref):
+    """``B qdd_ref + C(q, qd) qd_ref + G`` (3n,) from the chain at ``q`` and its
+    derivative along ``qd`` (``segs``, ``dsegs``), the node mass weights and B, G."""
     c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd_ref))
-    return _chain._mv(B, qdd_ref) + c + _chain.gravity(robot, segs)
+    return _chain._mv(B, qdd_ref) + c + G
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):

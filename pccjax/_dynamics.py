@@ -281,7 +281,12 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
     B = _chain.mass_matrix(robot, segs, mw)
     c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd))
-    G = _chain.gravity(robot, segs)
+    return _solve_eq1(robot, q, qd, tau, B, c, _chain.gravity(robot, segs), chart)
+
+
+def _solve_eq1(robot: Robot, q, qd, tau, B, c, G, chart: str):
+    """``qdd`` of eq. 1 given its model terms at ``(q, qd)``: B (3n, 3n), ``c = C qd``
+    and G (3n,) each, in ``chart`` (see :func:`forward_dynamics`)."""
     rhs = tau - c - G - _stiffness_diag(robot, chart) * q - _damping_diag(robot, q, chart) * qd
     if chart == "paper":
         straight = jnp.zeros((robot.n_segments, 3), dtype=bool)

@@ -181,18 +181,18 @@ def _pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
 
 def _pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps: int):
     """:func:`_pgd` over any number of starts, :data:`PGD_STARTS` per call (the last
-    call padded by repeating its last start): host arrays (S,), (S, 3n)."""
+    call padded by repeating its last start): host arrays (S,), (S, 3n) and the
+    gradients at the starts (S, 3n)."""
     S = starts.shape[0]
-    vs, qs = [], []
+    out = []
     for s0 in range(0, S, PGD_STARTS):
         st, fa = starts[s0:s0 + PGD_STARTS], families[s0:s0 + PGD_STARTS]
         pad = PGD_STARTS - st.shape[0]
         if pad:
             st, fa = jnp.concatenate([st, jnp.repeat(st[-1:], pad, 0)]), jnp.concatenate([fa, jnp.repeat(fa[-1:], pad)])
-        v, q, _ = _pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
-        vs.append(np.asarray(v, dtype=np.float64)[:PGD_STARTS - pad])
-        qs.append(np.asarray(q, dtype=np.float64)[:PGD_STARTS - pad])
-    return np.concatenate(vs), np.concatenate(qs)
+        res = _pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
+        out.append([np.asarray(r, dtype=np.float64)[:PGD_STARTS - pad] for r in res])
+    return tuple(np.concatenate(parts) for parts in zip(*out))
 
 
 # --------------------------------------------------------------------------- validation
@@ -421,8 +421,8 @@ def certify_box(
             families += [f] * int(ok[:n_starts].sum())
         starts = np.concatenate(starts)
         if starts.shape[0]:
-            v, q = _pgd_search(robot, scen, q_lb, q_ub, jnp.asarray(starts, dtype=dtype),
-                               jnp.asarray(families, dtype=jnp.int32), eta0, eta1, pgd_steps)
+            v, q, _ = _pgd_search(robot, scen, q_lb, q_ub, jnp.asarray(starts, dtype=dtype),
+                                  jnp.asarray(families, dtype=jnp.int32), eta0, eta1, pgd_steps)
             n_grad = starts.shape[0] * (pgd_steps + 1)
             fam = np.asarray(families)
             worst.add([(v[fam == f], q[fam == f]) for f in (0, 1)])
@@ -509,10 +509,11 @@ def _slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
     w, q, starts, reached = _slab_samples(robot, scenario, key, lo, hi, n=n)
     w, q = float(w), np.asarray(q, dtype=np.float64)
     if pgd_steps:
-        v, qp, _ = _pgd(robot, scenario, lo, hi, starts, jnp.arange(PGD_STARTS, dtype=jnp.int32), 0.5, 1e-3, pgd_steps)
-        k = int(jnp.argmin(v))
-        if float(v[k]) < w:
-            w, q = float(v[k]), np.asarray(qp[k], dtype=np.float64)
+        v, qp, _ = _pgd_search(robot, scenario, lo, hi, starts, jnp.array([0, 1], dtype=jnp.int32), 0.5, 1e-3,
+                               pgd_steps)  # one start per family
+        k = int(np.argmin(v))
+        if v[k] < w:
+            w, q = float(v[k]), qp[k]
     return w, q, np.asarray(reached)
 
 
@@ -824,9 +825,9 @@ def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
     ``frac`` of the width."""
     act, clear, _ = _eval_points(robot, scenario, q[None, :])
     fam = 0 if act[0] <= clear[0] else 1  # the smaller family margin's gradient at q
-    x = jnp.asarray(np.stack([q, q]), dtype=robot.dtype)
-    g = np.asarray(_pgd(robot, scenario, jnp.asarray(lb, dtype=robot.dtype), jnp.asarray(ub, dtype=robot.dtype), x,
-                        jnp.array([fam, fam], dtype=jnp.int32), 0.5, 1e-3, 0)[2][0], dtype=np.float64)
+    dtype = robot.dtype
+    g = _pgd_search(robot, scenario, jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype),
+                    jnp.asarray(q[None, :], dtype=dtype), jnp.array([fam], dtype=jnp.int32), 0.5, 1e-3, 0)[2][0]
     w = ub - lb
     order = np.argsort(-np.abs(g) * w)
     for i in order:

@@ -32,8 +32,17 @@ import numpy as np
 
 from . import _chain
 from ._actuation import _alpha_curvature
-from ._control import PDController, Reference, State, _as_pair, _as_reference, _pd_torque, _to_forces
-from ._dynamics import _cholesky_solve, _damping_diag, _node_weights, _stiffness_diag, forward_dynamics
+from ._control import (
+    PDController,
+    Reference,
+    State,
+    _as_pair,
+    _as_reference,
+    _compensation_terms,
+    _pd_torque,
+    _to_forces,
+)
+from ._dynamics import _node_weights, _solve_eq1, forward_dynamics
 from ._kinematics import _check_chart, to_curvature
 from ._robot import Robot
 
@@ -169,11 +178,9 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     n = robot.n_segments
     dtype = jnp.result_type(k, kd)
     s, mw = _node_weights(robot, dtype)
-    K = _stiffness_diag(robot, "curvature")
 
     def control(B, G, segs, dsegs):
-        c_ref = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, reference.kd))
-        compensation = _chain._mv(B, reference.kdd) + c_ref + G
+        compensation = _compensation_terms(robot, segs, dsegs, mw, B, G, reference.kd, reference.kdd)
         tau = _pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
         return _to_forces(robot, k, tau)
 
@@ -187,9 +194,7 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
         f, info = jax.lax.cond(first, control, lambda *_: (f, info), B, G, segs, dsegs)
         c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, vs))
         tau = _applied(robot, ks, _local_wrench(robot, f).reshape(n, 3))
-        rhs = tau - c - G - K * ks - _damping_diag(robot, ks, "curvature") * vs
-        B, rhs = jax.lax.optimization_barrier((B, rhs))  # as in forward_dynamics
-        dv = _cholesky_solve(B, rhs)
+        dv = _solve_eq1(robot, ks, vs, tau, B, c, G, "curvature")
         return (acc_k + b * vs, acc_v + b * dv, vs, dv, f, info), None
 
     f0, info0 = jax.tree.map(

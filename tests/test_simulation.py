@@ -1,5 +1,6 @@
 """Closed-loop simulator: energy, regulation through the allocation, gradients, inputs."""
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -237,15 +238,12 @@ def test_float32_rollout_agrees_with_float64():
     """The closed loop (the fused PD step, allocation and RK4) runs in float32 when the
     robot and state are float32, and stays within float32 accuracy of float64 (one
     segment bent under gravity, 300 steps)."""
-    robot32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ONE)
+    f32 = functools.partial(jax.tree.map, lambda x: jnp.asarray(x, jnp.float32))
     ref = reference_from_paper(jnp.array([0.8, 0.3, -0.2]))
     ctrl = PDController(default_gains(ONE))
-    ctrl32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ctrl)
-    ref32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ref)
     x0 = State(jnp.array([0.1, 0.0, -0.1]), jnp.zeros(3))
-    x032 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), x0)
     t64 = simulate(ONE, ctrl, x0, dt=1e-3, steps=300, reference=ref)
-    t32 = simulate(robot32, ctrl32, x032, dt=1e-3, steps=300, reference=ref32)
+    t32 = simulate(f32(ONE), f32(ctrl), f32(x0), dt=1e-3, steps=300, reference=f32(ref))
     for a in (t32.k, t32.kd, t32.f, t32.t):
         assert a.dtype == jnp.float32, a.dtype
     assert bool(t32.finite)
