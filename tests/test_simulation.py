@@ -181,6 +181,19 @@ def test_fused_pd_step_equals_controller_then_rk4():
                 np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * float(np.abs(b).max()))
     assert saturated == [True, False]
 
+    # derivatives at the straight pose (theta = 0 exactly): finite and the same
+    def next_k(fused):
+        def f(k):
+            x = State(k, jnp.zeros(3))
+            if fused:
+                return closed_loop_step(robot, ctrl, x, refs[0], 0.0, 1e-2)[0].k
+            return rk4_step(robot, x, ctrl(robot, 0.0, x, refs[0])[0], 1e-2).k
+        return jax.jit(jax.jacfwd(f))(jnp.zeros(3))
+
+    J_fused, J_plain = next_k(True), next_k(False)
+    assert np.all(np.isfinite(J_fused))
+    np.testing.assert_allclose(J_fused, J_plain, rtol=1e-12, atol=1e-12 * float(np.abs(J_plain).max()))
+
 
 def test_rk4_step_and_reference_forms_one_segment():
     """rk4_step is classical RK4 on eq. 1 driven by g(k) f; a reference given as a
