@@ -322,3 +322,23 @@ def node_accelerations(segs: Segment, dsegs: Segment, qd):
     q_nodes = qs[:, None]  # (n, 1, 1, c)
     own = _sum(dsegs.node_vel * q_nodes, 3)  # (n, m, 3)
     return dVc[:, None] + _cross(dWc[:, None], segs.nodes) + _cross(Wc[:, None], dsegs.nodes) + own
+
+
+def node_velocities(segs: Segment, v):
+    """Node velocities ``J v`` (n, m, 3) for a generalized velocity ``v`` (3n,):
+    ``Vc_i + Wc_i x p + u_i v_i`` (see :func:`node_accelerations`)."""
+    n = segs.omega.shape[0]
+    vs = v.reshape(n, -1)[:, None, :]  # (n, 1, c)
+    Wc = _cumsum_exclusive(_sum(segs.omega * vs, 2))
+    Vc = _cumsum_exclusive(_sum(segs.v0 * vs, 2))
+    own = _sum(segs.node_vel * vs[:, None], 3)
+    return Vc[:, None] + _cross(Wc[:, None], segs.nodes) + own
+
+
+def inertial_force(robot: Robot, segs: Segment, dsegs: Segment, mw, v, a):
+    """``B(q) a + C(q, qd) v`` (3n,) without forming B: ``sum_nodes w m J^T (J a + J_dot v)``
+    (the recursive Newton-Euler form), from the chain at ``q`` and its derivative
+    ``dsegs`` along ``qd``. With ``v = qd``, ``a = qdd`` it is the inertial part of the
+    inverse dynamics of eq. 1."""
+    acc = node_accelerations(segs, dsegs, v) + node_velocities(segs, a)
+    return coriolis_force(robot, segs, mw, acc)

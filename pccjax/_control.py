@@ -164,23 +164,22 @@ def _check_gains(robot: Robot, gains) -> Gains:
 def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     """``B(q) qdd_ref + C(q, qd) qd_ref + G(q)`` in ``chart``, (3n,).
 
-    One forward-mode pass over the chain (pccjax._chain, along ``qd``) gives B, G
-    and ``C(q, qd) qd_ref = sum_nodes w m J^T (J_dot qd_ref)`` (the Christoffel form
-    of :func:`pccjax.coriolis_matrix`, for a metric built from point masses), with
-    ``J_dot qd_ref`` the node accelerations of :func:`pccjax._chain.node_accelerations`
-    evaluated with velocity argument ``qd_ref`` (they are linear in it).
+    One forward-mode pass over the chain (pccjax._chain, along ``qd``), then the
+    recursive Newton-Euler sum ``sum_nodes w m J^T (J qdd_ref + J_dot qd_ref)``
+    (:func:`pccjax._chain.inertial_force`; ``C(q, qd) qd_ref`` is the Christoffel form
+    of :func:`pccjax.coriolis_matrix`, for a metric built from point masses, and
+    ``J_dot qd_ref`` is linear in ``qd_ref``) plus G: B itself is never formed, so
+    neither is its derivative in a gradient.
     """
     s, mw = _node_weights(robot, q.dtype)
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
-    B = _chain.mass_matrix(robot, segs, mw)
-    return _compensation_terms(robot, segs, dsegs, mw, B, _chain.gravity(robot, segs), qd_ref, qdd_ref)
+    return _compensation_terms(robot, segs, dsegs, mw, qd_ref, qdd_ref)
 
 
-def _compensation_terms(robot: Robot, segs, dsegs, mw, B, G, qd_ref, qdd_ref):
+def _compensation_terms(robot: Robot, segs, dsegs, mw, qd_ref, qdd_ref):
     """``B qdd_ref + C(q, qd) qd_ref + G`` (3n,) from the chain at ``q`` and its
-    derivative along ``qd`` (``segs``, ``dsegs``), the node mass weights and B, G."""
-    c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd_ref))
-    return _chain._mv(B, qdd_ref) + c + G
+    derivative along ``qd`` (``segs``, ``dsegs``) and the node mass weights."""
+    return _chain.inertial_force(robot, segs, dsegs, mw, qd_ref, qdd_ref) + _chain.gravity(robot, segs)
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):

@@ -220,17 +220,18 @@ def energy(robot: Robot, q, qd, *, chart: str = "paper"):
     return kinetic, _potential_gravity(robot, q, chart) + elastic
 
 
-def _cholesky_solve(A, b):
-    """``A^-1 b`` for a small symmetric positive definite ``A`` (k, k), unrolled.
+def _cholesky(A):
+    """Cholesky factor of a small symmetric positive definite ``A`` (k, k), unrolled:
+    ``(L, diag)`` with ``L[i][j]`` (j <= i) the entries of ``A = L L^T`` as nested
+    lists of scalars and ``diag[j] = L[j][j]``.
 
-    Right-looking Cholesky ``A = L L^T`` and the two triangular solves, written entry
-    by entry (every entry of ``L`` is its own scalar expression, only the lower
-    triangle is formed). Under ``vmap`` every operation is then elementwise over the
-    batch, which XLA fuses without recomputation; the earlier column-vector form
-    (``A - l l^T`` on the whole matrix, k times) made XLA re-evaluate the chain of
-    updates for every output index: about 8 us per 9 x 9 solve in a batch of 50
-    robots, which was the largest single cost of a simulation step. It differentiates
-    like any other arithmetic.
+    Right-looking, written entry by entry (every entry of ``L`` is its own scalar
+    expression, only the lower triangle is formed). Under ``vmap`` every operation is
+    then elementwise over the batch, which XLA fuses without recomputation; the
+    earlier column-vector form (``A - l l^T`` on the whole matrix, k times) made XLA
+    re-evaluate the chain of updates for every output index: about 8 us per 9 x 9
+    solve in a batch of 50 robots, which was the largest single cost of a simulation
+    step. It differentiates like any other arithmetic.
     """
     k = A.shape[-1]
     a = [[A[i, l] for l in range(i + 1)] for i in range(k)]  # lower triangle, updated in place
@@ -244,6 +245,13 @@ def _cholesky_solve(A, b):
         for i in range(j + 1, k):
             for l in range(j + 1, i + 1):
                 a[i][l] = a[i][l] - L[i][j] * L[l][j]
+    return L, diag
+
+
+def _cholesky_apply(factor, b):
+    """``A^-1 b`` (k,) from ``factor = _cholesky(A)``: the two triangular solves."""
+    L, diag = factor
+    k = len(diag)
     y = [b[i] for i in range(k)]
     for j in range(k):  # L y = b
         y[j] = y[j] / diag[j]
@@ -263,8 +271,13 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
 
     In the paper's chart B is singular at theta_i = 0 exactly (phi_i has no
     inertia there); the phi_i acceleration of such a segment is then set to 0 (the
-    least-norm solution, ignoring tau_phi_i). To integrate through the straight
-    configuration use ``chart="curvature"``, where B is invertible everywhere.
+    least-norm solution, ignoring tau_phi_i), and so is its derivative. To integrate
+    through the straight configuration use ``chart="curvature"``, where B is
+    invertible everywhere.
+
+    Derivatives (any order, forward and reverse) are those of the implicit equation
+    ``ID(q, qd, qdd) = tau`` rather than of the explicit ``B^-1 (...)``: see
+    :func:`_accelerations`.
 
     Args:
       q, qd: (3n,) configuration and velocity in ``chart``.
@@ -279,22 +292,70 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     s, mw = _node_weights(robot, q.dtype)
     # one forward-mode pass over the chain gives B, G and the node accelerations
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
+    return _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau)
+
+
+def _inverse_dynamics(chart, robot, segs, dsegs, mw, q, qd, qdd):
+    """Left-hand side of eq. 1, ``B qdd + C qd + G + K q + D qd`` (3n,), without B
+    (:func:`pccjax._chain.inertial_force`)."""
+    return (
+        _chain.inertial_force(robot, segs, dsegs, mw, qd, qdd)
+        + _chain.gravity(robot, segs)
+        + _stiffness_diag(robot, chart) * q
+        + _damping_diag(robot, q, chart) * qd
+    )
+
+
+def _straight_phi(robot: Robot, q, chart: str):
+    """(3n,) bool: the phi coordinates of the segments with theta = 0 exactly (paper chart)."""
+    straight = jnp.zeros((robot.n_segments, 3), dtype=bool)
+    if chart == "paper":
+        straight = straight.at[:, 0].set(q.reshape(-1, 3)[:, 1] == 0)
+    return straight.reshape(-1)
+
+
+@functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
+def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
+    """``qdd`` (3n,) of eq. 1 at ``(q, qd)`` from the chain at ``q`` (``segs``) and its
+    derivative along ``qd`` (``dsegs``) and the node mass weights ``mw`` (n, m).
+
+    Differentiated implicitly: ``qdd`` solves ``ID(q, qd, qdd) = tau`` with the inverse
+    dynamics ``ID`` (:func:`_inverse_dynamics`), so its tangent is
+    ``B^-1 (dtau - dID)``, ``dID`` the tangent of ``ID`` at fixed ``qdd`` (the same
+    Cholesky factor as the value). ``ID`` is a recursive Newton-Euler sum over the
+    nodes, so neither ``B``'s assembly nor the factorisation is differentiated
+    (measured, paper robot, curvature chart, 2000 configurations on one core: the
+    gradient 99 -> 53 us per configuration, its compile 25 -> 15 s). In the paper's
+    chart the rows of ``phi_i`` at ``theta_i = 0`` carry ``qdd_phi_i = 0`` and a zero
+    tangent (they are dropped from eq. 1, see :func:`forward_dynamics`).
+    """
+    return _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau)[0]
+
+
+def _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau):
     B = _chain.mass_matrix(robot, segs, mw)
     c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd))
-    return _solve_eq1(robot, q, qd, tau, B, c, _chain.gravity(robot, segs), chart)
-
-
-def _solve_eq1(robot: Robot, q, qd, tau, B, c, G, chart: str):
-    """``qdd`` of eq. 1 given its model terms at ``(q, qd)``: B (3n, 3n), ``c = C qd``
-    and G (3n,) each, in ``chart`` (see :func:`forward_dynamics`)."""
+    G = _chain.gravity(robot, segs)
     rhs = tau - c - G - _stiffness_diag(robot, chart) * q - _damping_diag(robot, q, chart) * qd
+    straight = _straight_phi(robot, q, chart)
     if chart == "paper":
-        straight = jnp.zeros((robot.n_segments, 3), dtype=bool)
-        straight = straight.at[:, 0].set(q.reshape(-1, 3)[:, 1] == 0).reshape(-1)
         B = B + jnp.diag(straight.astype(B.dtype))
         rhs = jnp.where(straight, 0.0, rhs)
     # without the barrier XLA fuses B's computation into the solve's many scalar
     # consumers and recomputes it (measured, 2000 configurations on one core: 13.8 us
     # against 7.7 us per forward_dynamics)
     B, rhs = jax.lax.optimization_barrier((B, rhs))
-    return _cholesky_solve(B, rhs)
+    factor = _cholesky(B)
+    return _cholesky_apply(factor, rhs), factor, straight
+
+
+@_accelerations.defjvp
+def _accelerations_jvp(chart, primals, tangents):
+    robot, segs, dsegs, mw, q, qd, tau = primals
+    qdd, factor, straight = _solve_factored(chart, *primals)
+    id_at = lambda *x: _inverse_dynamics(chart, *x, qdd)
+    _, d_id = jax.jvp(id_at, primals[:6], tangents[:6])
+    dr = tangents[6] - d_id
+    if chart == "paper":
+        dr = jnp.where(straight, 0.0, dr)
+    return qdd, _cholesky_apply(factor, dr)

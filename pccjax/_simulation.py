@@ -42,7 +42,7 @@ from ._control import (
     _pd_torque,
     _to_forces,
 )
-from ._dynamics import _node_weights, _solve_eq1, forward_dynamics
+from ._dynamics import _accelerations, _node_weights, forward_dynamics
 from ._kinematics import _check_chart, to_curvature
 from ._robot import Robot
 
@@ -162,47 +162,43 @@ def rk4_step(robot: Robot, state: State, f, dt) -> State:
 
 def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference, dt):
     """:func:`closed_loop_step` for ``PDController(gains)`` with the exact model
-    (``model=None``): the controller shares the first RK4 stage's model evaluation.
+    (``model=None``): the controller shares the first RK4 stage's chain evaluation.
 
     Both see the state ``x_i``, so one forward-mode pass over the chain
-    (:func:`pccjax._chain.segments` and its derivative along ``kd``) gives ``B(k)``,
-    ``G(k)`` and the Coriolis terms of both: eq. 17 needs ``C(k, kd) kd_ref``, eq. 1
-    ``C(k, kd) kd``, each ``sum_nodes w m J^T (J_dot v)`` with ``J_dot v`` from
-    :func:`pccjax._chain.node_accelerations` (linear in ``v``). The four stages stay
-    one ``lax.scan`` (one copy of the dynamics in the executable); the controller
-    (eq. 17, sub-map 1, allocation) runs in a ``lax.cond`` on the stage index, which
-    is not batched under ``vmap``, so stages 2-4 skip it. Same equations as
-    ``controller(...)`` followed by :func:`rk4_step` (results agree to round-off).
+    (:func:`pccjax._chain.segments` and its derivative along ``kd``) serves both:
+    eq. 17 needs ``B(k) kdd_ref + C(k, kd) kd_ref + G(k)`` (Newton-Euler form,
+    :func:`pccjax._chain.inertial_force`), eq. 1 ``B(k)``, ``C(k, kd) kd`` and ``G(k)``
+    (:func:`pccjax._dynamics._accelerations`). The four stages stay one ``lax.scan``
+    (one copy of the dynamics in the executable) whose carry is the chain at the
+    stage's own point: stage ``s`` evaluates eq. 1 from it, then the chain at the
+    next stage's point (the last stage's is at ``x_i`` again and unused). Same
+    equations as ``controller(...)`` followed by :func:`rk4_step` (results agree to
+    round-off). An earlier version ran the controller inside the scan under a
+    ``lax.cond`` on the stage index: in reverse mode that cond cost more than the
+    duplicated chain (measured, 50 robots x 40 steps on one core: gradient 524
+    against 335 us per robot-step, forward 76 against 65).
     """
     k, kd = state
     n = robot.n_segments
     dtype = jnp.result_type(k, kd)
     s, mw = _node_weights(robot, dtype)
-
-    def control(B, G, segs, dsegs):
-        compensation = _compensation_terms(robot, segs, dsegs, mw, B, G, reference.kd, reference.kdd)
-        tau = _pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
-        return _to_forces(robot, k, tau)
+    chain = lambda x, v: jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (x,), (v,))
+    segs, dsegs = chain(k, kd)
+    compensation = _compensation_terms(robot, segs, dsegs, mw, reference.kd, reference.kdd)
+    tau = _pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
+    f, info = _to_forces(robot, k, tau)
+    wrench = _local_wrench(robot, f).reshape(n, 3)
 
     def stage(carry, xs):
-        acc_k, acc_v, prev_k, prev_v, f, info = carry
-        first, a, b = xs
-        ks, vs = k + (a * dt) * prev_k, kd + (a * dt) * prev_v
-        segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, "curvature", s), (ks,), (vs,))
-        B = _chain.mass_matrix(robot, segs, mw)
-        G = _chain.gravity(robot, segs)
-        f, info = jax.lax.cond(first, control, lambda *_: (f, info), B, G, segs, dsegs)
-        c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, vs))
-        tau = _applied(robot, ks, _local_wrench(robot, f).reshape(n, 3))
-        dv = _solve_eq1(robot, ks, vs, tau, B, c, G, "curvature")
-        return (acc_k + b * vs, acc_v + b * dv, vs, dv, f, info), None
+        acc_k, acc_v, ks, vs, segs, dsegs = carry
+        a_next, b = xs
+        dv = _accelerations("curvature", robot, segs, dsegs, mw, ks, vs, _applied(robot, ks, wrench))
+        k_next, v_next = k + (a_next * dt) * vs, kd + (a_next * dt) * dv
+        return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), None
 
-    f0, info0 = jax.tree.map(
-        lambda x: jnp.zeros(x.shape, x.dtype), jax.eval_shape(_to_forces, robot, k, k)
-    )
     z = jnp.zeros_like(k)
-    xs = (jnp.arange(4) == 0, jnp.asarray(_RK4_A, dtype), jnp.asarray(_RK4_B, dtype))
-    (acc_k, acc_v, _, _, f, info), _ = jax.lax.scan(stage, (z, z, z, z, f0, info0), xs)
+    xs = (jnp.asarray(_RK4_A[1:] + (0.0,), dtype), jnp.asarray(_RK4_B, dtype))
+    (acc_k, acc_v, *_), _ = jax.lax.scan(stage, (z, z, k, kd, segs, dsegs), xs)
     return State(k + dt * acc_k, kd + dt * acc_v), f, info
 
 

@@ -340,3 +340,76 @@ def test_float32_dynamics():
     assert out.dtype == jnp.float32
     ref = f64(k, qd, tau)
     np.testing.assert_allclose(out, ref, rtol=2e-3, atol=2e-3 * np.abs(ref).max())
+
+
+def _explicit_forward_dynamics(robot, q, qd, tau, chart):
+    """``B^-1 (tau - C qd - G - K q - D qd)`` from the public matrices and a generic
+    solver: the reference for the implicit derivatives of forward_dynamics."""
+    B = p.mass_matrix(robot, q, chart=chart)
+    rhs = (
+        tau
+        - p.coriolis_matrix(robot, q, qd, chart=chart) @ qd
+        - p.gravity_vector(robot, q, chart=chart)
+        - p.stiffness_matrix(robot, chart=chart) @ q
+        - p.damping_matrix(robot, q, chart=chart) @ qd
+    )
+    return jnp.linalg.solve(B, rhs)
+
+
+IMPLICIT_CASES = [
+    ("two", "curvature", False),
+    ("two", "curvature", True),  # the straight pose, k = 0 exactly
+    pytest.param("paper", "paper", False, marks=pytest.mark.slow),
+]
+
+
+@pytest.mark.parametrize("name,chart,straight", IMPLICIT_CASES)
+def test_forward_dynamics_implicit_derivatives_equal_explicit(name, chart, straight):
+    """forward_dynamics is differentiated through ID(q, qd, qdd) = tau (its custom JVP):
+    forward- and reverse-mode Jacobians in (q, qd, tau) and the parameter gradient
+    equal those of the explicit B^-1 (...) differentiated by autodiff, to 1e-9."""
+    robot = ROBOTS[name]
+    q, qd, tau = (x[0] for x in random_states(robot, 1, 21))
+    if chart == "curvature":
+        q = p.to_curvature(q)
+    if straight:
+        q = q.at[0::3].set(0.0).at[1::3].set(0.0)
+    fields = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "rest_length", "gravity")
+
+    def jacobians(fd):
+        f = lambda r, a, b, c: fd(r, a, b, c, chart)
+        jf = jax.jacfwd(f, argnums=(1, 2, 3))(robot, q, qd, tau)
+        jr = jax.jacrev(f, argnums=(0, 1, 2, 3))(robot, q, qd, tau)
+        return jf, (tuple(getattr(jr[0], k) for k in fields),) + jr[1:]
+
+    ours = jax.jit(jacobians, static_argnums=0)(lambda r, a, b, c, ch: p.forward_dynamics(r, a, b, c, chart=ch))
+    ref = jax.jit(jacobians, static_argnums=0)(_explicit_forward_dynamics)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
+        assert np.isfinite(a).all()
+        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+
+
+def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
+    """At theta_i = 0 exactly the paper chart sets qdd_phi_i = 0 (B has no phi_i
+    inertia); the implicit JVP gives that row a zero derivative and leaves the other
+    rows equal to the explicit least-norm solve's."""
+    robot = ROBOTS["two"]
+    q, qd, tau = (x[0] for x in random_states(robot, 1, 22, zero_segment=1))
+    fd = lambda a, b, c: p.forward_dynamics(robot, a, b, c)
+    jf = jax.jit(jax.jacfwd(fd, argnums=(0, 1, 2)))(q, qd, tau)
+    jr = jax.jit(jax.jacrev(fd, argnums=(0, 1, 2)))(q, qd, tau)
+    for a, b in zip(jf, jr):
+        assert np.isfinite(a).all()
+        np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
+        np.testing.assert_array_equal(a[3], 0.0)  # phi_2
+    # the other rows: central differences in tau and qd (smooth there; q would move theta_2)
+    h = 1e-6
+    for arg, J in ((2, jf[2]), (1, jf[1])):
+        cols = []
+        for j in range(q.shape[0]):
+            e = jnp.zeros_like(q).at[j].set(h)
+            args_p = [q, qd, tau]; args_m = [q, qd, tau]
+            args_p[arg] = args_p[arg] + e; args_m[arg] = args_m[arg] - e
+            cols.append((fd(*args_p) - fd(*args_m)) / (2 * h))
+        num = np.delete(np.stack(cols, axis=1), 3, axis=0)
+        np.testing.assert_allclose(np.delete(np.asarray(J), 3, axis=0), num, rtol=1e-6, atol=1e-7)
