@@ -57,7 +57,7 @@ from ._simulation import trajectory_reference as trajectory_reference
 from ._scenario import Scenario as Scenario
 from ._scenario import load_scenario as load_scenario
 from ._scenario import make_scenario as make_scenario
-from ._feasible import SINGULAR_MARGIN as SINGULAR_MARGIN
+from ._actuation import SINGULAR_MARGIN as SINGULAR_MARGIN
 from ._feasible import BoxResult as BoxResult
 from ._feasible import Inclusion as Inclusion
 from ._feasible import Margins as Margins

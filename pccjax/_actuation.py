@@ -19,6 +19,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import block_diag
 
 from ._dynamics import gravity_vector, stiffness_matrix
@@ -26,6 +27,23 @@ from ._kinematics import _check_chart, _check_config, from_curvature, to_curvatu
 from ._robot import Robot
 from ._special import sinc3_sq, sinc_sq
 from ._trig import sincos
+
+SINGULAR_MARGIN = -1.0
+"""Actuation margin [N m] reported for a segment at a singularity of alpha (theta = pi, 2 pi)."""
+
+
+def _default_singular_tol(dtype) -> float:
+    """``sqrt(eps)`` of ``dtype``: alpha counts as singular where ``|sin(theta) / theta|``
+    is below it (and theta > 1)."""
+    return float(np.sqrt(np.finfo(np.dtype(dtype)).eps))
+
+
+def _singular_curvature(k, singular_tol: float):
+    """(...,) bool: alpha is singular at the curvature-chart segment configurations
+    k (..., 3): ``|sin(theta) / theta| <= singular_tol`` with ``theta^2 = kx^2 + ky^2 > 1``
+    (theta = pi, 2 pi, ...; the same test as the feasibility checks' on theta)."""
+    u = k[..., 0] * k[..., 0] + k[..., 1] * k[..., 1]
+    return (jnp.abs(sinc_sq(u)) <= singular_tol) & (u > 1.0)
 
 
 def chamber_matrix(delta):

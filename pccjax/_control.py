@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 
 from . import _chain
-from ._actuation import _alpha_inv_curvature
+from ._actuation import SINGULAR_MARGIN, _alpha_inv_curvature, _default_singular_tol, _singular_curvature
 from ._allocation import admissible_margin, allocate
 from ._dynamics import (
     _damping_diag,
@@ -91,11 +91,14 @@ class ControlInfo(NamedTuple):
     Attributes:
       tau: (3n,) generalized forces of eq. 17, curvature chart.
       tau_xyz: (n, 3) commanded local wrenches ``alpha_k^-1 tau`` per segment
-        ``(tau_x, tau_y, f_z)`` [N m, N m, N].
+        ``(tau_x, tau_y, f_z)`` [N m, N m, N]; 0 for a segment at a singular alpha
+        (theta = pi, 2 pi), whose chambers are then released.
       margin: (n,) :func:`pccjax.admissible_margin` of ``tau_xyz`` [N m];
-        ``>= 0`` iff the segment's wrench is producible.
+        ``>= 0`` iff the segment's wrench is producible;
+        :data:`pccjax.SINGULAR_MARGIN` at a singular alpha.
       feasible: (n,) bool, ``margin >= 0``. Where False the segment is saturated:
-        ``f`` is the admissible force closest in wrench, and ``g(k) f != tau``.
+        ``f`` is the admissible force closest in wrench (zero at a singular alpha),
+        and ``g(k) f != tau``.
     """
 
     tau: jax.Array
@@ -300,13 +303,26 @@ def _control_forces_curvature(robot: Robot, gains: Gains, state: State, referenc
 
 
 def _to_forces(robot: Robot, k, tau):
-    """Sub-map 1 (``tau_xyz_i = alpha_k^-1(k_i) tau_i``) and the allocation: ``(f, info)``."""
+    """Sub-map 1 (``tau_xyz_i = alpha_k^-1(k_i) tau_i``) and the allocation: ``(f, info)``.
+
+    Where alpha is singular (theta_i = pi, 2 pi: ``alpha_k^-1`` is unbounded, about
+    5e17 N for the paper's robot at theta = pi in float64) no finite wrench produces
+    ``tau_i``: that segment's chambers are released (``tau_xyz_i = 0``, so ``f_i = 0``)
+    and it is reported saturated (``feasible`` False, ``margin`` =
+    :data:`pccjax.SINGULAR_MARGIN`), with ``alpha_k^-1`` evaluated at a stand-in
+    configuration so that no inf or NaN enters values or gradients.
+    """
     n = robot.n_segments
-    ainv = jax.vmap(_alpha_inv_curvature)(k.reshape(n, 3), robot.rest_length)
+    ks = k.reshape(n, 3)
+    singular = _singular_curvature(ks, _default_singular_tol(ks.dtype))
+    stand_in = ks.at[:, :2].set(0.0)  # straight, same length
+    ainv = jax.vmap(_alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
     tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
+    tau_xyz = jnp.where(singular[:, None], 0.0, tau_xyz)
     f, feasible = allocate(robot, tau_xyz)
     margin = admissible_margin(robot, tau_xyz)
-    return f, ControlInfo(tau=tau, tau_xyz=tau_xyz, margin=margin, feasible=feasible)
+    margin = jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+    return f, ControlInfo(tau=tau, tau_xyz=tau_xyz, margin=margin, feasible=feasible & ~singular)
 
 
 def _validated_inputs(robot, gains, state, reference, chart):

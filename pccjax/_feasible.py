@@ -47,7 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.extend.random import threefry_2x32
 
-from ._actuation import _alpha_inv_curvature, _alpha_inv_paper
+from ._actuation import SINGULAR_MARGIN, _alpha_inv_curvature, _alpha_inv_paper, _default_singular_tol
 from ._allocation import admissible_margin
 from . import _chain
 from ._dynamics import _stiffness_diag
@@ -56,8 +56,6 @@ from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation as _padded_for_evaluation, unpadded as _unpadded
 from ._trig import sincos
 
-SINGULAR_MARGIN = -1.0
-"""Actuation margin [N m] reported for a segment at a singularity of alpha (theta = pi, 2 pi)."""
 
 VARIANTS = ("curvature", "paper")
 
@@ -80,10 +78,6 @@ class Margins(NamedTuple):
     clearance: jax.Array
     target: jax.Array
     limits: jax.Array
-
-
-def _default_singular_tol(dtype) -> float:
-    return float(np.sqrt(np.finfo(np.dtype(dtype)).eps))
 
 
 def _check_scenario(robot: Robot, scenario: Scenario):

@@ -169,14 +169,30 @@ def test_paper_chart_inputs_are_converted():
 
 
 def test_theta_pi_is_infeasible_not_nan():
-    """alpha_k is singular at theta = pi: the wrench is unbounded, so the segment is
-    flagged infeasible and gets the admissible force closest in wrench."""
+    """alpha_k is singular at theta = pi: no finite wrench produces tau there, so that
+    segment's chambers are released (f = 0, tau_xyz = 0) and it is flagged saturated
+    with margin SINGULAR_MARGIN; the other segments get exactly what they would get
+    anyway (alpha_k^-1 tau, then the allocation); values and gradients are finite."""
+    from pccjax._actuation import alpha_inv
+    from pccjax._allocation import allocate
+
     k = p.to_curvature(jnp.array([0.3, jnp.pi, -0.2, 0.0, 0.5, -0.2, 0.0, 0.0, -0.2]))
     z = jnp.zeros(3 * N)
-    f, info = control_forces(ROBOT, GAINS, State(k, z), Reference(k, z, z))
+    ref = Reference(k + 0.05, z, z)
+    f, info = control_forces(ROBOT, GAINS, State(k, z), ref)
     assert np.all(np.isfinite(np.asarray(f)))
-    assert not bool(info.feasible[0])
-    assert np.all(np.asarray(f) <= 0.0)
+    assert info.feasible.tolist() == [False, True, True]
+    assert float(info.margin[0]) == p.SINGULAR_MARGIN
+    np.testing.assert_array_equal(f[:4], 0.0)
+    np.testing.assert_array_equal(info.tau_xyz[0], 0.0)
+    ks, taus = k.reshape(N, 3), info.tau.reshape(N, 3)
+    others = jnp.stack([alpha_inv(ks[i], ROBOT.rest_length[i], chart="curvature") @ taus[i] for i in (1, 2)])
+    np.testing.assert_allclose(info.tau_xyz[1:], others, rtol=1e-12, atol=1e-12)
+    sub = p.make_robot(2, rest_length=ROBOT.rest_length[1:], mass=ROBOT.mass[1:], delta=ROBOT.delta[1:])
+    np.testing.assert_allclose(f[4:], allocate(sub, others)[0], rtol=1e-12, atol=1e-12)
+    grads = jax.jit(jax.jacrev(lambda x: control_forces(ROBOT, GAINS, State(x, z), ref)[0]))(k)
+    assert np.all(np.isfinite(np.asarray(grads)))
+    np.testing.assert_array_equal(grads[:4], 0.0)
 
 
 def test_default_gains():
