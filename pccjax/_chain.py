@@ -11,6 +11,10 @@ node-level Jacobians. Everything is in the base frame; for each coordinate
     v0_ja (3,)     velocity, per unit qd_ja, of the base-frame point at the origin,
 
 so a rigidly carried point x moves with ``v0_ja + omega_ja x x``.
+
+:func:`inertial_force` (with :func:`node_velocities`) gives ``B a + C v`` in the
+recursive Newton-Euler form, without forming B: the inverse dynamics that the
+derivatives of :func:`pccjax.forward_dynamics` and the controller's compensation use.
 """
 
 from __future__ import annotations

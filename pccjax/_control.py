@@ -108,7 +108,8 @@ class ControlInfo(NamedTuple):
 
     @property
     def saturated(self):
-        """(n,) bool: the allocation could not produce the commanded wrench."""
+        """(n,) bool: the commanded ``tau_i`` was not produced: the allocation could not
+        produce the wrench, or alpha is singular (the segment was released)."""
         return ~self.feasible
 
 
@@ -344,7 +345,12 @@ def control_forces(robot: Robot, gains: Gains, state, reference, *, chart: str =
     ``alpha_k = (dq/dk)^T alpha``, design.md section 5), then
     :func:`pccjax.allocate` (least-norm ``f`` within the robot's force bounds;
     where ``tau_xyz`` is not producible, the admissible force closest in wrench).
-    The result is continuous through the straight pose.
+    The result is continuous through the straight pose. At a singular alpha
+    (theta_i = pi, 2 pi, to ``sqrt(eps)`` of the dtype in ``|sin(theta) / theta|``:
+    about 5e-8 rad in float64, 1e-3 rad in float32) segment i is released instead
+    (``f_i = 0``, flagged in ``info``); this is discontinuous with its neighbourhood,
+    where the commanded wrench grows like ``1 / sin(theta_i)`` and the allocation
+    saturates (for vacuum chambers near theta = pi often at ``f_i = 0`` as well).
 
     Args:
       robot: the robot.

@@ -275,8 +275,8 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     through the straight configuration use ``chart="curvature"``, where B is
     invertible everywhere.
 
-    Derivatives (any order, forward and reverse) are those of the implicit equation
-    ``ID(q, qd, qdd) = tau`` rather than of the explicit ``B^-1 (...)``: see
+    First derivatives (forward and reverse) come from the implicit equation
+    ``ID(q, qd, qdd) = tau`` rather than from the explicit ``B^-1 (...)``: see
     :func:`_accelerations`.
 
     Args:
@@ -323,8 +323,9 @@ def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
     dynamics ``ID`` (:func:`_inverse_dynamics`), so its tangent is
     ``B^-1 (dtau - dID)``, ``dID`` the tangent of ``ID`` at fixed ``qdd`` (the same
     Cholesky factor as the value). ``ID`` is a recursive Newton-Euler sum over the
-    nodes, so neither ``B``'s assembly nor the factorisation is differentiated
-    (measured, paper robot, curvature chart, 2000 configurations on one core: the
+    nodes, so at first order (every gradient and Jacobian) neither ``B``'s assembly
+    nor the factorisation is differentiated; second derivatives differentiate this
+    rule, value included, and are exact too (measured, paper robot, curvature chart, 2000 configurations on one core: the
     gradient 99 -> 53 us per configuration, its compile 25 -> 15 s). In the paper's
     chart the rows of ``phi_i`` at ``theta_i = 0`` carry ``qdd_phi_i = 0`` and a zero
     tangent (they are dropped from eq. 1, see :func:`forward_dynamics`).

@@ -20,7 +20,9 @@ Alg. 1 uses ``jax.random.fold_in(key, t)``, split into a box key (32 random bits
 coordinate, so float32 and float64 draw the same boxes) and a check key; sample ``j`` of
 Alg. 2 with check key ``c`` is ``q_lb + (q_ub - q_lb) * u``, ``u = threefry_2x32(c, j m2 +
 arange(m2))[:3n] * 2^-32`` (``m2`` = 3n rounded up to even; 32 random bits per coordinate,
-float32 keeps the top 24), so ``n_check * m2`` must stay below 2^32.
+float32 keeps the top 24), so ``n_check * m2`` must stay below 2^32. (These are
+``jax.random``'s and ``jax.extend.random``'s functions, computed bit for bit by
+:mod:`pccjax._threefry`, whose unrolled rounds compile ~5x faster on CPU.)
 Everything is pure and jit/vmap-able except :func:`find_feasible_box`, a host loop over
 fixed-size device batches. The batched checks use a fused kernel (:func:`_fast_margins`:
 shared S, C, A per segment, gravity by a chain recursion) that computes the same margins
@@ -45,7 +47,6 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax.extend.random import threefry_2x32
 
 from ._actuation import SINGULAR_MARGIN, _alpha_inv_curvature, _alpha_inv_paper, _default_singular_tol
 from ._allocation import admissible_margin
@@ -55,6 +56,7 @@ from ._kinematics import _segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation as _padded_for_evaluation, unpadded as _unpadded
 from ._trig import sincos
+from . import _threefry
 
 
 VARIANTS = ("curvature", "paper")
@@ -496,7 +498,7 @@ def _sample(check_key, j, q_lb, q_ub):
     m = q_lb.shape[0]
     m2 = m + (m % 2)
     counters = jnp.asarray(j, jnp.uint32) * jnp.uint32(m2) + jnp.arange(m2, dtype=jnp.uint32)
-    bits = threefry_2x32(check_key, counters)[:m]
+    bits = _threefry.threefry_2x32(check_key, counters)[:m]
     return q_lb + (q_ub - q_lb) * _bits_to_uniform(bits, q_lb.dtype)
 
 
@@ -538,6 +540,7 @@ def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_
     axes = (None, None, None, 0, None, None) if one_box else (None, None, 0, 0, 0, 0)
     run = batched(one, in_axes=axes, chunk_size=chunk_size, devices=devices)
 
+    @jax.jit
     def evaluate(*args):
         feasible, reached, worst = run(*args)
         return feasible, reached[:, :-1], worst
@@ -670,13 +673,14 @@ def _trial_box(key, trial, q_lower, q_upper, anchor, mode: str):
     """Candidate box of trial ``trial`` (Alg. 1 lines 4-5 or anchored) and its check key.
 
     The trial key ``fold_in(key, trial)`` is split into a box key and a check key;
-    ``u = bits(box key, (2, 3n), uint32) * 2^-32`` (float32: top 24 bits, so both
+    ``u = bits(box key, (2, 3n), uint32) * 2^-32`` (``jax.random``'s functions, computed by
+    :mod:`pccjax._threefry`, bit for bit) (float32: top 24 bits, so both
     dtypes draw the same boxes up to float32 rounding). Paper: ``lb = qlo + (qhi - qlo) u0``,
     ``ub = lb + (qhi - lb) u1``; anchored: ``lb = qlo + (qT - qlo) u0``,
     ``ub = qT + (qhi - qT) u1``.
     """
-    box_key, check_key = jax.random.split(jax.random.fold_in(key, trial))
-    u = _bits_to_uniform(jax.random.bits(box_key, (2,) + q_lower.shape, dtype=jnp.uint32), q_lower.dtype)
+    box_key, check_key = _threefry.split2(_threefry.fold_in(key, trial))
+    u = _bits_to_uniform(_threefry.bits(box_key, (2,) + q_lower.shape), q_lower.dtype)
     if mode == "paper":
         lb = q_lower + (q_upper - q_lower) * u[0]
         ub = lb + (q_upper - lb) * u[1]
@@ -722,9 +726,9 @@ def _resolve_anchor(scenario: Scenario, mode: str, anchor):
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
     m = jnp.shape(scenario.q_lower)[0]
-    dtype = jnp.asarray(scenario.q_lower).dtype
+    dtype = np.asarray(scenario.q_lower).dtype
     if mode == "paper":
-        return jnp.zeros((m,), dtype=dtype)
+        return np.zeros((m,), dtype=dtype)
     if anchor is None:
         if scenario.n_target_configurations == 0:
             raise ValueError("anchor: mode 'anchored' needs an anchor or a scenario target configuration")
@@ -735,7 +739,7 @@ def _resolve_anchor(scenario: Scenario, mode: str, anchor):
     lo, hi = np.asarray(scenario.q_lower), np.asarray(scenario.q_upper)
     if np.isnan(a).any() or (a < lo).any() or (a > hi).any():
         raise ValueError("anchor: must lie inside the scenario's limits (and not be NaN)")
-    return jnp.asarray(a, dtype=dtype)
+    return a.astype(dtype)
 
 
 def _rounds(n_check: int, first: int = 8, growth: int = 8):
@@ -837,7 +841,7 @@ def find_feasible_box(
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
     _check_counter_range(robot, n_check)
     _check_scenario(robot, scenario)
-    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)
+    scenario = jax.tree.map(lambda x: np.asarray(x, dtype=robot.dtype), scenario)
     anchor = _resolve_anchor(scenario, mode, anchor)
     key = _raw_key(key)
     evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices))
@@ -853,7 +857,7 @@ def find_feasible_box(
     bar = _Progress(progress, n_trials)
     for t0 in range(0, n_trials, T):
         count = min(T, n_trials - t0)
-        trials = jnp.arange(t0, t0 + T, dtype=jnp.uint32)  # fixed shape; extra trials ignored
+        trials = np.arange(t0, t0 + T, dtype=np.uint32)  # fixed shape; extra trials ignored
         lb, ub, ck, obj, contains = (np.asarray(x) for x in _trial_boxes(key, trials, scenario, anchor, mode))
         lb, ub, ck, obj, contains = lb[:count], ub[:count], ck[:count], obj[:count].astype(np.float64), contains[:count]
         alive = (obj > best) & contains  # others are skipped by line 6 or fail for sure
@@ -875,7 +879,8 @@ def find_feasible_box(
                     if pad:
                         tt = np.concatenate([tt, np.repeat(tt[-1:], pad)])
                         jj = np.concatenate([jj, np.repeat(jj[-1:], pad)])
-                    f, rch, _ = evaluate(robot, padded, jnp.asarray(ck[tt]), jnp.asarray(jj), jnp.asarray(lb[tt]), jnp.asarray(ub[tt]))
+                    # NumPy inputs go to their shards directly (device arrays compiled resharding copies)
+                    f, rch, _ = evaluate(robot, padded, ck[tt], jj, lb[tt], ub[tt])
                     n_evaluated += S - pad
                     feas[sl] = np.asarray(f)[: S - pad]
                     reach[sl] = np.asarray(rch)[: S - pad, :n_t]

@@ -188,23 +188,28 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
     share the kernels too. Not validated (the padding would not pass the
     constructor's checks). Idempotent.
     """
-    dtype = jnp.asarray(scenario.q_lower).dtype
-    inf = jnp.asarray(jnp.inf, dtype)
+    # NumPy for concrete scenarios: eager jnp ops here compiled ~10 tiny executables
+    # on every first call of find_feasible_box / check_inclusion
+    concrete = not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(scenario))
+    xp = np if concrete else jnp
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.asarray(scenario.q_lower).dtype if concrete else scenario.q_lower.dtype))
+    inf = xp.asarray(np.inf, dtype)
 
     def pad(x, k, fill):
+        x = xp.asarray(x)
         extra = k - x.shape[0]
         if extra == 0:
             return x
-        return jnp.concatenate([x, jnp.broadcast_to(fill, (extra,) + x.shape[1:]).astype(dtype)])
+        return xp.concatenate([x, xp.broadcast_to(fill, (extra,) + x.shape[1:]).astype(dtype)])
 
-    never = jnp.stack([jnp.full((3,), inf), jnp.full((3,), -inf)])
-    always = jnp.stack([jnp.full((3,), -inf), jnp.full((3,), inf)])
+    never = xp.stack([xp.full((3,), inf), xp.full((3,), -inf)])
+    always = xp.stack([xp.full((3,), -inf), xp.full((3,), inf)])
     fields = dict(
         obstacles=pad(scenario.obstacles, bucket_size(scenario.n_obstacles), never),
-        sphere_centers=pad(scenario.sphere_centers, bucket_size(scenario.n_spheres), jnp.zeros((3,), dtype)),
+        sphere_centers=pad(scenario.sphere_centers, bucket_size(scenario.n_spheres), xp.zeros((3,), dtype)),
         sphere_radii=pad(scenario.sphere_radii, bucket_size(scenario.n_spheres), -inf),
         targets=pad(scenario.targets, max(MIN_TARGETS, bucket_size(scenario.n_targets)), always),
-        target_configurations=jnp.zeros((0,) + jnp.shape(scenario.target_configurations)[1:], dtype),
+        target_configurations=xp.zeros((0,) + tuple(np.shape(scenario.target_configurations))[1:], dtype),
     )
     leaves = [fields.get(name, getattr(scenario, name)) for name in _FIELDS]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(scenario), leaves)

@@ -216,11 +216,12 @@ def closed_loop_step(robot: Robot, controller, state: State, reference: Referenc
       ``(next_state, f, info)``.
 
     For :class:`pccjax.PDController` with the exact model (``model=None``) the same
-    computation runs with the model evaluation at ``x_i`` shared between the
-    controller and the first RK4 stage (``_pd_closed_loop_step``).
+    computation runs with the chain evaluation at ``x_i`` (``_chain.segments`` and its
+    derivative) shared between the controller and the first RK4 stage
+    (``_pd_closed_loop_step``).
     """
     if type(controller) is PDController and controller.model is None:
-        # the same computation, the model evaluation at x_i shared with the first stage
+        # the same computation, the chain evaluation at x_i shared with the first stage
         return _pd_closed_loop_step(robot, controller.gains, state, reference, dt)
     f, info = controller(robot, t, state, reference)
     return rk4_step(robot, state, f, dt), f, info

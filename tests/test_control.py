@@ -188,11 +188,20 @@ def test_theta_pi_is_infeasible_not_nan():
     ks, taus = k.reshape(N, 3), info.tau.reshape(N, 3)
     others = jnp.stack([alpha_inv(ks[i], ROBOT.rest_length[i], chart="curvature") @ taus[i] for i in (1, 2)])
     np.testing.assert_allclose(info.tau_xyz[1:], others, rtol=1e-12, atol=1e-12)
-    sub = p.make_robot(2, rest_length=ROBOT.rest_length[1:], mass=ROBOT.mass[1:], delta=ROBOT.delta[1:])
-    np.testing.assert_allclose(f[4:], allocate(sub, others)[0], rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(f[4:], allocate(ROBOT, info.tau_xyz)[0][4:], rtol=1e-12, atol=1e-12)
     grads = jax.jit(jax.jacrev(lambda x: control_forces(ROBOT, GAINS, State(x, z), ref)[0]))(k)
     assert np.all(np.isfinite(np.asarray(grads)))
     np.testing.assert_array_equal(grads[:4], 0.0)
+    # float32: the release band is sqrt(eps) wide there too (theta = pi and 2 pi)
+    r32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ROBOT)
+    g32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), GAINS)
+    for theta in (jnp.pi, 2 * jnp.pi):
+        k32 = p.to_curvature(jnp.array([0.3, theta, -0.2, 0.0, 0.5, -0.2, 0.0, 0.0, -0.2])).astype(jnp.float32)
+        z32 = jnp.zeros(3 * N, jnp.float32)
+        f32, info32 = control_forces(r32, g32, State(k32, z32), Reference(k32 + 0.05, z32, z32))
+        assert f32.dtype == jnp.float32 and np.all(np.isfinite(np.asarray(f32)))
+        assert info32.feasible.tolist()[0] is False and float(info32.margin[0]) == p.SINGULAR_MARGIN
+        np.testing.assert_array_equal(f32[:4], 0.0)
 
 
 def test_default_gains():

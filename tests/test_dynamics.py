@@ -359,6 +359,7 @@ def _explicit_forward_dynamics(robot, q, qd, tau, chart):
 IMPLICIT_CASES = [
     ("two", "curvature", False),
     ("two", "curvature", True),  # the straight pose, k = 0 exactly
+    ("two", "paper", False),  # D(q) depends on q here, and dk/dq enters the chain
     pytest.param("paper", "paper", False, marks=pytest.mark.slow),
 ]
 
@@ -374,7 +375,7 @@ def test_forward_dynamics_implicit_derivatives_equal_explicit(name, chart, strai
         q = p.to_curvature(q)
     if straight:
         q = q.at[0::3].set(0.0).at[1::3].set(0.0)
-    fields = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "rest_length", "gravity")
+    fields = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping", "rest_length", "gravity")
 
     def jacobians(fd):
         f = lambda r, a, b, c: fd(r, a, b, c, chart)
@@ -402,14 +403,17 @@ def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
         assert np.isfinite(a).all()
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
         np.testing.assert_array_equal(a[3], 0.0)  # phi_2
-    # the other rows: central differences in tau and qd (smooth there; q would move theta_2)
+    # the other rows: central differences in tau, qd and every q but theta_2 (which
+    # would leave the straight set), h = 1e-6 (qdd is linear in tau, quadratic in qd)
     h = 1e-6
-    for arg, J in ((2, jf[2]), (1, jf[1])):
-        cols = []
-        for j in range(q.shape[0]):
+    for arg, J in ((2, jf[2]), (1, jf[1]), (0, jf[0])):
+        cols = [j for j in range(q.shape[0]) if not (arg == 0 and j == 4)]
+        num = []
+        for j in cols:
             e = jnp.zeros_like(q).at[j].set(h)
             args_p = [q, qd, tau]; args_m = [q, qd, tau]
             args_p[arg] = args_p[arg] + e; args_m[arg] = args_m[arg] - e
-            cols.append((fd(*args_p) - fd(*args_m)) / (2 * h))
-        num = np.delete(np.stack(cols, axis=1), 3, axis=0)
-        np.testing.assert_allclose(np.delete(np.asarray(J), 3, axis=0), num, rtol=1e-6, atol=1e-7)
+            num.append((fd(*args_p) - fd(*args_m)) / (2 * h))
+        num = np.delete(np.stack(num, axis=1), 3, axis=0)
+        got = np.delete(np.asarray(J)[:, cols], 3, axis=0)
+        np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-7 * np.abs(num).max())

@@ -440,3 +440,27 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     config_margins(ONE, sc4, qs[0])  # 4 obstacles and spheres: the padded shapes of 3
     config_margins(ONE, sc3, qs[1])
     assert _margins_jit._cache_size() == before
+
+
+def test_unrolled_threefry_is_jax_threefry_bit_for_bit():
+    """pccjax._threefry (unrolled rounds, faster to compile) draws exactly what
+    jax.extend.random.threefry_2x32, jax.random.fold_in, split and bits draw (raw
+    threefry keys, JAX's default partitionable mode), so the sampler's draws are
+    unchanged; also under jit and vmap."""
+    from jax.extend.random import threefry_2x32
+
+    from pccjax import _threefry
+
+    rng = np.random.default_rng(5)
+    words = lambda *shape: jnp.asarray(rng.integers(0, 2**32, size=shape, dtype=np.uint64).astype(np.uint32))
+    for n in (1, 2, 9, 10, 37):
+        key, count = words(2), words(n)
+        np.testing.assert_array_equal(_threefry.threefry_2x32(key, count), threefry_2x32(key, count))
+    keys, data = words(16, 2), words(16)
+    np.testing.assert_array_equal(jax.jit(jax.vmap(_threefry.fold_in))(keys, data), jax.vmap(jax.random.fold_in)(keys, data))
+    np.testing.assert_array_equal(jax.vmap(_threefry.split2)(keys), jax.vmap(jax.random.split)(keys))
+    for shape in ((2, 9), (2, 6), (5,)):
+        np.testing.assert_array_equal(
+            jax.vmap(lambda k: _threefry.bits(k, shape))(keys),
+            jax.vmap(lambda k: jax.random.bits(k, shape, jnp.uint32))(keys),
+        )

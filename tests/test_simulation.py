@@ -150,7 +150,7 @@ class Spring(NamedTuple):
 
 
 def test_fused_pd_step_equals_controller_then_rk4():
-    """closed_loop_step shares the model evaluation at x_i between eq. 17 and the
+    """closed_loop_step shares the chain evaluation at x_i between eq. 17 and the
     first RK4 stage for PDController(model=None): the same f, info and next state as
     the controller followed by rk4_step, to 1e-12 relative (one segment, moving
     reference; at rest on the straight pose with a reference that saturates the
@@ -213,12 +213,14 @@ def test_closed_loop_through_theta_pi_is_finite():
         assert np.all(np.asarray(traj.info.margin[1:, 0]) != p.SINGULAR_MARGIN)
         assert np.all(np.isfinite(np.asarray(traj.info.margin)))
 
-    def loss(r):
-        t = simulate(r, PDController(default_gains(robot)), x0, dt=DT, steps=20, reference=ONE_REF)
+    def loss(r, exact):
+        ctrl = PDController(default_gains(robot), model=None if exact else r)
+        t = simulate(r, ctrl, x0, dt=DT, steps=20, reference=ONE_REF)
         return jnp.sum((t.k - ONE_REF.k[None]) ** 2)
 
-    g = jax.jit(jax.grad(loss))(robot)
-    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
+    for exact in (True, False):
+        g = jax.jit(jax.grad(loss), static_argnums=1)(robot, exact)
+        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
 
 
 def test_rk4_step_and_reference_forms_one_segment():

@@ -1,0 +1,77 @@
+"""Threefry-2x32 (Salmon et al. 2011, 20 rounds) written out as plain integer arithmetic.
+
+The feasibility checks draw every sample and every trial box from counter-mode
+Threefry. JAX's own ``threefry2x32`` primitive lowers on CPU to a rolled ``while``
+loop over its five 4-round blocks, which XLA's CPU compiler takes about 0.8-1 s to
+compile per call site (measured on this project's 2-core machine, JAX 0.10; level-0
+backend optimisation brings it to 0.1 s); the same rounds unrolled here with constant
+rotations compile in ~0.17 s and run ~6x faster (2M words: 3.8 against 22.8 ms).
+
+Bit-identical to ``jax.extend.random.threefry_2x32`` and, for raw threefry keys
+``(2,) uint32``, to ``jax.random.fold_in``, ``jax.random.split(key, 2)`` and
+``jax.random.bits(key, shape, uint32)`` under JAX's default
+``jax_threefry_partitionable=True`` (tests/test_feasible.py checks all four), so the
+draws of :mod:`pccjax._feasible` did not change. They no longer depend on that flag.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+_ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
+_PARITY = np.uint32(0x1BD11BDA)
+
+
+def _rounds(k0, k1, x0, x1):
+    """The 20-round Threefry-2x32 block function on uint32 words (broadcasting)."""
+    ks = (k0, k1, k0 ^ k1 ^ _PARITY)
+    x0 = x0 + ks[0]
+    x1 = x1 + ks[1]
+    for i in range(5):
+        for r in _ROTATIONS[i % 2]:
+            x0 = x0 + x1
+            x1 = (x1 << np.uint32(r)) | (x1 >> np.uint32(32 - r))
+            x1 = x1 ^ x0
+        x0 = x0 + ks[(i + 1) % 3]
+        x1 = x1 + ks[(i + 2) % 3] + np.uint32(i + 1)
+    return x0, x1
+
+
+def threefry_2x32(key, count):
+    """``jax.extend.random.threefry_2x32(key, count)``: key (2,) uint32, count (...) uint32
+    -> (...) uint32 (the flat count split in halves as the two words, odd sizes padded)."""
+    key = jnp.asarray(key, jnp.uint32)
+    flat = jnp.asarray(count, jnp.uint32).reshape(-1)
+    odd = flat.shape[0] % 2
+    if odd:
+        flat = jnp.concatenate([flat, jnp.zeros(1, jnp.uint32)])
+    half = flat.shape[0] // 2
+    a, b = _rounds(key[0], key[1], flat[:half], flat[half:])
+    out = jnp.concatenate([a, b])
+    return (out[:-1] if odd else out).reshape(jnp.shape(count))
+
+
+def fold_in(key, data):
+    """``jax.random.fold_in`` of a raw key (2,) uint32 and a uint32 scalar -> (2,)."""
+    key = jnp.asarray(key, jnp.uint32)
+    a, b = _rounds(key[0], key[1], jnp.uint32(0), jnp.asarray(data, jnp.uint32))
+    return jnp.stack([a, b])
+
+
+def split2(key):
+    """``jax.random.split(key)`` (two keys) of a raw key (2,) uint32 -> (2, 2)."""
+    key = jnp.asarray(key, jnp.uint32)
+    a, b = _rounds(key[0], key[1], jnp.zeros(2, jnp.uint32), jnp.arange(2, dtype=jnp.uint32))
+    return jnp.stack([a, b], axis=-1)
+
+
+def bits(key, shape):
+    """``jax.random.bits(key, shape, uint32)`` of a raw key (2,) uint32 (fewer than 2^32
+    words)."""
+    key = jnp.asarray(key, jnp.uint32)
+    size = int(np.prod(shape))
+    if size >= 2**32:
+        raise ValueError(f"bits: at most 2^32 - 1 words, got shape {shape}")
+    a, b = _rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
+    return (a ^ b).reshape(shape)
