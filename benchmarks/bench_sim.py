@@ -83,10 +83,16 @@ def timed(fn, *args, label=None):
     return out, wall
 
 
-def compiled(fn, *args):
+def compiled(fn, *args, options=None):
     t = time.perf_counter()
-    exe = jax.jit(fn).lower(*args).compile()
+    exe = jax.jit(fn).lower(*args).compile(compiler_options=options)
     return exe, time.perf_counter() - t
+
+
+# XLA:CPU hands some fusions to the YNNPACK library by default; for these graphs of
+# small elementwise operations that measured slower to compile and to run. Shown for
+# information (the targets are judged with XLA's defaults).
+NO_YNN = {"xla_cpu_experimental_ynn_fusion_type": ""}
 
 
 # ---------------------------------------------------------------------------
@@ -156,6 +162,7 @@ def main():
                     help="horizon [s] of the timed gradient (its compilation does not depend on it); "
                          "2.0 gives the full 2 s gradient, about 2 minutes more")
     ap.add_argument("--no-grad", action="store_true", help="skip the gradient (its compilation is the longest part)")
+    ap.add_argument("--no-ynn-compare", action="store_true", help="skip the rerun with XLA's YNN fusions off (CPU)")
     args = ap.parse_args()
     steps = int(round(args.seconds / args.dt))
     nb = args.robots
@@ -224,6 +231,15 @@ def main():
               f"compile {cg:.1f} s"
               f"  [finite: {finite}; per step {ratio:.2f}x the {nb}-robot forward rollout]")
         results.update(grad_ratio=ratio, compile=max(results["compile"], cg))
+        if jax.default_backend() == "cpu" and not args.no_ynn_compare:
+            exeb2, cb2 = compiled(batched, robots_s, x0_s, options=NO_YNN)
+            _, tb2 = timed(exeb2, robots_s, x0_s)
+            exeg2, cg2 = compiled(grad, robots_s, x0_s, options=NO_YNN)
+            g2, tg2 = timed(exeg2, robots_s, x0_s)
+            same = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)))
+            print(f"  same, compiler option {NO_YNN}: forward {tb2:.2f} s (compile {cb2:.1f} s), gradient "
+                  f"{tg2:.2f} s (compile {cg2:.1f} s), per step {(tg2 / grad_steps) / (tb2 / steps):.2f}x; "
+                  f"gradients agree to {same:.1e}")
 
     # NumPy RK4 loop of the same plant vs the JAX plant, same held forces
     ns = args.numpy_steps

@@ -607,10 +607,24 @@ def check_inclusion(
     _validate_box(robot, "q_lb", q_lb, "q_ub", q_ub)
     scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
     key = _raw_key(key)
-    evaluate = _sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices), True)
-    j = jnp.arange(int(n_check), dtype=jnp.uint32)
-    feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)
-    return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst)
+    check = _inclusion_checker(variant, int(chunk_size), None if devices is None else tuple(devices))
+    return check(robot, scenario, padded, key, q_lb, q_ub, n_check=int(n_check))
+
+
+@functools.lru_cache(maxsize=64)
+def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
+    """Alg. 2 after the input checks as one executable per ``n_check``: the sample
+    indices, the sharded evaluator and the verdict (separately they compiled three
+    more small executables, ~0.3 s of the first call)."""
+    evaluate = _sample_evaluator(variant, chunk_size, devices, True)
+
+    @functools.partial(jax.jit, static_argnames=("n_check",))
+    def check(robot, scenario, padded, key, q_lb, q_ub, n_check):
+        j = jnp.arange(n_check, dtype=jnp.uint32)
+        feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)
+        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst)
+
+    return check
 
 
 # The bookkeeping around the sample evaluator, each as one executable: run eagerly it
@@ -623,7 +637,6 @@ def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
     return scenario, _padded_for_evaluation(scenario), q_lb, q_ub
 
 
-@jax.jit
 def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst):
     reached = reached[:, : scenario.n_targets]
     contains, within = _box_checks(scenario, q_lb, q_ub)
