@@ -1,6 +1,8 @@
 """Dynamics (eq. 1) against independent references: finite differences,
 Christoffel symbols of B, the Euler-Lagrange equations of the energies."""
 
+import functools
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -357,37 +359,85 @@ def _explicit_forward_dynamics(robot, q, qd, tau, chart):
 
 
 IMPLICIT_CASES = [
-    ("two", "curvature", False),
-    ("two", "curvature", True),  # the straight pose, k = 0 exactly
-    ("two", "paper", False),  # D(q) depends on q here, and dk/dq enters the chain
-    pytest.param("paper", "paper", False, marks=pytest.mark.slow),
+    ("two", "curvature"),  # at a random state and at the straight pose, k = 0 exactly
+    # D(q) depends on q here, and dk/dq enters the chain; against finite differences in
+    # the default tier (test_forward_dynamics_implicit_paper_chart_finite_differences)
+    pytest.param("two", "paper", marks=pytest.mark.slow),
+    pytest.param("paper", "paper", marks=pytest.mark.slow),
 ]
+IMPLICIT_FIELDS = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping", "rest_length", "gravity")
 
 
-@pytest.mark.parametrize("name,chart,straight", IMPLICIT_CASES)
-def test_forward_dynamics_implicit_derivatives_equal_explicit(name, chart, straight):
+def _ours_forward_dynamics(robot, q, qd, tau, chart):
+    return p.forward_dynamics(robot, q, qd, tau, chart=chart)
+
+
+@functools.partial(jax.jit, static_argnums=(0, 1, 2))
+def _dynamics_jacobians(fd, chart, forward, robot, q, qd, tau):
+    """jacrev in (robot, q, qd, tau) of fd (parameters: the IMPLICIT_FIELDS), and with
+    ``forward`` also jacfwd in (q, qd, tau)."""
+    f = lambda r, a, b, c: fd(r, a, b, c, chart)
+    jr = jax.jacrev(f, argnums=(0, 1, 2, 3))(robot, q, qd, tau)
+    jr = (tuple(getattr(jr[0], k) for k in IMPLICIT_FIELDS),) + jr[1:]
+    return jr, jax.jacfwd(f, argnums=(1, 2, 3))(robot, q, qd, tau) if forward else None
+
+
+@pytest.mark.parametrize("name,chart", IMPLICIT_CASES)
+def test_forward_dynamics_implicit_derivatives_equal_explicit(name, chart):
     """forward_dynamics is differentiated through ID(q, qd, qdd) = tau (its custom JVP):
-    forward- and reverse-mode Jacobians in (q, qd, tau) and the parameter gradient
-    equal those of the explicit B^-1 (...) differentiated by autodiff, to 1e-9."""
+    its forward- and reverse-mode Jacobians in (q, qd, tau) and its parameter gradient
+    equal the reverse-mode ones of the explicit B^-1 (...) (public matrices, generic
+    solver) differentiated by autodiff, to 1e-9."""
     robot = ROBOTS[name]
     q, qd, tau = (x[0] for x in random_states(robot, 1, 21))
+    points = [q]
     if chart == "curvature":
-        q = p.to_curvature(q)
-    if straight:
-        q = q.at[0::3].set(0.0).at[1::3].set(0.0)
-    fields = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping", "rest_length", "gravity")
+        points = [p.to_curvature(q), jnp.zeros_like(q).at[2::3].set(q[2::3])]
+    for x in points:
+        ours_rev, ours_fwd = _dynamics_jacobians(_ours_forward_dynamics, chart, True, robot, x, qd, tau)
+        ref, _ = _dynamics_jacobians(_explicit_forward_dynamics, chart, False, robot, x, qd, tau)
+        pairs = list(zip(jax.tree.leaves(ours_rev), jax.tree.leaves(ref)))
+        pairs += list(zip(ours_fwd, ref[1:]))  # forward mode (the custom JVP itself)
+        for a, b in pairs:
+            assert np.isfinite(a).all()
+            np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
 
-    def jacobians(fd):
-        f = lambda r, a, b, c: fd(r, a, b, c, chart)
-        jf = jax.jacfwd(f, argnums=(1, 2, 3))(robot, q, qd, tau)
-        jr = jax.jacrev(f, argnums=(0, 1, 2, 3))(robot, q, qd, tau)
-        return jf, (tuple(getattr(jr[0], k) for k in fields),) + jr[1:]
 
-    ours = jax.jit(jacobians, static_argnums=0)(lambda r, a, b, c, ch: p.forward_dynamics(r, a, b, c, chart=ch))
-    ref = jax.jit(jacobians, static_argnums=0)(_explicit_forward_dynamics)
-    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(ref)):
-        assert np.isfinite(a).all()
-        np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
+def test_forward_dynamics_implicit_paper_chart_finite_differences():
+    """Paper chart (D(q) = d_bend theta^2 depends on q there): the reverse-mode Jacobian
+    of forward_dynamics in (q, qd, tau) and its parameter gradient equal central
+    differences of the values (h = 1e-6 relative, to 1e-6)."""
+    robot = ROBOTS["two"]
+    q, qd, tau = (x[0] for x in random_states(robot, 1, 23))
+    w = jnp.linspace(0.5, -1.0, q.shape[0])
+    fd = lambda r, a, b, c: p.forward_dynamics(r, a, b, c)
+    J = jax.jit(jax.jacrev(fd, argnums=(1, 2, 3)))(robot, q, qd, tau)
+    g = jax.jit(jax.grad(lambda r: jnp.dot(w, fd(r, q, qd, tau))))(robot)
+    fb = jax.jit(jax.vmap(fd, in_axes=(None, 0, 0, 0)))
+    m = q.shape[0]
+    for arg in range(3):
+        x = (q, qd, tau)[arg]
+        h = 1e-6 * max(1.0, float(jnp.abs(x).max()))
+        E = h * jnp.eye(m)
+        args_p = [jnp.broadcast_to(v, (m, m)) for v in (q, qd, tau)]
+        args_m = list(args_p)
+        args_p[arg] = args_p[arg] + E
+        args_m[arg] = args_m[arg] - E
+        num = ((fb(robot, *args_p) - fb(robot, *args_m)) / (2 * h)).T
+        np.testing.assert_allclose(J[arg], num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
+    loss = jax.jit(lambda r: jnp.dot(w, fd(r, q, qd, tau)))
+    zero = jax.tree.map(jnp.zeros_like, robot)
+    for field in ("mass", "bend_damping", "axial_damping", "bend_stiffness", "rest_length"):
+        for i in range(robot.n_segments):
+            h = 1e-6 * max(1.0, abs(float(getattr(robot, field)[i])))
+            # by pytree arithmetic: a damping of -h is fine here (no validation)
+            leaves, tdef = jax.tree_util.tree_flatten_with_path(zero)
+            e = jax.tree_util.tree_unflatten(
+                tdef, [x.at[i].set(h) if jax.tree_util.keystr(path).endswith(field) else x for path, x in leaves]
+            )
+            shifted = lambda s: jax.tree.map(lambda a, b: a + s * b, robot, e)
+            num = (loss(shifted(1.0)) - loss(shifted(-1.0))) / (2 * h)
+            np.testing.assert_allclose(getattr(g, field)[i], num, rtol=1e-6, atol=1e-8)
 
 
 def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():

@@ -195,32 +195,42 @@ def test_fused_pd_step_equals_controller_then_rk4():
     np.testing.assert_allclose(J_fused, J_plain, rtol=1e-12, atol=1e-12 * float(np.abs(J_plain).max()))
 
 
+def _rollout_from_theta_pi(exact: bool):
+    """Rollout and loss gradient from theta = pi exactly, fused (exact model) or
+    unfused (the model passed explicitly) controller."""
+    robot = ONE
+    x0 = State(jnp.array([jnp.pi, 0.0, -0.1]), jnp.zeros(3))
+    ctrl = PDController(default_gains(robot), model=None if exact else robot)
+    traj = simulate(robot, ctrl, x0, dt=DT, steps=300, reference=ONE_REF)
+    assert bool(traj.finite)
+    assert not bool(traj.info.feasible[0, 0])
+    assert float(traj.info.margin[0, 0]) == p.SINGULAR_MARGIN
+    np.testing.assert_array_equal(traj.f[0], 0.0)
+    # off the singular pose the margin is finite again (here far outside the vacuum
+    # cone: near theta = pi the wrench needed grows like 1 / sin(theta))
+    assert np.all(np.asarray(traj.info.margin[1:, 0]) != p.SINGULAR_MARGIN)
+    assert np.all(np.isfinite(np.asarray(traj.info.margin)))
+
+    def loss(r):
+        c = PDController(default_gains(robot), model=None if exact else r)
+        t = simulate(r, c, x0, dt=DT, steps=20, reference=ONE_REF)
+        return jnp.sum((t.k - ONE_REF.k[None]) ** 2)
+
+    g = jax.jit(jax.grad(loss))(robot)
+    assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
+
+
 def test_closed_loop_through_theta_pi_is_finite():
     """A segment started at theta = pi exactly (alpha singular; the controller used to
     ask for ~5e17 N there and the next state was NaN): the controller releases its
     chambers there and flags it (ControlInfo), the rollout stays finite and so does
-    the gradient of a loss over it (fused and unfused controller)."""
-    robot = ONE
-    x0 = State(jnp.array([jnp.pi, 0.0, -0.1]), jnp.zeros(3))
-    for ctrl in (PDController(default_gains(robot)), PDController(default_gains(robot), model=robot)):
-        traj = simulate(robot, ctrl, x0, dt=DT, steps=300, reference=ONE_REF)
-        assert bool(traj.finite)
-        assert not bool(traj.info.feasible[0, 0])
-        assert float(traj.info.margin[0, 0]) == p.SINGULAR_MARGIN
-        np.testing.assert_array_equal(traj.f[0], 0.0)
-        # off the singular pose the margin is finite again (here far outside the vacuum
-        # cone: near theta = pi the wrench needed grows like 1 / sin(theta))
-        assert np.all(np.asarray(traj.info.margin[1:, 0]) != p.SINGULAR_MARGIN)
-        assert np.all(np.isfinite(np.asarray(traj.info.margin)))
+    the gradient of a loss over it (fused step; the unfused one in the slow tier)."""
+    _rollout_from_theta_pi(exact=True)
 
-    def loss(r, exact):
-        ctrl = PDController(default_gains(robot), model=None if exact else r)
-        t = simulate(r, ctrl, x0, dt=DT, steps=20, reference=ONE_REF)
-        return jnp.sum((t.k - ONE_REF.k[None]) ** 2)
 
-    for exact in (True, False):
-        g = jax.jit(jax.grad(loss), static_argnums=1)(robot, exact)
-        assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
+@pytest.mark.slow
+def test_closed_loop_through_theta_pi_is_finite_unfused():
+    _rollout_from_theta_pi(exact=False)
 
 
 def test_rk4_step_and_reference_forms_one_segment():
