@@ -324,9 +324,10 @@ def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
     ``B^-1 (dtau - dID)``, ``dID`` the tangent of ``ID`` at fixed ``qdd`` (the same
     Cholesky factor as the value). ``ID`` is a recursive Newton-Euler sum over the
     nodes, so at first order (every gradient and Jacobian) neither ``B``'s assembly
-    nor the factorisation is differentiated; second derivatives differentiate this
-    rule, value included, and are exact too (measured, paper robot, curvature chart, 2000 configurations on one core: the
-    gradient 99 -> 53 us per configuration, its compile 25 -> 15 s). In the paper's
+    nor the factorisation is differentiated (measured, paper robot, curvature chart,
+    2000 configurations on one core: the gradient 99 -> 53 us per configuration, its
+    compile 25 -> 15 s); second derivatives differentiate this rule, value included,
+    and are exact too. In the paper's
     chart the rows of ``phi_i`` at ``theta_i = 0`` carry ``qdd_phi_i = 0`` and a zero
     tangent (they are dropped from eq. 1, see :func:`forward_dynamics`).
     """
@@ -334,6 +335,8 @@ def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
 
 
 def _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau):
+    """``(qdd, Cholesky factor of B, straight-phi mask)`` of eq. 1 (the value of
+    :func:`_accelerations`)."""
     B = _chain.mass_matrix(robot, segs, mw)
     c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd))
     G = _chain.gravity(robot, segs)

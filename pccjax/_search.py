@@ -48,6 +48,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _threefry
 from ._batching import batched
 from ._feasible import config_margins
 from ._kinematics import tip_position
@@ -101,7 +102,9 @@ def _evaluator(chunk_size: int, devices: tuple | None):
 
 
 def _uniform_in_box(key, j, q_lb, q_ub):
-    u = jax.random.uniform(jax.random.fold_in(key, j), q_lb.shape, dtype=q_lb.dtype)
+    """Sample j of a box: ``jax.random.uniform(jax.random.fold_in(key, j), ...)`` bit for
+    bit, by the unrolled Threefry of :mod:`pccjax._threefry` (faster to compile and run)."""
+    u = _threefry.uniform(_threefry.fold_in(key, j), q_lb.shape, q_lb.dtype)
     return q_lb + (q_ub - q_lb) * u
 
 

@@ -16,6 +16,7 @@ draws of :mod:`pccjax._feasible` did not change. They no longer depend on that f
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -75,3 +76,24 @@ def bits(key, shape):
         raise ValueError(f"bits: at most 2^32 - 1 words, got shape {shape}")
     a, b = _rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
     return (a ^ b).reshape(shape)
+
+
+def uniform(key, shape, dtype):
+    """``jax.random.uniform(key, shape, dtype)`` on [0, 1) of a raw key (2,) uint32:
+    the top mantissa bits of 64 (float64) or 32 (float32) random bits under an
+    exponent of 1, minus 1."""
+    key = jnp.asarray(key, jnp.uint32)
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape))
+    a, b = _rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
+    if dtype == np.float64:
+        bits = (a.astype(jnp.uint64) << np.uint64(32)) | b.astype(jnp.uint64)
+        uint = np.uint64
+    elif dtype == np.float32:
+        bits, uint = a ^ b, np.uint32
+    else:
+        raise ValueError(f"uniform: float32 or float64, got {dtype}")
+    nbits, nmant = np.finfo(dtype).bits, np.finfo(dtype).nmant
+    one = np.array(1.0, dtype).view(uint)
+    floats = jax.lax.bitcast_convert_type((bits >> uint(nbits - nmant)) | one, dtype) - dtype.type(1.0)
+    return jnp.maximum(dtype.type(0.0), floats).reshape(shape)

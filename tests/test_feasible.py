@@ -464,3 +464,15 @@ def test_unrolled_threefry_is_jax_threefry_bit_for_bit():
             jax.vmap(lambda k: _threefry.bits(k, shape))(keys),
             jax.vmap(lambda k: jax.random.bits(k, shape, jnp.uint32))(keys),
         )
+
+
+def test_unrolled_threefry_uniform_is_jax_uniform_bit_for_bit():
+    """_threefry.uniform (the certification sampler's) equals jax.random.uniform in
+    float64 and float32, so certify_box draws the same samples as before."""
+    from pccjax import _threefry
+
+    keys = jnp.asarray(np.random.default_rng(6).integers(0, 2**32, size=(8, 2), dtype=np.uint64).astype(np.uint32))
+    for dtype in (jnp.float64, jnp.float32):
+        for shape in ((9,), (4, 6)):
+            got = jax.vmap(lambda k: _threefry.uniform(k, shape, dtype))(keys)
+            np.testing.assert_array_equal(got, jax.vmap(lambda k: jax.random.uniform(k, shape, dtype=dtype))(keys))
