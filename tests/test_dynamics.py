@@ -403,6 +403,25 @@ def test_forward_dynamics_implicit_derivatives_equal_explicit(name, chart):
             np.testing.assert_allclose(a, b, rtol=1e-9, atol=1e-9 * np.abs(b).max())
 
 
+# paper-chart forward_dynamics and its derivatives with the robot as an argument: compiled
+# once and shared by the two tests below (same file, same xdist worker)
+_FD = lambda r, a, b, c: p.forward_dynamics(r, a, b, c)
+_FD_JACREV = jax.jit(jax.jacrev(_FD, argnums=(1, 2, 3)))
+_FD_JACFWD = jax.jit(jax.jacfwd(_FD, argnums=(1, 2, 3)))
+_FD_BATCH = jax.jit(jax.vmap(_FD, in_axes=(None, 0, 0, 0)))
+
+
+def _central_jacobian(robot, q, qd, tau, arg, h):
+    """(3n, 3n) central differences of forward_dynamics in argument ``arg`` (0: q, 1: qd,
+    2: tau), step h, every column in one batched call."""
+    m = q.shape[0]
+    args_p = [jnp.broadcast_to(v, (m, m)) for v in (q, qd, tau)]
+    args_m = list(args_p)
+    args_p[arg] = args_p[arg] + h * jnp.eye(m)
+    args_m[arg] = args_m[arg] - h * jnp.eye(m)
+    return np.asarray((_FD_BATCH(robot, *args_p) - _FD_BATCH(robot, *args_m)) / (2 * h)).T
+
+
 def test_forward_dynamics_implicit_paper_chart_finite_differences():
     """Paper chart (D(q) = d_bend theta^2 depends on q there): the reverse-mode Jacobian
     of forward_dynamics in (q, qd, tau) and its parameter gradient equal central
@@ -410,20 +429,12 @@ def test_forward_dynamics_implicit_paper_chart_finite_differences():
     robot = ROBOTS["two"]
     q, qd, tau = (x[0] for x in random_states(robot, 1, 23))
     w = jnp.linspace(0.5, -1.0, q.shape[0])
-    fd = lambda r, a, b, c: p.forward_dynamics(r, a, b, c)
-    J = jax.jit(jax.jacrev(fd, argnums=(1, 2, 3)))(robot, q, qd, tau)
+    fd = _FD
+    J = _FD_JACREV(robot, q, qd, tau)
     g = jax.jit(jax.grad(lambda r: jnp.dot(w, fd(r, q, qd, tau))))(robot)
-    fb = jax.jit(jax.vmap(fd, in_axes=(None, 0, 0, 0)))
-    m = q.shape[0]
     for arg in range(3):
-        x = (q, qd, tau)[arg]
-        h = 1e-6 * max(1.0, float(jnp.abs(x).max()))
-        E = h * jnp.eye(m)
-        args_p = [jnp.broadcast_to(v, (m, m)) for v in (q, qd, tau)]
-        args_m = list(args_p)
-        args_p[arg] = args_p[arg] + E
-        args_m[arg] = args_m[arg] - E
-        num = ((fb(robot, *args_p) - fb(robot, *args_m)) / (2 * h)).T
+        h = 1e-6 * max(1.0, float(jnp.abs((q, qd, tau)[arg]).max()))
+        num = _central_jacobian(robot, q, qd, tau, arg, h)
         np.testing.assert_allclose(J[arg], num, rtol=1e-6, atol=1e-6 * np.abs(num).max())
     loss = jax.jit(lambda r: jnp.dot(w, fd(r, q, qd, tau)))
     zero = jax.tree.map(jnp.zeros_like, robot)
@@ -446,9 +457,8 @@ def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
     rows equal to the explicit least-norm solve's."""
     robot = ROBOTS["two"]
     q, qd, tau = (x[0] for x in random_states(robot, 1, 22, zero_segment=1))
-    fd = lambda a, b, c: p.forward_dynamics(robot, a, b, c)
-    jf = jax.jit(jax.jacfwd(fd, argnums=(0, 1, 2)))(q, qd, tau)
-    jr = jax.jit(jax.jacrev(fd, argnums=(0, 1, 2)))(q, qd, tau)
+    jf = _FD_JACFWD(robot, q, qd, tau)
+    jr = _FD_JACREV(robot, q, qd, tau)
     for a, b in zip(jf, jr):
         assert np.isfinite(a).all()
         np.testing.assert_allclose(a, b, rtol=1e-10, atol=1e-12)
@@ -458,12 +468,6 @@ def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
     h = 1e-6
     for arg, J in ((2, jf[2]), (1, jf[1]), (0, jf[0])):
         cols = [j for j in range(q.shape[0]) if not (arg == 0 and j == 4)]
-        num = []
-        for j in cols:
-            e = jnp.zeros_like(q).at[j].set(h)
-            args_p = [q, qd, tau]; args_m = [q, qd, tau]
-            args_p[arg] = args_p[arg] + e; args_m[arg] = args_m[arg] - e
-            num.append((fd(*args_p) - fd(*args_m)) / (2 * h))
-        num = np.delete(np.stack(num, axis=1), 3, axis=0)
+        num = np.delete(_central_jacobian(robot, q, qd, tau, arg, h)[:, cols], 3, axis=0)
         got = np.delete(np.asarray(J)[:, cols], 3, axis=0)
         np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-7 * np.abs(num).max())
