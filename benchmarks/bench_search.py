@@ -12,10 +12,15 @@ most 1/10 of Alg. 1's checks. For each scenario this script runs
    to (``grow_equal``) the configurations that Alg. 1 actually evaluated
    (``n_evaluated``, already reduced by Alg. 1's early rejection of a candidate at its
    first infeasible sample round; the nominal ``n_checked x N_check`` is ~100x larger).
-   Everything grow_box evaluates counts against its budget, final checks included
-   (budget/20 samples each + 2^(3n) corners + face centres + gradient steps; the
-   anchor box's and up to four of the grown box's); a budget that cannot pay for them
-   is reported as "budget too small", not exceeded;
+   Everything grow_box evaluates counts against its budget, final checks included.
+   ``grow_equal`` uses the default final checks (budget/20 samples each + 2^(3n)
+   corners + face centres + aligned points + gradient steps; the anchor box's and up
+   to four of the grown box's). A tenth of Alg. 1's checks (~900) cannot pay for
+   one such check (the 512 corners alone), so ``grow_tenth`` runs the small-budget
+   configuration :data:`LEAN`: 16-sample slab tests with 8 gradient steps, and final
+   checks without corners (32 samples + face centres + aligned points + 2 x 2 x 11
+   gradient steps = 127 each, three affordable). A budget that cannot pay for its
+   final checks is reported as "budget too small", not exceeded;
 3. :func:`pccjax._search.certify_box` on every box found (``--samples`` fresh
    samples, default 10^6, + 2^(3n) corners + face centres + gradient search).
 
@@ -60,6 +65,10 @@ from pccjax._search import certify_box, grow_box  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
+# grow_box for a budget of a tenth of Alg. 1's checks (module docstring)
+LEAN = dict(n_slab=16, n_pgd=8, n_final=32, final_corners=False, final_starts=2, final_pgd_steps=10,
+            final_reserve=2)
+
 
 def scenarios():
     d = ROOT / "experiments" / "scenarios"
@@ -87,12 +96,14 @@ def run(args):
         a1 = out["alg1_anchored"]
         for label, budget in (("grow_tenth", a1["n_evaluated"] // 10), ("grow_equal", a1["n_evaluated"])):
             t = time.perf_counter()
-            # everything inside the budget: each final check has budget/20 samples (at
-            # least 64) + 2^(3n) corners + face centres + 2 x 2 x 31 gradient steps; the
-            # growth leaves room for four of them after the anchor box's
+            # everything inside the budget: for grow_equal each final check has budget/20
+            # samples (at least 64) + 2^(3n) corners + face centres + aligned points +
+            # 2 x 2 x 31 gradient steps, and the growth leaves room for four of them after
+            # the anchor box's; grow_tenth: LEAN
+            opts = LEAN if label == "grow_tenth" else dict(n_final=max(64, budget // 20), final_starts=2,
+                                                            final_pgd_steps=30)
             try:
-                g = grow_box(jax.random.fold_in(key, 1), robot, scen, n_check_budget=max(1, budget),
-                             n_final=max(64, budget // 20), final_starts=2, final_pgd_steps=30)
+                g = grow_box(jax.random.fold_in(key, 1), robot, scen, n_check_budget=max(1, budget), **opts)
             except ValueError as e:  # the budget does not pay for the anchor box and the final checks
                 out[label] = dict(objective=float("nan"), status="budget too small", n_evaluated=0, budget=budget,
                                   seconds=0.0, reason=str(e))
@@ -145,6 +156,18 @@ def main():
     print(f"jax {jax.__version__}, devices {jax.devices()}, Alg. 1 {args.trials} x {args.checks}, "
           f"certification {args.samples} samples")
     rows = run(args)
+    print("\ntarget (issue 4 item 8): a certified box at least as large as Alg. 1's certified box "
+          "(anchored; none if it fails certification) with <= 1/10 of the configurations Alg. 1 evaluated")
+    met_all = True
+    for out in rows:
+        a, g = out["alg1_anchored"], out["grow_tenth"]
+        a_obj = a["objective"] if a.get("certified") else 0.0
+        met = bool(g.get("certified")) and g["objective"] >= a_obj and g["n_evaluated"] <= a["n_evaluated"] / 10
+        met_all &= met
+        print(f"  {out['scenario']:14s} Alg. 1 {a['objective']:.4g} (certified {a.get('certified')}, "
+              f"{a['n_evaluated']} checks), grow_tenth {g['objective']:.4g} (certified {g.get('certified')}, "
+              f"{g['n_evaluated']} checks) -> {'met' if met else 'NOT met'}")
+    print(f"  all scenarios: {'met' if met_all else 'NOT met'}")
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1))
 

@@ -351,6 +351,7 @@ def certify_box(
     n_starts: int = 8,
     pgd_steps: int = 100,
     eta: tuple[float, float] = (0.25, 1e-4),
+    corners: bool = True,
     devices=None,
 ) -> Certificate:
     """Validates a box: samples, corners, face centres and a gradient search (module docstring).
@@ -367,6 +368,9 @@ def certify_box(
       n_starts: gradient-search starts per constraint family (the worst points).
       pgd_steps: projected-gradient steps per start.
       eta: first and last step, as fractions of the box's widths.
+      corners: evaluate the ``2^(3n)`` corners (default). ``False`` keeps the face
+        centres, the centre and the aligned points only (a cheaper check, e.g.
+        inside a small search budget; not a certification to rely on alone).
       devices: devices to shard the samples over (default ``jax.devices()``).
 
     Returns:
@@ -378,7 +382,7 @@ def certify_box(
     n_starts = _positive_int("n_starts", n_starts, 0)
     pgd_steps = _positive_int("pgd_steps", pgd_steps, 0)
     chunk_size = _positive_int("chunk_size", chunk_size)
-    if 3 * robot.n_segments > 18:
+    if corners and 3 * robot.n_segments > 18:
         raise ValueError(f"certify_box: 2^(3n) corners are too many for n = {robot.n_segments} segments")
     eta0, eta1 = (float(e) for e in eta)
     if not (0 < eta1 <= eta0 <= 1):
@@ -395,7 +399,8 @@ def certify_box(
     q_lb, q_ub = jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype)
 
     run = _block_fn(max(k, 16), chunk_size, devs)  # one executable for n_starts <= 16
-    pts = np.concatenate([box_points(lb, ub), aligned_points(lb, ub)])
+    pts = box_points(lb, ub)
+    pts = np.concatenate([pts if corners else pts[2**m:], aligned_points(lb, ub)])
     for p0 in range(0, pts.shape[0], block_size):  # padded to the block shape: one compilation
         chunk = pts[p0:p0 + block_size]
         pad = block_size - chunk.shape[0]
@@ -565,6 +570,7 @@ def grow_box(
     final_reserve: int = 4,
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
+    final_corners: bool = True,
 ) -> GrowResult:
     """A large feasible box grown from a feasible anchor, face by face (module docstring).
 
@@ -615,6 +621,9 @@ def grow_box(
       n_final: samples of each final check of the whole box (0 to skip the final
         checks: the box then only passed its slab tests).
       final_starts, final_pgd_steps: the final checks' gradient search.
+      final_corners: whether the final checks evaluate the ``2^(3n)`` corners
+        (:func:`certify_box`'s ``corners``; ``False`` for budgets that cannot pay
+        for them: 512 configurations per check for three segments).
       max_repairs: most cuts made by the final check (before the bisection towards the anchor box).
       n_shrink: bisection steps towards the anchor box when the cuts did not clear it.
       final_reserve: final checks of the grown box the growth leaves budget for.
@@ -640,7 +649,7 @@ def grow_box(
     n_ik_starts = _positive_int("n_ik_starts", n_ik_starts)
     m = 3 * robot.n_segments
     # most configurations one final check evaluates (certify_box's counts)
-    n_points = 2**m + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
+    n_points = (2**m if final_corners else 0) + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
     final_cost = n_final + n_points + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
     test_cost = n_slab + 2 * n_pgd
     n_t = scenario.n_targets
@@ -718,7 +727,8 @@ def grow_box(
     def final_check(b_lb, b_ub):
         nonlocal n_eval
         c = certify_box(jax.random.fold_in(key, next(counter)), robot, scenario, (b_lb, b_ub), n_samples=n_final,
-                        block_size=n_final, n_starts=final_starts, pgd_steps=final_pgd_steps)
+                        block_size=n_final, n_starts=final_starts, pgd_steps=final_pgd_steps,
+                        corners=final_corners)
         n_eval += c.n_samples + c.n_points + c.n_gradient
         return c
 

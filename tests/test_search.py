@@ -248,6 +248,31 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
     assert g.n_evaluated < 2 * (2**11 + 15 + 32 + 8 * 41)  # stopped after the anchor box's final check
 
 
+
+def test_certify_without_corners_and_a_small_budget_growth():
+    # corners=False: the face centres, the centre and the aligned points only (no
+    # 2^(3n) corners), and the minimum margin is that of exactly those points
+    lb, ub = np.array([0.0, 0.1, -0.2]), np.array([1.5, 0.6, -0.05])
+    c = certify_box(jax.random.key(0), ONE, SCEN, (lb, ub), n_samples=0, corners=False,
+                    **dict(CERT, n_starts=0))
+    pts = np.concatenate([box_points(lb, ub)[8:], aligned_points(lb, ub)])
+    assert c.n_points == pts.shape[0] == 2 * 3 + 1 + 32 and c.n_samples == 0 and c.n_gradient == 0
+    m = config_margins(ONE, SCEN, jnp.asarray(pts[0]))  # one configuration, then all of them
+    mins = [min(float(jnp.min(mm.actuation)), float(jnp.min(mm.clearance)))
+            for mm in (config_margins(ONE, SCEN, jnp.asarray(q)) for q in pts)]
+    assert m.actuation.shape == (1,)
+    np.testing.assert_allclose(c.min_margin, min(mins), rtol=1e-12)
+    # the budget's arithmetic: the anchor costs 1 + (16 + 2 x 8) = 33, a final check
+    # without corners 64 + 39 + 2 x 2 x 11 = 147 (+ 8 corners for one segment), and three
+    # of them must be affordable: 474 without corners, 498 with them
+    opts = dict(n_slab=16, n_pgd=8, n_final=64, final_starts=2, final_pgd_steps=10, final_reserve=2)
+    budget = 490
+    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, final_corners=False, **opts)
+    assert g.status == STATUS_FOUND and g.n_evaluated <= budget
+    assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
+    with pytest.raises(ValueError, match="n_check_budget"):
+        grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, **opts)  # with the corners it cannot
+
 @pytest.mark.slow
 def test_certify_paper_size_and_two_devices_agree():
     """10^6 samples + 512 corners on the paper robot, and the same certificate on two
