@@ -2,7 +2,10 @@
 configuration, the paper's sampling otherwise) and the face-by-face growth
 (:func:`pccjax._search.grow_box`) with a tenth of Alg. 1's budget at the full size,
 final checks included (``_common.GROW_BUDGET``); the larger box
-found is certified; a figure of its tip workspace among the obstacles and targets,
+found is certified, and if certification finds a violation in it, the other one;
+if neither certifies, the violations are cut out of the grown box (at most
+``MAX_REPAIRS`` cuts, each certified again). The largest certified box is reported
+(or the largest box if none certifies), the rejected ones listed; a figure of its tip workspace among the obstacles and targets,
 and ``metrics.json``.
 
 Used by ``pccjax feasible --scenario FILE``, ``pccjax certify`` and Fig. 7.
@@ -20,6 +23,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
 
 NAME = "feasible"
+MAX_REPAIRS = 4  # cuts of the grown box when no candidate certifies
 BUDGETS = {
     "small": dict(n_trials=100, n_check=100, n_workspace=10_000, n_certify=2**12),
     "full": dict(n_trials=1000, n_check=1000, n_workspace=100_000, n_certify=1_000_000),
@@ -34,7 +38,8 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     import pccjax as p
     from pccjax import plotting
     from pccjax._feasible import find_feasible_box
-    from pccjax._search import grow_box
+    from pccjax._scenario import padded_for_evaluation
+    from pccjax._search import _cut, grow_box
     from pccjax._workspace import tip_workspace, voxel_volume
 
     b = BUDGETS[_common.check_size(size)]
@@ -52,8 +57,38 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
                   "wall_time_s": sw.seconds},
          "grow": {"status": grown.status, "objective": float(grown.objective), "n_evaluated": int(grown.n_evaluated),
                   "budget": budget, "wall_time_s": sw_grow.seconds}}
-    res = grown if grown.objective >= alg1.objective else alg1
-    m["method"] = "grow" if res is grown else f"alg1 ({mode})"
+    # the larger box first; if its certification finds a violation, the other one
+    # (each search's box passed only its own probabilistic checks): the largest
+    # certified box, or the largest box if none is certified
+    found = sorted([(r, name) for r, name in ((grown, "grow"), (alg1, f"alg1 ({mode})")) if r.status == "found"],
+                   key=lambda c: -float(c[0].objective))
+    tried = []
+    for r, name in found:
+        tried.append((r, name, certify(robot, scenario, (r.q_lb, r.q_ub), k_cert, b["n_certify"],
+                                       block_size=_common.CERTIFY_BLOCK[size])))
+        if tried[-1][2]["certified"]:
+            break
+    chosen = tried[-1] if tried and tried[-1][2]["certified"] else (tried[0] if tried else (alg1, f"alg1 ({mode})", None))
+    m["repairs"] = 0
+    if grown.status == "found" and not chosen[2]["certified"]:
+        # no candidate certified: cut the violations out of the grown box (as grow_box's
+        # own final checks do, never into its anchor box), certifying again after each cut
+        r, c = grown, next(c for g, n, c in tried if n == "grow")
+        scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
+        while not c["certified"] and c["violating_configuration"] is not None and m["repairs"] < MAX_REPAIRS:
+            lb, ub = _cut(robot, scen, np.asarray(r.q_lb), np.asarray(r.q_ub), np.asarray(grown.anchor_lb),
+                          np.asarray(grown.anchor_ub), np.asarray(c["violating_configuration"]))
+            d = ub - lb
+            r = r._replace(q_lb=lb, q_ub=ub, objective=float(0.5 * d @ d))
+            c = certify(robot, scenario, (lb, ub), jax.random.fold_in(k_cert, m["repairs"] + 1), b["n_certify"],
+                        block_size=_common.CERTIFY_BLOCK[size])
+            m["repairs"] += 1
+        if c["certified"]:
+            chosen = (r, "grow, repaired", c)
+            tried.append(chosen)
+    res, m["method"], cert = chosen
+    m["rejected"] = [{"method": n, "objective": float(r.objective), "min_margin": c["min_margin"]}
+                     for r, n, c in tried if n != m["method"]]
     m["status"] = res.status
     fig, ax = plotting.figure_3d()
     plotting.draw_scenario(ax, scenario)
@@ -61,8 +96,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     if res.status == "found":
         m.update(q_lb=np.asarray(res.q_lb).tolist(), q_ub=np.asarray(res.q_ub).tolist(),
                  objective=float(res.objective))
-        m["certification"] = certify(robot, scenario, (res.q_lb, res.q_ub), k_cert, b["n_certify"],
-                                     block_size=_common.CERTIFY_BLOCK[size])
+        m["certification"] = cert
         tips = np.asarray(tip_workspace(k_ws, robot, res.q_lb, res.q_ub, b["n_workspace"]))
         m["workspace_volume_m3"] = voxel_volume(tips)
         plotting.draw_points(ax, tips, s=0.5, alpha=0.1)

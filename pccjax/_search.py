@@ -497,12 +497,34 @@ class GrowResult(NamedTuple):
     n_repairs: int
 
 
+def _aligned_sample(q, lo, hi):
+    """The configuration ``q`` (3n,) of a box ``[lo, hi]`` moved onto the set that
+    :func:`aligned_points` probes on a grid: every segment bent in one plane at its
+    largest angle, towards a diagonal between chambers, ``phi_i = pi / 4 + k pi / 2``
+    (``k`` from ``q``'s first ``phi``, its position in its range; clipped to each
+    segment's range), ``theta_i`` at its upper bound, and every ``dL_i`` at its lower
+    or every one at its upper bound (by ``q``'s first ``theta``). The actuation cone
+    ``|tau_x| + |tau_y| <= -Delta tau_z`` (eq. 16) is narrowest along the diagonals,
+    and the moment of gravity largest when the segments bend in one plane."""
+    w0, w1 = hi[0] - lo[0], hi[1] - lo[1]
+    u = jnp.where(w0 > 0, (q[0] - lo[0]) / jnp.where(w0 > 0, w0, 1.0), 0.0)
+    phi = jnp.clip(jnp.pi / 4 + (jnp.pi / 2) * jnp.minimum(jnp.floor(4 * u), 3), lo[0::3], hi[0::3])
+    upper = (q[1] - lo[1]) >= 0.5 * w1
+    return q.at[0::3].set(phi).at[1::3].set(hi[1::3]).at[2::3].set(jnp.where(upper, hi[2::3], lo[2::3]))
+
+
 @functools.partial(jax.jit, static_argnames=("n",))
 def _slab_samples(robot, scenario, key, lo, hi, *, n: int):
-    """n uniform samples of a box: (worst margin, where, the worst sample of each
-    family (2, 3n), reached (n_t,))."""
+    """n samples of a box: (worst margin, where, the worst sample of each family
+    (2, 3n), reached (n_t,)). The first ``n - n // 4`` are uniform, the last
+    ``n // 4`` uniform samples moved onto the aligned set (:func:`_aligned_sample`),
+    which uniform samples in 3n dimensions rarely come near."""
     j = jnp.arange(n, dtype=jnp.uint32)
     qs = jax.vmap(lambda jj: _uniform_in_box(key, jj, lo, hi))(j)
+    n_aligned = n // 4
+    if n_aligned:
+        tail = jax.vmap(lambda q: _aligned_sample(q, lo, hi))(qs[n - n_aligned:])
+        qs = jnp.concatenate([qs[: n - n_aligned], tail])
     act, clear, reached = jax.vmap(lambda q: _point_eval(robot, scenario, q))(qs)
     worst = jnp.minimum(act, clear)
     i = jnp.argmin(worst)

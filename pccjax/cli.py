@@ -148,7 +148,10 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
         elif name == "fig7_obstacles":
             for case, c in m["scenarios"].items():
                 cert = c.get("certification") or {}
-                rows.append(f"| {name} | {case} | {c['status']}, certified: {cert.get('certified', '-')} | "
+                rejected = "".join(f"; {r['method']} box ({_fmt(r['objective'])}) rejected, min margin "
+                                   f"{_fmt(r['min_margin'])}" for r in c.get("rejected", []))
+                rows.append(f"| {name} | {case} | {c['status']} ({c.get('method', '-')}), certified: "
+                            f"{cert.get('certified', '-')}{rejected} | "
                             f"objective {_fmt(c['objective'])}, min margin {_fmt(cert.get('min_margin'))}, "
                             f"workspace {_fmt(c['workspace_volume_m3'])} m^3 |")
         elif name in ("fig8_square", "fig9_box"):

@@ -83,6 +83,11 @@ def test_fig7_boxes_are_certified(reproduced):
                 assert s["certification"]["min_margin"] >= 0
             else:
                 assert s["certification"]["violating_configuration"] is not None, name
+            # a box is rejected only for a violation found by its certification, and
+            # then the reported one is certified or the largest (every candidate failed)
+            for r in s["rejected"]:
+                assert r["min_margin"] < 0, name
+                assert s["certification"]["certified"] or s["objective"] >= r["objective"], name
 
 
 @pytest.mark.parametrize("name", ["fig8_square", "fig9_box"])

@@ -249,6 +249,23 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
 
 
 
+def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
+    from pccjax._search import _aligned_sample
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        a, b = rng.uniform(-1, 1, (2, 9)) * np.array([7.0, 3.0, 0.5] * 3)
+        lb, ub = np.minimum(a, b), np.maximum(a, b)
+        lb[0] = ub[0] if _ % 5 == 0 else lb[0]  # a zero-width phi range too
+        q = lb + (ub - lb) * rng.uniform(size=9)
+        out = np.asarray(_aligned_sample(jnp.asarray(q), jnp.asarray(lb), jnp.asarray(ub)))
+        assert np.all(out >= lb) and np.all(out <= ub)
+        k = 0 if ub[0] == lb[0] else min(int(4 * (q[0] - lb[0]) / (ub[0] - lb[0])), 3)
+        np.testing.assert_array_equal(out[0::3], np.clip(np.pi / 4 + k * np.pi / 2, lb[0::3], ub[0::3]))
+        np.testing.assert_array_equal(out[1::3], ub[1::3])
+        upper = q[1] - lb[1] >= 0.5 * (ub[1] - lb[1])
+        np.testing.assert_array_equal(out[2::3], (ub if upper else lb)[2::3])
+
 def test_certify_without_corners_and_a_small_budget_growth():
     # corners=False: the face centres, the centre and the aligned points only (no
     # 2^(3n) corners), and the minimum margin is that of exactly those points
