@@ -18,6 +18,24 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 
+# XLA:CPU options of the library's own sample-evaluation executables (Alg. 1 and 2,
+# certify_box): the older loop emitters instead of the fusion emitters, and no YNNPACK
+# library fusions. For these graphs of small elementwise operations over a batch both
+# compile and run faster (measured, check_inclusion of 2^20 samples on two host
+# devices: compile ~2.4 -> ~1.8 s, run 0.61 -> 0.50 s), with the same verdicts and
+# the margins equal to round-off (the emitters order some operations differently;
+# tests/test_feasible.py). Only for executables the library compiles itself and calls
+# from the host, on CPU (JAX refuses options on a nested jit).
+CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimental_ynn_fusion_type": ""}
+
+
+def compiler_options(devices: Sequence[jax.Device] | None = None) -> dict | None:
+    """:data:`CPU_COMPILER_OPTIONS` when every device (default ``jax.devices()``) is a
+    CPU, else None (XLA's defaults)."""
+    devs = list(devices) if devices is not None else jax.devices()
+    return dict(CPU_COMPILER_OPTIONS) if all(d.platform == "cpu" for d in devs) else None
+
+
 def batched(
     fn: Callable,
     in_axes: int | None | Sequence[int | None] = 0,

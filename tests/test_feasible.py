@@ -282,6 +282,37 @@ def test_check_inclusion_agrees_with_numpy_reference():
     assert not feasible.all() and worst < 0  # this box has infeasible samples: a real test
 
 
+
+def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
+    """The library compiles its own sample evaluators with CPU_COMPILER_OPTIONS: every
+    per-sample verdict and reached flag equals the default compilation's, the worst
+    margins agree to round-off (the emitters order some operations differently), and
+    Alg. 2 inside an enclosing jit (no options there) gives the same Inclusion."""
+    from pccjax._batching import compiler_options
+    from pccjax._feasible import _padded_for_evaluation, _sample_evaluator
+
+    assert compiler_options() is not None  # CPU here
+    scen = jax.tree.map(lambda x: jnp.asarray(x, dtype=ROBOT.dtype), SCENARIO)
+    padded = _padded_for_evaluation(scen)
+    key = jax.random.key_data(jax.random.key(3))
+    lb, ub = jnp.array([0.0, 0.0, -0.5] * 3), jnp.array([6.28, 1.2, 0.0] * 3)
+    j = jnp.arange(2048, dtype=jnp.uint32)
+    args = (ROBOT, padded, key, j, lb, ub)
+    with_options = _sample_evaluator("curvature", 256, None, True, True)(*args)
+    default = _sample_evaluator("curvature", 256, None, True, False)
+    plain = jax.jit(lambda *a: default(*a))(*args)  # nested: XLA's defaults
+    np.testing.assert_array_equal(np.asarray(with_options[0]), np.asarray(plain[0]))
+    np.testing.assert_array_equal(np.asarray(with_options[1]), np.asarray(plain[1]))
+    np.testing.assert_allclose(np.asarray(with_options[2]), np.asarray(plain[2]), rtol=1e-13, atol=1e-15)
+    assert 0 < int(np.sum(~np.asarray(with_options[0]))) < 2048  # feasible and infeasible samples
+    inc = check_inclusion(jax.random.key(3), ROBOT, SCENARIO, lb, ub, 2048, chunk_size=256)
+    nested = jax.jit(lambda: check_inclusion(jax.random.key(3), ROBOT, SCENARIO, lb, ub, 2048, chunk_size=256))()
+    for name, a, b in zip(inc._fields, inc, nested):
+        if name == "worst_margin":
+            np.testing.assert_allclose(float(a), float(b), rtol=1e-13, atol=1e-15)
+        else:
+            np.testing.assert_array_equal(np.asarray(a), np.asarray(b), err_msg=name)
+
 def test_check_inclusion_box_conditions():
     key = jax.random.PRNGKey(0)
     # a tiny box around a feasible pose that misses the target configuration
