@@ -89,10 +89,11 @@ def compiled(fn, *args, options=None):
     return exe, time.perf_counter() - t
 
 
-# XLA:CPU hands some fusions to the YNNPACK library by default; for these graphs of
-# small elementwise operations that measured slower to compile and to run. Shown for
-# information (the targets are judged with XLA's defaults).
-NO_YNN = {"xla_cpu_experimental_ynn_fusion_type": ""}
+# pccjax.compiler_options(): on CPU, XLA's loop emitters instead of its fusion emitters
+# and no YNNPACK library fusions, which for these graphs of small elementwise operations
+# compile and run faster. Shown for information (the targets are judged with XLA's
+# defaults, as a user's plain jax.jit gets them).
+CPU_OPTIONS = pj.compiler_options()
 
 
 # ---------------------------------------------------------------------------
@@ -162,7 +163,7 @@ def main():
                     help="horizon [s] of the timed gradient (its compilation does not depend on it); "
                          "2.0 gives the full 2 s gradient, about 2 minutes more")
     ap.add_argument("--no-grad", action="store_true", help="skip the gradient (its compilation is the longest part)")
-    ap.add_argument("--no-ynn-compare", action="store_true", help="skip the rerun with XLA's YNN fusions off (CPU)")
+    ap.add_argument("--no-ynn-compare", action="store_true", help="skip the rerun with pccjax.compiler_options() (CPU)")
     args = ap.parse_args()
     steps = int(round(args.seconds / args.dt))
     nb = args.robots
@@ -231,13 +232,13 @@ def main():
               f"compile {cg:.1f} s"
               f"  [finite: {finite}; per step {ratio:.2f}x the {nb}-robot forward rollout]")
         results.update(grad_ratio=ratio, compile=max(results["compile"], cg))
-        if jax.default_backend() == "cpu" and not args.no_ynn_compare:
-            exeb2, cb2 = compiled(batched, robots_s, x0_s, options=NO_YNN)
+        if CPU_OPTIONS is not None and not args.no_ynn_compare:
+            exeb2, cb2 = compiled(batched, robots_s, x0_s, options=CPU_OPTIONS)
             _, tb2 = timed(exeb2, robots_s, x0_s)
-            exeg2, cg2 = compiled(grad, robots_s, x0_s, options=NO_YNN)
+            exeg2, cg2 = compiled(grad, robots_s, x0_s, options=CPU_OPTIONS)
             g2, tg2 = timed(exeg2, robots_s, x0_s)
             same = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)))
-            print(f"  same, compiler option {NO_YNN}: forward {tb2:.2f} s (compile {cb2:.1f} s), gradient "
+            print(f"  same, compiled with pccjax.compiler_options() = {CPU_OPTIONS}: forward {tb2:.2f} s (compile {cb2:.1f} s), gradient "
                   f"{tg2:.2f} s (compile {cg2:.1f} s), per step {(tg2 / grad_steps) / (tb2 / steps):.2f}x; "
                   f"gradients agree to {same:.1e}")
 

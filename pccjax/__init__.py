@@ -29,6 +29,7 @@ from ._allocation import chamber_matrix_from_layout as chamber_matrix_from_layou
 from ._allocation import force_bounds as force_bounds
 from ._allocation import segment_margin as segment_margin
 from ._batching import batched as batched
+from ._batching import compiler_options as compiler_options
 from ._dynamics import coriolis_matrix as coriolis_matrix
 from ._dynamics import damping_matrix as damping_matrix
 from ._dynamics import energy as energy

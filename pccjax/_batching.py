@@ -31,7 +31,13 @@ CPU_COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_cpu_experimen
 
 def compiler_options(devices: Sequence[jax.Device] | None = None) -> dict | None:
     """:data:`CPU_COMPILER_OPTIONS` when every device (default ``jax.devices()``) is a
-    CPU, else None (XLA's defaults)."""
+    CPU, else None (XLA's defaults).
+
+    The library uses them for the executables it compiles itself; pass them to your
+    own top-level jit of a simulation or its gradient on CPU as well:
+    ``jax.jit(f, compiler_options=pccjax.compiler_options())`` or
+    ``jax.jit(f).lower(*args).compile(compiler_options=pccjax.compiler_options())``
+    (measured with ``benchmarks/bench_sim.py``, which prints both)."""
     devs = list(devices) if devices is not None else jax.devices()
     return dict(CPU_COMPILER_OPTIONS) if all(d.platform == "cpu" for d in devs) else None
 

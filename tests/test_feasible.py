@@ -291,7 +291,10 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
     from pccjax._batching import compiler_options
     from pccjax._feasible import _padded_for_evaluation, _sample_evaluator
 
-    assert compiler_options() is not None  # CPU here
+    import types
+
+    assert compiler_options() == p.compiler_options() is not None  # CPU here
+    assert compiler_options([types.SimpleNamespace(platform="gpu")]) is None  # XLA's defaults elsewhere
     scen = jax.tree.map(lambda x: jnp.asarray(x, dtype=ROBOT.dtype), SCENARIO)
     padded = _padded_for_evaluation(scen)
     key = jax.random.key_data(jax.random.key(3))
