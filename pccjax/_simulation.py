@@ -31,6 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _chain
+from ._batching import compiler_options
 from ._actuation import _alpha_curvature
 from ._control import (
     PDController,
@@ -352,6 +353,9 @@ def simulate(
     to convert paper-chart data). The rollout is one ``lax.scan`` with a
     ``jax.checkpoint``-ed step, compiled once per (robot structure, controller
     type, reference kind, ``steps``); changing array values does not recompile.
+    Called from the host on CPU (not under ``jit``, ``vmap`` or ``grad``) it is
+    compiled with :func:`pccjax.compiler_options`; under a transformation the
+    enclosing ``jit`` decides (pass the options to it to get the same).
 
     Args:
       robot: the simulated robot (pytree; differentiable).
@@ -393,14 +397,24 @@ def simulate(
     mode, ref = _check_reference(reference, m, steps)
     ctrl_dyn, ctrl_static = _split(controller)
     ref_dyn, ref_static = _split(ref)
-    return _simulate(
-        robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0,
-        ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps,
-    )
+    args = (robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0)
+    kw = dict(ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps)
+    options = compiler_options()
+    if options is not None and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
+        # called from the host: compiled with pccjax.compiler_options() (faster to
+        # compile and run on CPU); under a transformation, the enclosing jit decides
+        try:
+            return _simulate_top(tuple(sorted(options.items())))(*args, **kw)
+        except ValueError as e:  # inside an enclosing jit with concrete inputs: no options there
+            if "top-level" not in str(e):
+                raise
+    return _simulate(*args, **kw)
 
 
-@functools.partial(jax.jit, static_argnames=("ctrl_static", "ref_static", "mode", "steps"))
-def _simulate(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps):
+_STATIC = ("ctrl_static", "ref_static", "mode", "steps")
+
+
+def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps):
     controller = _merge(ctrl_dyn, ctrl_static)
     ref_src = _merge(ref_dyn, ref_static)
     dtype = jnp.result_type(k0, kd0, robot.rest_length)
@@ -432,6 +446,15 @@ def _simulate(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_sta
     t = t0 + jnp.arange(steps + 1, dtype=dtype) * dt
     finite = jnp.all(jnp.isfinite(k)) & jnp.all(jnp.isfinite(kd))
     return Trajectory(t=t, k=k, kd=kd, f=f, reference=refs, info=info, finite=finite)
+
+
+_simulate = jax.jit(_simulate_impl, static_argnames=_STATIC)
+
+
+@functools.lru_cache(maxsize=None)
+def _simulate_top(options: tuple):
+    """:func:`_simulate` compiled with ``options`` (a sorted tuple of compiler options)."""
+    return jax.jit(_simulate_impl, static_argnames=_STATIC, compiler_options=dict(options))
 
 
 def trajectory_reference(fn: Callable, *, chart: str = "paper"):

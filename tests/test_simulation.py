@@ -313,10 +313,14 @@ def test_vmap_over_initial_states_and_references():
     def final(k, ref):
         return simulate(ONE, ctrl, State(k, jnp.zeros(3)), dt=DT, steps=steps, reference=ref).k[-1]
 
-    batched = jax.jit(jax.vmap(final))(k0, refs)
+    batched = jax.jit(jax.vmap(final))(k0, refs)  # a user's jit: XLA's default options
     for b in range(3):
+        # called from the host: compiled with pccjax.compiler_options() on CPU
         single = final(k0[b], Reference(*(x[b] for x in refs)))
         np.testing.assert_allclose(batched[b], single, rtol=1e-12, atol=1e-14)
+    # concrete inputs under an enclosing jit (no options allowed there) take the plain path
+    nested = jax.jit(lambda: final(k0[2], Reference(*(x[2] for x in refs))))()
+    np.testing.assert_allclose(nested, single, rtol=1e-12, atol=1e-14)
 
 
 def rollout_loss(robot, controller, x0, ref, steps):
