@@ -24,8 +24,9 @@ a feasible constant reference. Measured in one run:
   ``sum_nodes w m J^T (J_dot kd)`` with ``J`` by complex step and ``J_dot kd`` by a
   central finite difference of ``J`` along ``kd`` (h = 1e-6).
 
-Each figure is one timed run after compilation (no repeats, no tuning); the machine
-may be shared, so rerun for stable numbers. Run from the repository root:
+The 100-robot rollout and the gradient are the shortest of ``--repeats`` (default 2)
+runs after compilation, the other figures one run (no tuning); the machine may be
+shared, so rerun for stable numbers. Run from the repository root:
 
     python benchmarks/bench_sim.py            # default, about 3.5 minutes on 2 idle cores
     python benchmarks/bench_sim.py --robots 10 --no-grad
@@ -74,13 +75,18 @@ Q_REF = np.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])  # feasible (
 CPU_USE = {}  # label -> process CPU time / wall time of the last timed run
 
 
-def timed(fn, *args, label=None):
-    t, c = time.perf_counter(), time.process_time()
-    out = jax.block_until_ready(fn(*args))
-    wall = time.perf_counter() - t
-    if label:
-        CPU_USE[label] = (time.process_time() - c) / wall
-    return out, wall
+def timed(fn, *args, label=None, repeats=1):
+    """(output, the shortest wall time of ``repeats`` runs)."""
+    best = None
+    for _ in range(repeats):
+        t, c = time.perf_counter(), time.process_time()
+        out = jax.block_until_ready(fn(*args))
+        wall = time.perf_counter() - t
+        if best is None or wall < best:
+            best = wall
+            if label:
+                CPU_USE[label] = (time.process_time() - c) / wall
+    return out, best
 
 
 def compiled(fn, *args, options=None):
@@ -162,6 +168,9 @@ def main():
     ap.add_argument("--grad-seconds", type=float, default=0.2,
                     help="horizon [s] of the timed gradient (its compilation does not depend on it); "
                          "2.0 gives the full 2 s gradient, about 2 minutes more")
+    ap.add_argument("--repeats", type=int, default=2,
+                    help="runs of each 100-robot rollout and gradient after compilation; the shortest is "
+                         "reported (a single run on this shared VM varied by up to 15 %%)")
     ap.add_argument("--no-grad", action="store_true", help="skip the gradient (its compilation is the longest part)")
     ap.add_argument("--no-ynn-compare", action="store_true", help="skip the rerun with pccjax.compiler_options() (CPU)")
     args = ap.parse_args()
@@ -213,7 +222,7 @@ def main():
     x0_s = jax.device_put(x0_batch, shard)
     batched = jax.vmap(rollout)
     exeb, cb = compiled(batched, robots_s, x0_s)
-    trajb, tb = timed(exeb, robots_s, x0_s, label="batch")
+    trajb, tb = timed(exeb, robots_s, x0_s, label="batch", repeats=args.repeats)
     shards = [s.data.shape for s in trajb.k.addressable_shards]
     errb = float(jnp.abs(trajb.k[:, -1] - ref.k).max())
     print(f"{nb} robots x {args.seconds} s (vmap, sharded over {len(devices)} devices, shards {shards}): "
@@ -224,7 +233,7 @@ def main():
     if not args.no_grad:
         grad = jax.grad(loss)
         exeg, cg = compiled(grad, robots_s, x0_s)
-        g, tg = timed(exeg, robots_s, x0_s, label="grad")
+        g, tg = timed(exeg, robots_s, x0_s, label="grad", repeats=args.repeats)
         finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
         ratio = (tg / grad_steps) / (tb / steps)  # per step: both are linear in the horizon
         print(f"gradient of the {nb}-robot loss ({args.grad_seconds} s horizon) wrt every robot's parameters: "
@@ -234,9 +243,9 @@ def main():
         results.update(grad_ratio=ratio, compile=max(results["compile"], cg))
         if CPU_OPTIONS is not None and not args.no_ynn_compare:
             exeb2, cb2 = compiled(batched, robots_s, x0_s, options=CPU_OPTIONS)
-            _, tb2 = timed(exeb2, robots_s, x0_s)
+            _, tb2 = timed(exeb2, robots_s, x0_s, repeats=args.repeats)
             exeg2, cg2 = compiled(grad, robots_s, x0_s, options=CPU_OPTIONS)
-            g2, tg2 = timed(exeg2, robots_s, x0_s)
+            g2, tg2 = timed(exeg2, robots_s, x0_s, repeats=args.repeats)
             same = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)))
             print(f"  same, compiled with pccjax.compiler_options() = {CPU_OPTIONS}: forward {tb2:.2f} s (compile {cb2:.1f} s), gradient "
                   f"{tg2:.2f} s (compile {cg2:.1f} s), per step {(tg2 / grad_steps) / (tb2 / steps):.2f}x; "
