@@ -18,9 +18,10 @@ import numpy as np
 from jax.sharding import Mesh, PartitionSpec
 
 
-# XLA:CPU options of the library's own sample-evaluation executables (Alg. 1 and 2,
-# certify_box): the older loop emitters instead of the fusion emitters, and no YNNPACK
-# library fusions. For these graphs of small elementwise operations over a batch both
+# XLA:CPU options of the library's own executables called from the host (the Alg. 1 and
+# Alg. 2 evaluators, certify_box, simulate): the loop emitters instead of the fusion
+# emitters, and no YNNPACK library fusions. For these graphs of small elementwise
+# operations over a batch both
 # compile and run faster (measured, check_inclusion of 2^20 samples on two host
 # devices: compile ~2.4 -> ~1.8 s, run 0.61 -> 0.50 s), with the same verdicts and
 # the margins equal to round-off (the emitters order some operations differently;
