@@ -10,6 +10,7 @@ in cache. Results are identical to ``jax.vmap(fn)`` (same per-sample arithmetic)
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, Sequence
 
 import jax
@@ -41,6 +42,36 @@ def compiler_options(devices: Sequence[jax.Device] | None = None) -> dict | None
     (measured with ``benchmarks/bench_sim.py``, which prints both)."""
     devs = list(devices) if devices is not None else jax.devices()
     return dict(CPU_COMPILER_OPTIONS) if all(d.platform == "cpu" for d in devs) else None
+
+
+def host_jit(fun: Callable, **jit_kwargs) -> Callable:
+    """``jax.jit(fun, **jit_kwargs)`` that compiles with :func:`compiler_options` when
+    called from the host on CPU.
+
+    Under a transformation (a tracer among the arguments) it is the plain jit, so the
+    enclosing ``jit`` decides; so it is inside an enclosing jit with concrete
+    arguments too (JAX refuses compiler options on a nested jit). Results agree with
+    the plain jit to round-off.
+    """
+    plain = jax.jit(fun, **jit_kwargs)
+    tuned = {}
+
+    @functools.wraps(fun)
+    def call(*args, **kwargs):
+        options = compiler_options()
+        if options is None or any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((args, kwargs))):
+            return plain(*args, **kwargs)
+        key = tuple(sorted(options.items()))
+        if key not in tuned:
+            tuned[key] = jax.jit(fun, compiler_options=options, **jit_kwargs)
+        try:
+            return tuned[key](*args, **kwargs)
+        except ValueError as e:  # inside an enclosing jit with concrete arguments
+            if "top-level" not in str(e):
+                raise
+            return plain(*args, **kwargs)
+
+    return call
 
 
 def batched(

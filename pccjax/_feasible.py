@@ -525,15 +525,14 @@ def _box_checks(scenario, q_lb, q_ub):
 
 
 @functools.lru_cache(maxsize=64)
-def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_box: bool = False,
-                      top_level: bool = True):
+def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_box: bool = False):
     """Batched (over samples, sharded over devices) verdict function:
     (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample
     (feasible (S,), reached (S, n_t), worst (S,)). With ``one_box`` the key and the box
     are shared by all samples (not batched): memory is O(S) bytes, not O(S n).
-    ``top_level``: called from the host, so compiled with
-    :func:`pccjax._batching.compiler_options` (JAX refuses options on a nested jit)."""
-    from ._batching import batched, compiler_options
+    Called from the host it compiles with :func:`pccjax.compiler_options`
+    (:func:`pccjax._batching.host_jit`)."""
+    from ._batching import batched, host_jit
 
     def one(robot, scenario, check_key, j, q_lb, q_ub):
         feasible, reached, worst = _sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
@@ -543,7 +542,7 @@ def _sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_
     axes = (None, None, None, 0, None, None) if one_box else (None, None, 0, 0, 0, 0)
     run = batched(one, in_axes=axes, chunk_size=chunk_size, devices=devices)
 
-    @functools.partial(jax.jit, compiler_options=compiler_options(devices) if top_level else None)
+    @host_jit
     def evaluate(*args):
         feasible, reached, worst = run(*args)
         return feasible, reached[:, :-1], worst
@@ -610,29 +609,21 @@ def check_inclusion(
     _validate_box(robot, "q_lb", q_lb, "q_ub", q_ub)
     scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
     key = _raw_key(key)
-    devs = None if devices is None else tuple(devices)
-    args = (robot, scenario, padded, key, q_lb, q_ub)
-    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args))
-    try:
-        return _inclusion_checker(variant, int(chunk_size), devs, not traced)(*args, n_check=int(n_check))
-    except ValueError as e:  # inside an enclosing jit with concrete inputs: no compiler options there
-        if traced or "top-level" not in str(e):
-            raise
-        return _inclusion_checker(variant, int(chunk_size), devs, False)(*args, n_check=int(n_check))
+    check = _inclusion_checker(variant, int(chunk_size), None if devices is None else tuple(devices))
+    return check(robot, scenario, padded, key, q_lb, q_ub, n_check=int(n_check))
 
 
 @functools.lru_cache(maxsize=64)
-def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None, top_level: bool):
+def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
     """Alg. 2 after the input checks as one executable per ``n_check``: the sample
     indices, the sharded evaluator and the verdict (separately they compiled three
-    more small executables, ~0.3 s of the first call). ``top_level``: called from the
-    host, so compiled with :func:`pccjax._batching.compiler_options`."""
-    from ._batching import compiler_options
+    more small executables, ~0.3 s of the first call). Called from the host it
+    compiles with :func:`pccjax.compiler_options` (:func:`pccjax._batching.host_jit`)."""
+    from ._batching import host_jit
 
-    evaluate = _sample_evaluator(variant, chunk_size, devices, True, False)
+    evaluate = _sample_evaluator(variant, chunk_size, devices, True)
 
-    @functools.partial(jax.jit, static_argnames=("n_check",),
-                       compiler_options=compiler_options(devices) if top_level else None)
+    @functools.partial(host_jit, static_argnames=("n_check",))
     def check(robot, scenario, padded, key, q_lb, q_ub, n_check):
         j = jnp.arange(n_check, dtype=jnp.uint32)
         feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)

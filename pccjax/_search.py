@@ -49,7 +49,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _threefry
-from ._batching import batched, compiler_options
+from ._batching import batched, host_jit
 from ._feasible import config_margins
 from ._kinematics import tip_position
 from ._planning import constrained_ik
@@ -128,7 +128,7 @@ def _block_fn(k: int, chunk_size: int, devices: tuple | None):
     compilation per block shape, shared by the samples and the corner/face points)."""
     evaluate = _evaluator(chunk_size, devices)
 
-    @functools.partial(jax.jit, compiler_options=compiler_options(devices))
+    @host_jit
     def run(robot, scenario, qs, valid):
         act, clear, reached = evaluate(robot, scenario, qs)
         return _reduce(act, clear, reached, qs, valid, k)

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import _chain
-from ._batching import compiler_options
+from ._batching import host_jit
 from ._actuation import _alpha_curvature
 from ._control import (
     PDController,
@@ -397,21 +397,10 @@ def simulate(
     mode, ref = _check_reference(reference, m, steps)
     ctrl_dyn, ctrl_static = _split(controller)
     ref_dyn, ref_static = _split(ref)
-    args = (robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0)
-    kw = dict(ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps)
-    options = compiler_options()
-    if options is not None and not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(args)):
-        # called from the host: compiled with pccjax.compiler_options() (faster to
-        # compile and run on CPU); under a transformation, the enclosing jit decides
-        try:
-            return _simulate_top(tuple(sorted(options.items())))(*args, **kw)
-        except ValueError as e:  # inside an enclosing jit with concrete inputs: no options there
-            if "top-level" not in str(e):
-                raise
-    return _simulate(*args, **kw)
-
-
-_STATIC = ("ctrl_static", "ref_static", "mode", "steps")
+    return _simulate(
+        robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0,
+        ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps,
+    )
 
 
 def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps):
@@ -448,13 +437,9 @@ def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, re
     return Trajectory(t=t, k=k, kd=kd, f=f, reference=refs, info=info, finite=finite)
 
 
-_simulate = jax.jit(_simulate_impl, static_argnames=_STATIC)
-
-
-@functools.lru_cache(maxsize=None)
-def _simulate_top(options: tuple):
-    """:func:`_simulate` compiled with ``options`` (a sorted tuple of compiler options)."""
-    return jax.jit(_simulate_impl, static_argnames=_STATIC, compiler_options=dict(options))
+# called from the host: compiled with pccjax.compiler_options() (faster to compile and
+# run on CPU); under a transformation the enclosing jit decides
+_simulate = host_jit(_simulate_impl, static_argnames=("ctrl_static", "ref_static", "mode", "steps"))
 
 
 def trajectory_reference(fn: Callable, *, chart: str = "paper"):

@@ -115,6 +115,7 @@ import numpy as np
 import optax
 
 from . import _chain
+from ._batching import host_jit
 from ._control import State, _compensation
 from ._dynamics import _damping_diag, _node_weights, _stiffness_diag
 from ._robot import Robot
@@ -1061,7 +1062,7 @@ def _rollout_eval_fn(robot0, key):
             value, grad = _rollout_value_and_grad(key.spec, variables, J)
             return value, grad, J
 
-        hit = _STEP_CACHE[cache_key] = jax.jit(evaluate)
+        hit = _STEP_CACHE[cache_key] = host_jit(evaluate)
     return hit
 
 
@@ -1080,7 +1081,7 @@ def _value_and_grad_fn(robot0, key):
                 return value, grad
 
         else:
-            hit = jax.jit(jax.value_and_grad(_loss_fn(robot0, key)))
+            hit = host_jit(jax.value_and_grad(_loss_fn(robot0, key)))
         _STEP_CACHE[cache_key] = hit
     return hit
 
@@ -1106,7 +1107,7 @@ def _step_fn(robot0, key, optimizer, linesearch):
 
     if linesearch:
 
-        @jax.jit
+        @host_jit
         def step(variables, state, aux):
             f = lambda v: loss(v, aux)
             value, grad = optax.value_and_grad_from_state(f)(variables, state=state)
@@ -1119,7 +1120,7 @@ def _step_fn(robot0, key, optimizer, linesearch):
     else:
         vg = _value_and_grad_fn(robot0, key)
 
-        @jax.jit
+        @host_jit
         def update(variables, state, value, grad):
             if extra:
                 updates, new_state = optimizer.update(grad, state, variables, value=value, grad=grad)

@@ -301,9 +301,9 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
     lb, ub = jnp.array([0.0, 0.0, -0.5] * 3), jnp.array([6.28, 1.2, 0.0] * 3)
     j = jnp.arange(2048, dtype=jnp.uint32)
     args = (ROBOT, padded, key, j, lb, ub)
-    with_options = _sample_evaluator("curvature", 256, None, True, True)(*args)
-    default = _sample_evaluator("curvature", 256, None, True, False)
-    plain = jax.jit(lambda *a: default(*a))(*args)  # nested: XLA's defaults
+    evaluate = _sample_evaluator("curvature", 256, None, True)
+    with_options = evaluate(*args)  # from the host: compiler_options()
+    plain = jax.jit(lambda *a: evaluate(*a))(*args)  # nested: XLA's defaults
     np.testing.assert_array_equal(np.asarray(with_options[0]), np.asarray(plain[0]))
     np.testing.assert_array_equal(np.asarray(with_options[1]), np.asarray(plain[1]))
     np.testing.assert_allclose(np.asarray(with_options[2]), np.asarray(plain[2]), rtol=1e-13, atol=1e-15)
