@@ -13,6 +13,7 @@ Used by ``pccjax feasible --scenario FILE``, ``pccjax certify`` and Fig. 7.
 
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -39,7 +40,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     from pccjax import plotting
     from pccjax._feasible import find_feasible_box
     from pccjax._scenario import padded_for_evaluation
-    from pccjax._search import _cut, grow_box
+    from pccjax._search import _cut_violations, grow_box
     from pccjax._workspace import tip_workspace, voxel_volume
 
     b = BUDGETS[_common.check_size(size)]
@@ -73,18 +74,23 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     if grown.status == "found" and not chosen[2]["certified"]:
         # no candidate certified: cut the violations out of the grown box (as grow_box's
         # own final checks do, never into its anchor box), certifying again after each cut
-        r, c = grown, next(c for g, n, c in tried if n == "grow")
+        cuts = itertools.count(1)
+
+        def graded(c):
+            bad = c["violating_configuration"]
+            return c, None if bad is None else np.asarray(bad)
+
+        def check(lb, ub):
+            return graded(certify(robot, scenario, (lb, ub), jax.random.fold_in(k_cert, next(cuts)), b["n_certify"],
+                                  block_size=_common.CERTIFY_BLOCK[size]))
+
         scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
-        while not c["certified"] and c["violating_configuration"] is not None and m["repairs"] < MAX_REPAIRS:
-            lb, ub = _cut(robot, scen, np.asarray(r.q_lb), np.asarray(r.q_ub), np.asarray(grown.anchor_lb),
-                          np.asarray(grown.anchor_ub), np.asarray(c["violating_configuration"]))
-            d = ub - lb
-            r = r._replace(q_lb=lb, q_ub=ub, objective=float(0.5 * d @ d))
-            c = certify(robot, scenario, (lb, ub), jax.random.fold_in(k_cert, m["repairs"] + 1), b["n_certify"],
-                        block_size=_common.CERTIFY_BLOCK[size])
-            m["repairs"] += 1
+        lb, ub, c, m["repairs"] = _cut_violations(
+            robot, scen, np.asarray(grown.q_lb), np.asarray(grown.q_ub), np.asarray(grown.anchor_lb),
+            np.asarray(grown.anchor_ub), check, graded(next(c for g, n, c in tried if n == "grow")), MAX_REPAIRS)
         if c["certified"]:
-            chosen = (r, "grow, repaired", c)
+            d = ub - lb
+            chosen = (grown._replace(q_lb=lb, q_ub=ub, objective=float(0.5 * d @ d)), "grow, repaired", c)
             tried.append(chosen)
     res, m["method"], cert = chosen
     m["rejected"] = [{"method": n, "objective": float(r.objective), "min_margin": c["min_margin"]}

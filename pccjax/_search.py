@@ -825,11 +825,14 @@ def grow_box(
     if n_final:
         checks_left = lambda: (n_check_budget - n_eval) // final_cost  # noqa: E731
         keep = min(n_shrink, 2)  # checks kept for the bisection
-        c = final_check(lb, ub)  # the reserve pays for it
-        while not c.all_feasible and n_repairs < max_repairs and checks_left() > keep:
-            lb, ub = _cut(robot, scen, lb, ub, a_lb, a_ub, c.violating_q)
-            n_repairs += 1
-            c = final_check(lb, ub)
+
+        def graded_check(b_lb, b_ub):
+            c = final_check(b_lb, b_ub)
+            return c, None if c.all_feasible else c.violating_q
+
+        # the reserve pays for the first check
+        lb, ub, c, n_repairs = _cut_violations(robot, scen, lb, ub, a_lb, a_ub, graded_check, graded_check(lb, ub),
+                                               max_repairs, lambda: checks_left() > keep)
         if not c.all_feasible:
             # the largest box on the segment from the anchor box (t = 0, passed its
             # final check) to this one that passes (bisection while the budget lasts)
@@ -851,6 +854,23 @@ def grow_box(
             lb, ub = toward_anchor(good)
     d = ub - lb
     return GrowResult(lb, ub, float(0.5 * d @ d), n_tests, n_pass, STATUS_FOUND, n_eval, a_lb, a_ub, n_repairs)
+
+
+def _cut_violations(robot, scenario, lb, ub, a_lb, a_ub, check, first, max_cuts: int, can_check=lambda: True):
+    """Cuts the violating configuration a check found out of the box ``[lb, ub]``
+    (:func:`_cut`, never into the anchor box ``[a_lb, a_ub]``) and checks again, at
+    most ``max_cuts`` times and while ``can_check()``.
+
+    ``check(lb, ub) -> (result, violating configuration (3n,) or None)``; ``first`` is
+    its value on ``[lb, ub]`` (padded ``scenario``). Returns ``(lb, ub, result, cuts)``
+    of the last box checked."""
+    result, q = first
+    cuts = 0
+    while q is not None and cuts < max_cuts and can_check():
+        lb, ub = _cut(robot, scenario, lb, ub, a_lb, a_ub, q)
+        cuts += 1
+        result, q = check(lb, ub)
+    return lb, ub, result, cuts
 
 
 def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
