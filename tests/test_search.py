@@ -266,6 +266,32 @@ def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
         upper = q[1] - lb[1] >= 0.5 * (ub[1] - lb[1])
         np.testing.assert_array_equal(out[2::3], (ub if upper else lb)[2::3])
 
+
+def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
+    from pccjax._scenario import padded_for_evaluation
+    from pccjax._search import _slab_samples
+
+    scen = padded_for_evaluation(SCEN)
+    key = jax.random.key_data(jax.random.key(2))
+    # a slab with theta = 0 exactly (zero-width theta and phi ranges): the aligned samples
+    # are the straight pose, dL at its upper bound; values finite and the pose feasible
+    lo, hi = jnp.array([0.0, 0.0, -0.2]), jnp.array([0.0, 0.0, -0.1])
+    w, q, starts, _ = _slab_samples(ONE, scen, key, lo, hi, n=16)
+    assert np.isfinite(float(w)) and float(w) >= 0 and np.all(np.isfinite(np.asarray(starts)))
+    # theta's upper bound at pi: the aligned samples sit on the singular alpha, reported
+    # infeasible with SINGULAR_MARGIN; the slab's worst margin is finite and negative
+    from pccjax._actuation import SINGULAR_MARGIN
+    from pccjax._search import _aligned_sample, _point_eval
+
+    lo, hi = jnp.array([0.0, 2.0, -0.2]), jnp.array([1.0, np.pi, -0.1])
+    w, q, _, _ = _slab_samples(ONE, scen, key, lo, hi, n=16)
+    assert np.isfinite(float(w)) and float(w) < 0
+    aligned = _aligned_sample(0.5 * (lo + hi), lo, hi)
+    assert float(aligned[1]) == np.pi
+    act, clear, _ = _point_eval(ONE, scen, aligned)
+    assert float(act) == SINGULAR_MARGIN and np.isfinite(float(clear))
+
+
 def test_certify_without_corners_and_a_small_budget_growth():
     # corners=False: the face centres, the centre and the aligned points only (no
     # 2^(3n) corners), and the minimum margin is that of exactly those points
