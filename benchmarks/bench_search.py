@@ -38,6 +38,7 @@ configuration).
 
     python benchmarks/bench_search.py                  # default sizes
     python benchmarks/bench_search.py --trials 200 --checks 200 --samples 100000
+    python benchmarks/bench_search.py --files experiments/scenarios/*.toml   # every scenario file
 """
 
 from __future__ import annotations
@@ -70,18 +71,20 @@ LEAN = dict(n_slab=16, n_pgd=8, n_final=32, final_corners=False, final_starts=2,
             final_reserve=2)
 
 
-def scenarios():
+def scenarios(files=None):
+    """name -> (robot, scenario): the three benchmark scenarios, or the given files."""
+    if files:
+        return {Path(f).stem: load_scenario(f) for f in files}
     d = ROOT / "experiments" / "scenarios"
     robot, free = load_scenario(d / "free_straight.toml")
     _, wall = load_scenario(d / "wall_target.toml")
     wall_only = wall.replace(targets=np.zeros((0, 2, 3)))
-    return robot, {"free_straight": free, "wall_straight": wall_only, "wall_target": wall}
+    return {"free_straight": (robot, free), "wall_straight": (robot, wall_only), "wall_target": (robot, wall)}
 
 
 def run(args):
-    robot, scens = scenarios()
     rows = []
-    for name, scen in scens.items():
+    for name, (robot, scen) in scenarios(args.files).items():
         if args.only and name not in args.only:
             continue
         key = jax.random.key(args.seed)
@@ -151,6 +154,8 @@ def main():
     ap.add_argument("--samples", type=int, default=10**6, help="certification samples per box")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--only", nargs="*", help="scenario names to run")
+    ap.add_argument("--files", nargs="*", help="scenario TOML files to run instead of the three benchmark "
+                                                "scenarios (e.g. experiments/scenarios/*.toml)")
     ap.add_argument("--json", type=str, default=None, help="write the results here")
     args = ap.parse_args()
     print(f"jax {jax.__version__}, devices {jax.devices()}, Alg. 1 {args.trials} x {args.checks}, "
