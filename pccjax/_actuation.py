@@ -23,7 +23,7 @@ import numpy as np
 from jax.scipy.linalg import block_diag
 
 from ._dynamics import gravity_vector, stiffness_matrix
-from ._kinematics import _check_chart, _check_config, from_curvature, to_curvature
+from ._kinematics import check_chart, check_config, from_curvature, to_curvature
 from ._robot import Robot
 from ._special import sinc3_sq, sinc_sq
 from ._trig import sincos
@@ -32,13 +32,13 @@ SINGULAR_MARGIN = -1.0
 """Actuation margin [N m] reported for a segment at a singularity of alpha (theta = pi, 2 pi)."""
 
 
-def _default_singular_tol(dtype) -> float:
+def default_singular_tol(dtype) -> float:
     """``sqrt(eps)`` of ``dtype``: alpha counts as singular where ``|sin(theta) / theta|``
     is below it (and theta > 1)."""
     return float(np.sqrt(np.finfo(np.dtype(dtype)).eps))
 
 
-def _singular_curvature(k, singular_tol: float):
+def singular_curvature(k, singular_tol: float):
     """(...,) bool: alpha is singular at the curvature-chart segment configurations
     k (..., 3): ``|sin(theta) / theta| <= singular_tol`` with ``theta^2 = kx^2 + ky^2 > 1``
     (theta = pi, 2 pi, ...; the same test as the feasibility checks' on theta)."""
@@ -63,7 +63,7 @@ def chamber_matrix(delta):
 
 
 def _segment_config(q_i, chart):
-    _check_chart(chart)
+    check_chart(chart)
     q_i = jnp.asarray(q_i)
     if q_i.shape != (3,):
         raise ValueError(f"q_i: expected shape (3,), got {q_i.shape}")
@@ -87,7 +87,7 @@ def _alpha_paper(q_i, rest_length):
     )
 
 
-def _alpha_curvature(k_i, rest_length):
+def alpha_curvature(k_i, rest_length):
     kx, ky, dl = k_i[0], k_i[1], k_i[2]
     L = rest_length + dl
     u = kx * kx + ky * ky
@@ -115,11 +115,11 @@ def alpha(q_i, rest_length, *, chart: str = "paper"):
       (3, 3) ``alpha`` with ``tau_i = alpha @ tau_xyz``.
     """
     q_i = _segment_config(q_i, chart)
-    fn = _alpha_paper if chart == "paper" else _alpha_curvature
+    fn = _alpha_paper if chart == "paper" else alpha_curvature
     return fn(q_i, jnp.asarray(rest_length, dtype=q_i.dtype))
 
 
-def _alpha_inv_paper(q_i, rest_length):
+def alpha_inv_paper(q_i, rest_length):
     phi, th, dl = q_i[0], q_i[1], q_i[2]
     L = rest_length + dl
     zero = th == 0
@@ -139,7 +139,7 @@ def _alpha_inv_paper(q_i, rest_length):
     )
 
 
-def _alpha_inv_curvature(k_i, rest_length):
+def alpha_inv_curvature(k_i, rest_length):
     kx, ky, dl = k_i[0], k_i[1], k_i[2]
     L = rest_length + dl
     u = kx * kx + ky * ky
@@ -176,7 +176,7 @@ def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
       (3, 3).
     """
     q_i = _segment_config(q_i, chart)
-    fn = _alpha_inv_paper if chart == "paper" else _alpha_inv_curvature
+    fn = alpha_inv_paper if chart == "paper" else alpha_inv_curvature
     return fn(q_i, jnp.asarray(rest_length, dtype=q_i.dtype))
 
 
@@ -191,8 +191,8 @@ def actuation_matrix(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3n, 4n) with ``tau = g(q) f`` (generalized forces in ``chart``).
     """
-    q_seg = _check_config(robot, q, chart).reshape(-1, 3)
-    fn = _alpha_paper if chart == "paper" else _alpha_curvature
+    q_seg = check_config(robot, q, chart).reshape(-1, 3)
+    fn = _alpha_paper if chart == "paper" else alpha_curvature
     blocks = [
         fn(q_seg[i], robot.rest_length[i]) @ chamber_matrix(robot.delta[i])
         for i in range(robot.n_segments)
@@ -220,7 +220,7 @@ def steady_state_wrench(robot: Robot, q, *, chart: str = "paper", variant: str =
 
     if variant not in ("curvature", "paper"):
         raise ValueError(f"variant: must be 'curvature' or 'paper', got {variant!r}")
-    q = _check_config(robot, q, chart)
+    q = check_config(robot, q, chart)
     n = robot.n_segments
     work = variant
     if work == "curvature":
@@ -228,6 +228,6 @@ def steady_state_wrench(robot: Robot, q, *, chart: str = "paper", variant: str =
     else:
         x = from_curvature(q) if chart == "curvature" else q
     tau = stiffness_matrix(robot, chart=work) @ x + gravity_vector(robot, x, chart=work)
-    inv = _alpha_inv_curvature if work == "curvature" else _alpha_inv_paper
+    inv = alpha_inv_curvature if work == "curvature" else alpha_inv_paper
     xs, ts = x.reshape(n, 3), tau.reshape(n, 3)
     return jnp.stack([inv(xs[i], robot.rest_length[i]) @ ts[i] for i in range(n)])

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ._kinematics import _as_curvature
+from ._kinematics import as_curvature
 from ._robot import Robot
 from ._special import sca
 from ._trig import sincos
@@ -51,7 +51,7 @@ def arc_centroid(k_i, length):
     return (length + dl) * jnp.stack([-kx * A, -ky * A, C])
 
 
-def _dk_dq(q_i):
+def dk_dq(q_i):
     """E = dk/dq (3, 3) of one segment in the paper's chart."""
     s, c = sincos(q_i[0])
     th = q_i[1]
@@ -145,7 +145,7 @@ def _local(k, rest_length, s):
     return rho, P[:, -1], dP[:, -1], P[:, :-1], dP[:, :-1], omega, a, da
 
 
-def _cross_cols(w, x):
+def cross_cols(w, x):
     """w x x for the columns of w (..., 3, c) and a vector x (..., 3) -> (..., 3, c)."""
     w0, w1, w2 = w[..., 0, :], w[..., 1, :], w[..., 2, :]
     x0, x1, x2 = x[..., 0, None], x[..., 1, None], x[..., 2, None]
@@ -186,11 +186,11 @@ def segments(robot: Robot, q, chart: str, s):
     empty (no nodes: gravity only).
     """
     n = robot.n_segments
-    k = _as_curvature(robot, q, chart)
+    k = as_curvature(robot, q, chart)
     dtype = k.dtype
     rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = _local(k, robot.rest_length, s)
     if chart == "paper":
-        E = jax.vmap(_dk_dq)(jnp.asarray(q).reshape(n, 3))  # (n, 3, 3)
+        E = jax.vmap(dk_dq)(jnp.asarray(q).reshape(n, 3))  # (n, 3, 3)
         dt_end = _mm(dt_end, E)
         dt_nodes = _mm(dt_nodes, E[:, None])
         omega_local = _mm(omega_local, E)
@@ -211,7 +211,7 @@ def segments(robot: Robot, q, chart: str, s):
             Rws.append(_mm(Rws[j], rho[j]))
     Rw, ow, o_end = jnp.stack(Rws), jnp.stack(ows[:-1]), jnp.stack(ows[1:])
     omega = _mm(Rw, omega_local)
-    v0 = _mm(Rw, dt_end) - _cross_cols(omega, o_end)
+    v0 = _mm(Rw, dt_end) - cross_cols(omega, o_end)
     nodes = ow[:, None, :] + _mv(Rw[:, None], t_nodes)
     node_vel = _mm(Rw[:, None], dt_nodes)
     centroid = ow + _mv(Rw, cen)

@@ -33,15 +33,15 @@ import jax
 import jax.numpy as jnp
 
 from . import _chain
-from ._actuation import SINGULAR_MARGIN, _alpha_inv_curvature, _default_singular_tol, _singular_curvature
+from ._actuation import SINGULAR_MARGIN, alpha_inv_curvature, default_singular_tol, singular_curvature
 from ._allocation import admissible_margin, allocate
 from ._dynamics import (
-    _damping_diag,
-    _node_weights,
-    _stiffness_diag,
+    damping_diag,
+    node_weights,
+    stiffness_diag,
     mass_matrix,
 )
-from ._kinematics import _check_chart, _check_config, to_curvature
+from ._kinematics import check_chart, check_config, to_curvature
 from ._robot import Robot
 
 
@@ -144,8 +144,8 @@ def default_gains(robot: Robot, *, bandwidth: float = 5.0, damping_ratio: float 
         raise ValueError(f"damping_ratio: must be > 0, got {damping_ratio}")
     zero = jnp.zeros(3 * robot.n_segments, dtype=robot.dtype)
     b = jnp.diag(mass_matrix(robot, zero, chart="curvature"))
-    K = _stiffness_diag(robot, "curvature")
-    D = _damping_diag(robot, zero, "curvature")
+    K = stiffness_diag(robot, "curvature")
+    D = damping_diag(robot, zero, "curvature")
     kp = jnp.maximum(bandwidth**2 * b - K, 0.0)
     kd = jnp.maximum(2.0 * damping_ratio * bandwidth * b - D, 0.0)
     return Gains(kp=kp, kd=kd)
@@ -165,7 +165,7 @@ def _check_gains(robot: Robot, gains) -> Gains:
     return Gains(kp, kd)
 
 
-def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
+def compensation_torque(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     """``B(q) qdd_ref + C(q, qd) qd_ref + G(q)`` in ``chart``, (3n,).
 
     One forward-mode pass over the chain (pccjax._chain, along ``qd``), then the
@@ -175,26 +175,26 @@ def _compensation(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     ``J_dot qd_ref`` is linear in ``qd_ref``) plus G: B itself is never formed, so
     neither is its derivative in a gradient.
     """
-    s, mw = _node_weights(robot, q.dtype)
+    s, mw = node_weights(robot, q.dtype)
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
-    return _compensation_terms(robot, segs, dsegs, mw, qd_ref, qdd_ref)
+    return compensation_terms(robot, segs, dsegs, mw, qd_ref, qdd_ref)
 
 
-def _compensation_terms(robot: Robot, segs, dsegs, mw, qd_ref, qdd_ref):
+def compensation_terms(robot: Robot, segs, dsegs, mw, qd_ref, qdd_ref):
     """``B qdd_ref + C(q, qd) qd_ref + G`` (3n,) from the chain at ``q`` and its
     derivative along ``qd`` (``segs``, ``dsegs``) and the node mass weights."""
     return _chain.inertial_force(robot, segs, dsegs, mw, qd_ref, qdd_ref) + _chain.gravity(robot, segs)
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):
-    compensation = _compensation(robot, q, qd, qd_ref, qdd_ref, chart)
-    return _pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart)
+    compensation = compensation_torque(robot, q, qd, qd_ref, qdd_ref, chart)
+    return pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart)
 
 
-def _pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart):
+def pd_torque(robot, gains, q, qd, q_ref, qd_ref, compensation, chart):
     """Eq. 17 given ``compensation = B(q) qdd_ref + C(q, qd) qd_ref + G(q)``."""
-    K = _stiffness_diag(robot, chart)
-    D = _damping_diag(robot, q, chart)
+    K = stiffness_diag(robot, chart)
+    D = damping_diag(robot, q, chart)
     return gains.kp * (q_ref - q) + gains.kd * (qd_ref - qd) + K * q_ref + D * qd_ref + compensation
 
 
@@ -220,10 +220,10 @@ def pd_compensation(robot: Robot, gains: Gains, q, qd, q_ref, qd_ref, qdd_ref, *
     Returns:
       (3n,) generalized forces ``tau`` in ``chart``.
     """
-    _check_chart(chart)
+    check_chart(chart)
     gains = _check_gains(robot, gains)
     names = ("q", "qd", "q_ref", "qd_ref", "qdd_ref")
-    args = [_check_config(robot, x, chart, name) for x, name in zip((q, qd, q_ref, qd_ref, qdd_ref), names)]
+    args = [check_config(robot, x, chart, name) for x, name in zip((q, qd, q_ref, qd_ref, qdd_ref), names)]
     return _pd_compensation_jit(robot, gains, *args, chart=chart)
 
 
@@ -280,7 +280,7 @@ def reference_from_paper(q_ref, qd_ref=None, qdd_ref=None) -> Reference:
     return Reference(k, kd, kdd)
 
 
-def _as_pair(x, name):
+def as_pair(x, name):
     if isinstance(x, State):
         return x
     if isinstance(x, (tuple, list)) and len(x) == 2:
@@ -288,7 +288,7 @@ def _as_pair(x, name):
     raise ValueError(f"{name}: expected State(k, kd) or a pair, got {type(x).__name__}")
 
 
-def _as_reference(x, name="reference"):
+def as_reference(x, name="reference"):
     if isinstance(x, Reference):
         return x
     if isinstance(x, (tuple, list)) and len(x) == 3:
@@ -300,10 +300,10 @@ def _control_forces_curvature(robot: Robot, gains: Gains, state: State, referenc
     """The chain of Fig. 3 for curvature-chart state and reference (no checks)."""
     k, kd = state
     tau = _pd_compensation(robot, gains, k, kd, reference.k, reference.kd, reference.kdd, "curvature")
-    return _to_forces(robot, k, tau)
+    return to_forces(robot, k, tau)
 
 
-def _to_forces(robot: Robot, k, tau):
+def to_forces(robot: Robot, k, tau):
     """Sub-map 1 (``tau_xyz_i = alpha_k^-1(k_i) tau_i``) and the allocation: ``(f, info)``.
 
     Where alpha is singular (theta_i = pi, 2 pi: ``alpha_k^-1`` is unbounded, about
@@ -315,9 +315,9 @@ def _to_forces(robot: Robot, k, tau):
     """
     n = robot.n_segments
     ks = k.reshape(n, 3)
-    singular = _singular_curvature(ks, _default_singular_tol(ks.dtype))
+    singular = singular_curvature(ks, default_singular_tol(ks.dtype))
     stand_in = ks.at[:, :2].set(0.0)  # straight, same length
-    ainv = jax.vmap(_alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
+    ainv = jax.vmap(alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
     tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
     tau_xyz = jnp.where(singular[:, None], 0.0, tau_xyz)
     f, feasible = allocate(robot, tau_xyz)
@@ -327,13 +327,13 @@ def _to_forces(robot: Robot, k, tau):
 
 
 def _validated_inputs(robot, gains, state, reference, chart):
-    _check_chart(chart)
+    check_chart(chart)
     gains = _check_gains(robot, gains)
-    state = _as_pair(state, "state")
-    reference = _as_reference(reference)
-    q = _check_config(robot, state[0], chart, "state.k")
-    qd = _check_config(robot, state[1], chart, "state.kd")
-    ref = [_check_config(robot, x, chart, f"reference.{f}") for x, f in zip(reference, Reference._fields)]
+    state = as_pair(state, "state")
+    reference = as_reference(reference)
+    q = check_config(robot, state[0], chart, "state.k")
+    qd = check_config(robot, state[1], chart, "state.kd")
+    ref = [check_config(robot, x, chart, f"reference.{f}") for x, f in zip(reference, Reference._fields)]
     return gains, State(q, qd), Reference(*ref)
 
 

@@ -23,11 +23,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._kinematics import (
-    _as_curvature,
-    _base_frames,
-    _check_chart,
-    _check_config,
-    _points_on_segments,
+    as_curvature,
+    base_frames,
+    check_chart,
+    check_config,
+    points_on_segments,
 )
 from . import _chain
 from ._robot import Robot
@@ -39,7 +39,7 @@ def _gauss_legendre(order: int):
     return 0.5 * (x + 1.0), 0.5 * w  # nodes on [0, 1], weights summing to 1
 
 
-def _node_weights(robot: Robot, dtype):
+def node_weights(robot: Robot, dtype):
     """Mass weight of every quadrature node: (n, m) = m_i * w_j, and nodes (m,)."""
     s, w = _gauss_legendre(robot.quad_order)
     s, w = jnp.asarray(s, dtype=dtype), jnp.asarray(w, dtype=dtype)
@@ -50,7 +50,7 @@ def _mass_points_fn(robot: Robot, chart: str, s):
     """q (3n,) -> positions (n, m, 3) of the quadrature nodes, base frame."""
 
     def points(q):
-        return _points_on_segments(robot, _as_curvature(robot, q, chart), s)
+        return points_on_segments(robot, as_curvature(robot, q, chart), s)
 
     return points
 
@@ -65,7 +65,7 @@ def _node_jacobians(robot: Robot, q, chart: str, s):
     n, m = robot.n_segments, segs.nodes.shape[1]
     c = segs.node_vel.shape[-1]
     # rigid[i, j] (m, 3, c): motion of the nodes of segment i under the coordinates of j
-    rigid = _chain._cross_cols(segs.omega[None, :, None], segs.nodes[:, None]) + segs.v0[None, :, None]
+    rigid = _chain.cross_cols(segs.omega[None, :, None], segs.nodes[:, None]) + segs.v0[None, :, None]
     own = segs.node_vel[:, None] * jnp.eye(n, dtype=segs.nodes.dtype)[:, :, None, None, None]
     i_idx = np.arange(n)
     below = (i_idx[None, :] < i_idx[:, None])[:, :, None, None, None]  # j < i
@@ -87,8 +87,8 @@ def mass_matrix(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3n, 3n) [kg, kg m, kg m^2 entries by coordinate units].
     """
-    q = _check_config(robot, q, chart)
-    s, mw = _node_weights(robot, q.dtype)
+    q = check_config(robot, q, chart)
+    s, mw = node_weights(robot, q.dtype)
     return _chain.mass_matrix(robot, _chain.segments(robot, q, chart, s), mw)
 
 
@@ -106,9 +106,9 @@ def coriolis_matrix(robot: Robot, q, qd, *, chart: str = "paper"):
     Returns:
       (3n, 3n).
     """
-    q = _check_config(robot, q, chart)
-    qd = _check_config(robot, qd, chart, "qd")
-    s, mw = _node_weights(robot, q.dtype)
+    q = check_config(robot, q, chart)
+    qd = check_config(robot, qd, chart, "qd")
+    s, mw = node_weights(robot, q.dtype)
     jac = lambda x: _node_jacobians(robot, x, chart, s)
     J, Jd = jax.jvp(jac, (q,), (qd,))
     return jnp.einsum("ij,ijak,ijal->kl", mw, J, Jd)
@@ -123,8 +123,8 @@ def _node_accelerations(robot: Robot, q, qd, chart: str, s):
 
 def _potential_gravity(robot: Robot, q, chart: str):
     """Gravitational energy -sum_i m_i g . centroid_i (exact arc centroids)."""
-    k = _as_curvature(robot, q, chart)
-    Rs, os = _base_frames(robot, k)
+    k = as_curvature(robot, q, chart)
+    Rs, os = base_frames(robot, k)
     centroids = [os[i] + Rs[i] @ _chain.arc_centroid(k[i], robot.rest_length[i]) for i in range(robot.n_segments)]
     return -jnp.dot(robot.mass, jnp.stack(centroids) @ robot.gravity)
 
@@ -139,7 +139,7 @@ def gravity_vector(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3n,) [N m for angles and curvatures, N for lengths].
     """
-    q = _check_config(robot, q, chart)
+    q = check_config(robot, q, chart)
     no_nodes = jnp.zeros((0,), dtype=q.dtype)  # the exact centroids need no quadrature
     return _chain.gravity(robot, _chain.segments(robot, q, chart, no_nodes))
 
@@ -152,13 +152,13 @@ def _curvature_sq(robot: Robot, q, chart: str):
     return qs[:, 0] ** 2 + qs[:, 1] ** 2
 
 
-def _stiffness_diag(robot: Robot, chart: str):
+def stiffness_diag(robot: Robot, chart: str):
     kb, ka = robot.bend_stiffness, robot.axial_stiffness
     first = jnp.zeros_like(kb) if chart == "paper" else kb
     return jnp.stack([first, kb, ka], axis=-1).reshape(-1)
 
 
-def _damping_diag(robot: Robot, q, chart: str):
+def damping_diag(robot: Robot, q, chart: str):
     db, da = robot.bend_damping, robot.axial_damping
     first = db * _curvature_sq(robot, q, chart) if chart == "paper" else db
     return jnp.stack([first, db, da], axis=-1).reshape(-1)
@@ -175,8 +175,8 @@ def stiffness_matrix(robot: Robot, *, chart: str = "paper"):
     Returns:
       (3n, 3n).
     """
-    _check_chart(chart)
-    return jnp.diag(_stiffness_diag(robot, chart))
+    check_chart(chart)
+    return jnp.diag(stiffness_diag(robot, chart))
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -193,8 +193,8 @@ def damping_matrix(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3n, 3n).
     """
-    q = _check_config(robot, q, chart)
-    return jnp.diag(_damping_diag(robot, q, chart))
+    q = check_config(robot, q, chart)
+    return jnp.diag(damping_diag(robot, q, chart))
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -208,9 +208,9 @@ def energy(robot: Robot, q, qd, *, chart: str = "paper"):
       ``(kinetic, potential)``, scalars; potential = gravity + elastic
       (``1/2 k_bend theta^2 + 1/2 k_axial dL^2`` per segment).
     """
-    q = _check_config(robot, q, chart)
-    qd = _check_config(robot, qd, chart, "qd")
-    s, mw = _node_weights(robot, q.dtype)
+    q = check_config(robot, q, chart)
+    qd = check_config(robot, qd, chart, "qd")
+    s, mw = node_weights(robot, q.dtype)
     v = jax.jvp(_mass_points_fn(robot, chart, s), (q,), (qd,))[1]
     kinetic = 0.5 * jnp.sum(mw * jnp.sum(v * v, axis=-1))
     dl = q.reshape(robot.n_segments, 3)[:, 2]
@@ -277,7 +277,7 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
 
     First derivatives (forward and reverse) come from the implicit equation
     ``ID(q, qd, qdd) = tau`` rather than from the explicit ``B^-1 (...)``: see
-    :func:`_accelerations`.
+    :func:`chain_accelerations`.
 
     Args:
       q, qd: (3n,) configuration and velocity in ``chart``.
@@ -286,13 +286,13 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
     Returns:
       (3n,) accelerations.
     """
-    q = _check_config(robot, q, chart)
-    qd = _check_config(robot, qd, chart, "qd")
-    tau = _check_config(robot, tau, chart, "tau")
-    s, mw = _node_weights(robot, q.dtype)
+    q = check_config(robot, q, chart)
+    qd = check_config(robot, qd, chart, "qd")
+    tau = check_config(robot, tau, chart, "tau")
+    s, mw = node_weights(robot, q.dtype)
     # one forward-mode pass over the chain gives B, G and the node accelerations
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
-    return _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau)
+    return chain_accelerations(chart, robot, segs, dsegs, mw, q, qd, tau)
 
 
 def _inverse_dynamics(chart, robot, segs, dsegs, mw, q, qd, qdd):
@@ -301,8 +301,8 @@ def _inverse_dynamics(chart, robot, segs, dsegs, mw, q, qd, qdd):
     return (
         _chain.inertial_force(robot, segs, dsegs, mw, qd, qdd)
         + _chain.gravity(robot, segs)
-        + _stiffness_diag(robot, chart) * q
-        + _damping_diag(robot, q, chart) * qd
+        + stiffness_diag(robot, chart) * q
+        + damping_diag(robot, q, chart) * qd
     )
 
 
@@ -315,7 +315,7 @@ def _straight_phi(robot: Robot, q, chart: str):
 
 
 @functools.partial(jax.custom_jvp, nondiff_argnums=(0,))
-def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
+def chain_accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
     """``qdd`` (3n,) of eq. 1 at ``(q, qd)`` from the chain at ``q`` (``segs``) and its
     derivative along ``qd`` (``dsegs``) and the node mass weights ``mw`` (n, m).
 
@@ -336,11 +336,11 @@ def _accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
 
 def _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau):
     """``(qdd, Cholesky factor of B, straight-phi mask)`` of eq. 1 (the value of
-    :func:`_accelerations`)."""
+    :func:`chain_accelerations`)."""
     B = _chain.mass_matrix(robot, segs, mw)
     c = _chain.coriolis_force(robot, segs, mw, _chain.node_accelerations(segs, dsegs, qd))
     G = _chain.gravity(robot, segs)
-    rhs = tau - c - G - _stiffness_diag(robot, chart) * q - _damping_diag(robot, q, chart) * qd
+    rhs = tau - c - G - stiffness_diag(robot, chart) * q - damping_diag(robot, q, chart) * qd
     straight = _straight_phi(robot, q, chart)
     if chart == "paper":
         B = B + jnp.diag(straight.astype(B.dtype))
@@ -353,7 +353,7 @@ def _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau):
     return _cholesky_apply(factor, rhs), factor, straight
 
 
-@_accelerations.defjvp
+@chain_accelerations.defjvp
 def _accelerations_jvp(chart, primals, tangents):
     robot, segs, dsegs, mw, q, qd, tau = primals
     qdd, factor, straight = _solve_factored(chart, *primals)

@@ -48,11 +48,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._actuation import SINGULAR_MARGIN, _alpha_inv_curvature, _alpha_inv_paper, _default_singular_tol
+from ._actuation import SINGULAR_MARGIN, alpha_inv_curvature, alpha_inv_paper, default_singular_tol
 from ._allocation import admissible_margin
 from . import _chain
-from ._dynamics import _stiffness_diag
-from ._kinematics import _segment_rt, to_curvature
+from ._dynamics import stiffness_diag
+from ._kinematics import segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation as _padded_for_evaluation, unpadded as _unpadded
 from ._trig import sincos
@@ -146,10 +146,10 @@ def _actuation_margin(robot: Robot, q, x, tau, variant: str, singular_tol: float
     xs = x.reshape(n, 3)
     if variant == "curvature":
         safe = jnp.stack([jnp.full_like(th, 0.5 * math.pi), jnp.zeros_like(th), xs[:, 2]], axis=-1)
-        inv = _alpha_inv_curvature
+        inv = alpha_inv_curvature
     else:
         safe = jnp.stack([qs[:, 0], jnp.full_like(th, 0.5 * math.pi), qs[:, 2]], axis=-1)
-        inv = _alpha_inv_paper
+        inv = alpha_inv_paper
     xs_safe = jnp.where(singular[:, None], safe, xs)
     wrench = jax.vmap(lambda xi, length, ti: inv(xi, length) @ ti)(xs_safe, robot.rest_length, tau.reshape(n, 3))
     margin = admissible_margin(robot, wrench)
@@ -163,8 +163,8 @@ def _potential_and_points(robot: Robot, k):
     """
     n = robot.n_segments
     L0 = robot.rest_length
-    R, t_end = jax.vmap(lambda ki, length: _segment_rt(ki, length, 1.0))(k, L0)
-    _, t_mid = jax.vmap(lambda ki, length: _segment_rt(ki, length, 0.5))(k, L0)
+    R, t_end = jax.vmap(lambda ki, length: segment_rt(ki, length, 1.0))(k, L0)
+    _, t_mid = jax.vmap(lambda ki, length: segment_rt(ki, length, 0.5))(k, L0)
     cen = jax.vmap(_chain.arc_centroid)(k, L0)
     Rw, ow = jnp.eye(3, dtype=k.dtype), jnp.zeros(3, dtype=k.dtype)
     U = jnp.zeros((), dtype=k.dtype)
@@ -193,9 +193,9 @@ def _margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: fl
         x = k
     else:
         x = q
-        E = jax.vmap(_chain._dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq per segment
+        E = jax.vmap(_chain.dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq per segment
         G = jnp.einsum("nab,na->nb", E, G.reshape(n, 3)).reshape(-1)
-    tau = G + _stiffness_diag(robot, variant) * x
+    tau = G + stiffness_diag(robot, variant) * x
     return Margins(
         actuation=_actuation_margin(robot, q, x, tau, variant, singular_tol),
         clearance=_clearance(scenario, pts),
@@ -339,7 +339,7 @@ def _fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_to
     Gk = jnp.concatenate(G)
     if variant == "curvature":
         x = k.reshape(-1)
-        tau = (Gk + _stiffness_diag(robot, "curvature") * x).reshape(n, 3)
+        tau = (Gk + stiffness_diag(robot, "curvature") * x).reshape(n, 3)
         singular = _singular(qs[:, 1], singular_tol)
         S_safe = jnp.where(singular, 1.0, S)
         kx, ky = k[:, 0], k[:, 1]
@@ -352,9 +352,9 @@ def _fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_to
         margin = admissible_margin(robot, jnp.stack([wx, wy, wz], axis=-1))
         actuation = jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
     else:
-        E = jax.vmap(_chain._dk_dq)(qs)
+        E = jax.vmap(_chain.dk_dq)(qs)
         Gq = jnp.einsum("nab,na->nb", E, Gk.reshape(n, 3)).reshape(-1)
-        tau = Gq + _stiffness_diag(robot, "paper") * q
+        tau = Gq + stiffness_diag(robot, "paper") * q
         actuation = _actuation_margin(robot, q, q, tau, "paper", singular_tol)
     return Margins(
         actuation=actuation,
@@ -395,7 +395,7 @@ def config_margins(
     n = robot.n_segments
     if q.shape != (3 * n,):
         raise ValueError(f"q: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
-    tol = _default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
+    tol = default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
     m = _margins_jit(robot, _padded_for_evaluation(scenario), q, variant=variant, singular_tol=tol)
     clearance, target = _unpadded(scenario, m.clearance, m.target)
     return m._replace(clearance=clearance, target=target)
@@ -511,7 +511,7 @@ def _check_counter_range(robot: Robot, n_check: int):
 def _sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
     """(feasible bool, reached (n_t,) bool, min margin) of sample j of a box."""
     q = _sample(check_key, j, q_lb, q_ub)
-    m = _fast_margins(robot, scenario, q, variant, _default_singular_tol(q.dtype))
+    m = _fast_margins(robot, scenario, q, variant, default_singular_tol(q.dtype))
     worst = min_margin(m)
     return worst >= 0, targets_reached(m), worst
 

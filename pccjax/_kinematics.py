@@ -68,14 +68,14 @@ def from_curvature(k):
     return q.reshape(k.shape)
 
 
-def _check_chart(chart: str):
+def check_chart(chart: str):
     if chart not in CHARTS:
         raise ValueError(f"chart: must be one of {CHARTS}, got {chart!r}")
 
 
-def _check_config(robot: Robot, q, chart: str, name: str = "q"):
+def check_config(robot: Robot, q, chart: str, name: str = "q"):
     """Validates the chart name and the shape (3n,) of a configuration."""
-    _check_chart(chart)
+    check_chart(chart)
     q = jnp.asarray(q)
     n = robot.n_segments
     if q.shape != (3 * n,):
@@ -83,14 +83,14 @@ def _check_config(robot: Robot, q, chart: str, name: str = "q"):
     return q
 
 
-def _as_curvature(robot: Robot, q, chart: str):
+def as_curvature(robot: Robot, q, chart: str):
     """(3n,) config in ``chart`` -> (n, 3) curvature coordinates, shape-checked."""
-    q = _check_config(robot, q, chart)
+    q = check_config(robot, q, chart)
     k = to_curvature(q) if chart == "paper" else q
     return k.reshape(robot.n_segments, 3)
 
 
-def _segment_rt(k_i, length, s):
+def segment_rt(k_i, length, s):
     """Rotation and translation of the frame at arc fraction ``s`` of one segment.
 
     Args:
@@ -137,18 +137,18 @@ def segment_transform(q_i, rest_length, s=1.0, *, chart: str = "paper"):
     Returns:
       (4, 4) homogeneous transform from S_{i-1} to the frame at ``s``.
     """
-    _check_chart(chart)
+    check_chart(chart)
     q_i = jnp.asarray(q_i)
     if q_i.shape != (3,):
         raise ValueError(f"q_i: expected shape (3,), got {q_i.shape}")
     k_i = to_curvature(q_i) if chart == "paper" else q_i
-    R, t = _segment_rt(k_i, jnp.asarray(rest_length, dtype=k_i.dtype), s)
+    R, t = segment_rt(k_i, jnp.asarray(rest_length, dtype=k_i.dtype), s)
     return _homogeneous(R, t)
 
 
 def _local_frames(robot: Robot, k):
     """R (n, 3, 3), t (n, 3) of every segment's end in its own base, vectorized."""
-    return jax.vmap(lambda ki, length: _segment_rt(ki, length, 1.0))(k, robot.rest_length)
+    return jax.vmap(lambda ki, length: segment_rt(ki, length, 1.0))(k, robot.rest_length)
 
 
 def _chain_frames(R, t):
@@ -161,15 +161,15 @@ def _chain_frames(R, t):
     return Rs, os
 
 
-def _base_frames(robot: Robot, k):
+def base_frames(robot: Robot, k):
     """Frames S_0..S_n as lists of R (3, 3) and origin o (3,), base frame."""
     return _chain_frames(*_local_frames(robot, k))
 
 
-def _points_on_segments(robot: Robot, k, s):
+def points_on_segments(robot: Robot, k, s):
     """Points at arc fractions ``s`` (m,) of every segment: (n, m, 3), base frame."""
-    Rs, os = _base_frames(robot, k)
-    _, t = jax.vmap(lambda ki, length: _segment_rt(ki, length, s))(k, robot.rest_length)
+    Rs, os = base_frames(robot, k)
+    _, t = jax.vmap(lambda ki, length: segment_rt(ki, length, s))(k, robot.rest_length)
     Rw, ow = jnp.stack(Rs[:-1]), jnp.stack(os[:-1])
     return ow[:, None, :] + jnp.einsum("nmb,nab->nma", t, Rw)
 
@@ -185,8 +185,8 @@ def forward_kinematics(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (n+1, 4, 4) homogeneous transforms; entry 0 is the identity (base).
     """
-    k = _as_curvature(robot, q, chart)
-    Rs, os = _base_frames(robot, k)
+    k = as_curvature(robot, q, chart)
+    Rs, os = base_frames(robot, k)
     return _homogeneous(jnp.stack(Rs), jnp.stack(os))
 
 
@@ -200,7 +200,7 @@ def tip_position(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (3,) position of the origin of S_n in the base frame.
     """
-    k = _as_curvature(robot, q, chart)
+    k = as_curvature(robot, q, chart)
     R, t = _local_frames(robot, k)
     o, R_base = t[0], R[0]
     for i in range(1, robot.n_segments):
@@ -220,9 +220,9 @@ def check_points(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (2n, 3) ``[mid_1, end_1, mid_2, end_2, ...]`` [m].
     """
-    k = _as_curvature(robot, q, chart)
+    k = as_curvature(robot, q, chart)
     s = jnp.array([0.5, 1.0], dtype=k.dtype)
-    return _points_on_segments(robot, k, s).reshape(-1, 3)
+    return points_on_segments(robot, k, s).reshape(-1, 3)
 
 
 @functools.partial(jax.jit, static_argnames=("chart", "num"))
@@ -239,6 +239,6 @@ def backbone(robot: Robot, q, num: int = 20, *, chart: str = "paper"):
     """
     if not isinstance(num, int) or num < 2:
         raise ValueError(f"num: must be an int >= 2, got {num!r}")
-    k = _as_curvature(robot, q, chart)
+    k = as_curvature(robot, q, chart)
     s = jnp.linspace(0.0, 1.0, num, dtype=k.dtype)
-    return _points_on_segments(robot, k, s).reshape(-1, 3)
+    return points_on_segments(robot, k, s).reshape(-1, 3)

@@ -32,19 +32,19 @@ import numpy as np
 
 from . import _chain
 from ._batching import host_jit
-from ._actuation import _alpha_curvature
+from ._actuation import alpha_curvature
 from ._control import (
     PDController,
     Reference,
     State,
-    _as_pair,
-    _as_reference,
-    _compensation_terms,
-    _pd_torque,
-    _to_forces,
+    as_pair,
+    as_reference,
+    compensation_terms,
+    pd_torque,
+    to_forces,
 )
-from ._dynamics import _accelerations, _node_weights, forward_dynamics
-from ._kinematics import _check_chart, to_curvature
+from ._dynamics import chain_accelerations, node_weights, forward_dynamics
+from ._kinematics import check_chart, to_curvature
 from ._robot import Robot
 
 # Classical RK4: stage s evaluates the vector field at x + _RK4_A[s] dt k_{s-1}
@@ -106,7 +106,7 @@ def _local_wrench(robot: Robot, f):
 
 def _applied(robot: Robot, k, wrench):
     n = robot.n_segments
-    a = jax.vmap(_alpha_curvature)(k.reshape(n, 3), robot.rest_length)
+    a = jax.vmap(alpha_curvature)(k.reshape(n, 3), robot.rest_length)
     return jnp.einsum("iab,ib->ia", a, wrench).reshape(3 * n)
 
 
@@ -169,7 +169,7 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     (:func:`pccjax._chain.segments` and its derivative along ``kd``) serves both:
     eq. 17 needs ``B(k) kdd_ref + C(k, kd) kd_ref + G(k)`` (Newton-Euler form,
     :func:`pccjax._chain.inertial_force`), eq. 1 ``B(k)``, ``C(k, kd) kd`` and ``G(k)``
-    (:func:`pccjax._dynamics._accelerations`). The four stages stay one ``lax.scan``
+    (:func:`pccjax._dynamics.chain_accelerations`). The four stages stay one ``lax.scan``
     (one copy of the dynamics in the executable) whose carry is the chain at the
     stage's own point: stage ``s`` evaluates eq. 1 from it, then the chain at the
     next stage's point (the last stage's is at ``x_i`` again and unused). Same
@@ -182,18 +182,18 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     k, kd = state
     n = robot.n_segments
     dtype = jnp.result_type(k, kd)
-    s, mw = _node_weights(robot, dtype)
+    s, mw = node_weights(robot, dtype)
     chain = lambda x, v: jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (x,), (v,))
     segs, dsegs = chain(k, kd)
-    compensation = _compensation_terms(robot, segs, dsegs, mw, reference.kd, reference.kdd)
-    tau = _pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
-    f, info = _to_forces(robot, k, tau)
+    compensation = compensation_terms(robot, segs, dsegs, mw, reference.kd, reference.kdd)
+    tau = pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
+    f, info = to_forces(robot, k, tau)
     wrench = _local_wrench(robot, f).reshape(n, 3)
 
     def stage(carry, xs):
         acc_k, acc_v, ks, vs, segs, dsegs = carry
         a_next, b = xs
-        dv = _accelerations("curvature", robot, segs, dsegs, mw, ks, vs, _applied(robot, ks, wrench))
+        dv = chain_accelerations("curvature", robot, segs, dsegs, mw, ks, vs, _applied(robot, ks, wrench))
         k_next, v_next = k + (a_next * dt) * vs, kd + (a_next * dt) * dv
         return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), None
 
@@ -311,7 +311,7 @@ def _check_reference(reference, m, steps):
         z = jnp.zeros((m,))
         return "constant", Reference(z, z, z)
     if isinstance(reference, (Reference, tuple, list)):
-        ref = _as_reference(reference)
+        ref = as_reference(reference)
         arrs = list(ref)
         shape = jnp.shape(arrs[0])
         if shape not in ((m,), (steps, m)):
@@ -389,7 +389,7 @@ def simulate(
     if not callable(controller):
         raise ValueError(f"controller: must be callable, got {type(controller).__name__}")
     m = 3 * robot.n_segments
-    x0 = _as_pair(x0, "x0")
+    x0 = as_pair(x0, "x0")
     k0 = _check_vector(x0[0], m, "x0.k")
     kd0 = _check_vector(x0[1], m, "x0.kd")
     dt = _check_scalar_time(dt, "dt", positive=True)
@@ -416,7 +416,7 @@ def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, re
         elif mode == "samples":
             r = sample
         else:
-            r = _as_reference(ref_src(t))
+            r = as_reference(ref_src(t))
         return Reference(*(jnp.broadcast_to(jnp.asarray(x, dtype), k0.shape) for x in r))
 
     @jax.checkpoint
@@ -460,7 +460,7 @@ def trajectory_reference(fn: Callable, *, chart: str = "paper"):
     Returns:
       ``t -> Reference`` with (3n,) fields.
     """
-    _check_chart(chart)
+    check_chart(chart)
     if not callable(fn):
         raise ValueError(f"fn: must be callable, got {type(fn).__name__}")
     return _TimeReference(fn, chart)

@@ -116,8 +116,8 @@ import optax
 
 from . import _chain
 from ._batching import host_jit
-from ._control import State, _compensation
-from ._dynamics import _damping_diag, _node_weights, _stiffness_diag
+from ._control import State, compensation_torque
+from ._dynamics import damping_diag, node_weights, stiffness_diag
 from ._robot import Robot
 from ._simulation import applied_forces, simulate
 
@@ -641,8 +641,8 @@ class _Regression(NamedTuple):
 
 def _eq1_residual(robot: Robot, k, kd, kdd, f):
     """``B kdd + C kd + G + K k + D kd - g f`` at one sample (3n,), curvature chart."""
-    lhs = _compensation(robot, k, kd, kd, kdd, "curvature")
-    lhs = lhs + _stiffness_diag(robot, "curvature") * k + _damping_diag(robot, k, "curvature") * kd
+    lhs = compensation_torque(robot, k, kd, kd, kdd, "curvature")
+    lhs = lhs + stiffness_diag(robot, "curvature") * k + damping_diag(robot, k, "curvature") * kd
     return lhs - applied_forces(robot, k, f)
 
 
@@ -730,7 +730,7 @@ def _momentum_sample(robot: Robot, k, kd, f):
     """``(p, h)`` (3n,) at one sample: the momentum ``p = B(k) kd`` and the force
     ``h = g(k) f - G(k) - K k - D kd + dT/dk`` with ``T = kd^T B(k) kd / 2``, so
     that eq. 1 reads ``dp/dt = h`` (curvature chart)."""
-    s, mw = _node_weights(robot, k.dtype)
+    s, mw = node_weights(robot, k.dtype)
     mass = lambda x: _chain.mass_matrix(robot, _chain.segments(robot, x, "curvature", s), mw)
     segs = _chain.segments(robot, k, "curvature", s)
     B = _chain.mass_matrix(robot, segs, mw)
@@ -738,8 +738,8 @@ def _momentum_sample(robot: Robot, k, kd, f):
     h = (
         applied_forces(robot, k, f)
         - _chain.gravity(robot, segs)
-        - _stiffness_diag(robot, "curvature") * k
-        - _damping_diag(robot, k, "curvature") * kd
+        - stiffness_diag(robot, "curvature") * k
+        - damping_diag(robot, k, "curvature") * kd
         + dT
     )
     return B @ kd, h

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._kinematics import _points_on_segments
+from pccjax._kinematics import points_on_segments
 
 ROBOTS = {
     "paper": p.paper_robot(bend_damping=0.05, axial_damping=0.3),
@@ -265,7 +265,7 @@ def test_gravity_exact_centroid_matches_dense_quadrature():
     s, w = 0.5 * (x + 1), 0.5 * w
     for qq in q:
         U = gravity_potential(robot, qq)
-        P = _points_on_segments(robot, p.to_curvature(qq).reshape(-1, 3), jnp.asarray(s))
+        P = points_on_segments(robot, p.to_curvature(qq).reshape(-1, 3), jnp.asarray(s))
         U_ref = -np.sum(np.asarray(robot.mass)[:, None] * w[None, :] * (np.asarray(P) @ np.asarray(robot.gravity)))
         np.testing.assert_allclose(U, U_ref, rtol=1e-13)
 
