@@ -5,6 +5,8 @@ with internal constraints in the presence of obstacles", as pure, jitted, batche
 and differentiable functions.
 """
 
+from ._status import Status as Status
+from ._box import Box as Box
 from ._robot import Robot as Robot
 from ._robot import make_robot as make_robot
 from ._robot import paper_robot as paper_robot
