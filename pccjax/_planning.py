@@ -51,18 +51,17 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._box import as_box, is_concrete
 from ._kinematics import tip_position
 from ._robot import Robot
+from ._status import Status
 
-# IKResult.status codes
-IK_REACHED = 0
-IK_NOT_REACHED = 1
-IK_NONFINITE = 2
-IK_STATUS_MESSAGES = (
-    "reached: tip error <= tol",
-    "not reached: returned the closest point found inside the box (target unreachable from this start or outside h(box))",
-    "non-finite values",
-)
+# IKResult.status codes: the Status codes of the IK outcomes (an int32 array can hold
+# them inside jit/vmap, a string cannot)
+IK_REACHED = Status.REACHED.code
+IK_NOT_REACHED = Status.NOT_REACHED.code
+IK_NONFINITE = Status.NONFINITE.code
+IK_STATUS_MESSAGES = tuple(Status.of(c).message for c in (IK_REACHED, IK_NOT_REACHED, IK_NONFINITE))
 
 PROFILES = ("linear", "quintic")
 
@@ -75,8 +74,11 @@ class IKResult(NamedTuple):
       tip: (..., 3) its tip position ``h(q)`` [m].
       error: (...,) tip error ``||x_ref - h(q)||`` [m]; for an unreachable target,
         the distance from the target to the closest point found.
-      status: (...,) int32, :data:`IK_REACHED` (0), :data:`IK_NOT_REACHED` (1) or
-        :data:`IK_NONFINITE` (2); see :data:`IK_STATUS_MESSAGES`.
+      status: (...,) int32 :class:`pccjax.Status` codes: ``Status.REACHED.code``
+        (:data:`IK_REACHED`, 0), ``Status.NOT_REACHED.code`` (:data:`IK_NOT_REACHED`,
+        1) or ``Status.NONFINITE.code`` (:data:`IK_NONFINITE`, 2). Codes, not the
+        members, since strings cannot live in a jitted array:
+        ``pccjax.Status.of(code)`` gives the member (and its ``message``).
       reached: (...,) bool, ``status == IK_REACHED``.
       last_step: (...,) norm of the last step taken [mixed rad/m]; a small value with
         ``status == 1`` means the search stopped at a stationary point (a local
@@ -92,12 +94,9 @@ class IKResult(NamedTuple):
 
 
 def ik_status_message(status) -> str:
-    """The text of an :class:`IKResult` status code (a Python int or 0-d array)."""
-    return IK_STATUS_MESSAGES[int(status)]
-
-
-def _is_concrete(x) -> bool:
-    return not isinstance(x, jax.core.Tracer)
+    """The text of an :class:`IKResult` status code (a Python int or 0-d array):
+    ``Status.of(status).message``."""
+    return Status.of(status).message
 
 
 def _check_array(x, shape, name, *, allow_batch=False):
@@ -107,28 +106,9 @@ def _check_array(x, shape, name, *, allow_batch=False):
     if not ok:
         extra = f" or (m, {', '.join(map(str, shape))})" if allow_batch else ""
         raise ValueError(f"{name}: expected shape {shape}{extra}, got {x.shape}")
-    if _is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
+    if is_concrete(x) and not np.all(np.isfinite(np.asarray(x))):
         raise ValueError(f"{name}: contains NaN or inf")
     return x
-
-
-def check_box(robot: Robot, box, name: str = "box"):
-    """Validates a box ``(q_lb, q_ub)``: shapes (3n,), finite, ``q_lb <= q_ub``.
-
-    Returns:
-      ``(q_lb, q_ub)`` as arrays.
-    """
-    if not isinstance(box, (tuple, list)) or len(box) != 2:
-        raise ValueError(f"{name}: expected a pair (q_lb, q_ub), got {type(box).__name__}")
-    n3 = 3 * robot.n_segments
-    lb = _check_array(box[0], (n3,), f"{name}[0] (q_lb)")
-    ub = _check_array(box[1], (n3,), f"{name}[1] (q_ub)")
-    if _is_concrete(lb) and _is_concrete(ub):
-        bad = np.nonzero(np.asarray(lb) > np.asarray(ub))[0]
-        if bad.size:
-            i = int(bad[0])
-            raise ValueError(f"{name}: q_lb[{i}] = {float(lb[i])} is above q_ub[{i}] = {float(ub[i])}")
-    return lb, ub
 
 
 def _solve_spd3(A, b):
@@ -218,7 +198,7 @@ def _check_ik_options(steps, dt, damping, max_step, tol, n_backtrack, n_passes):
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
             raise ValueError(f"{name}: must be an int >= {low}, got {v!r}")
     for name, v in (("dt", dt), ("damping", damping), ("max_step", max_step), ("tol", tol)):
-        if _is_concrete(v) and not (np.isfinite(v) and v > 0):
+        if is_concrete(v) and not (np.isfinite(v) and v > 0):
             raise ValueError(f"{name}: must be a finite positive number, got {v!r}")
 
 
@@ -244,7 +224,8 @@ def constrained_ik(
 
     Args:
       robot: the robot.
-      box: ``(q_lb, q_ub)``, (3n,) each, paper chart (e.g. from Alg. 1).
+      box: :class:`pccjax.Box`, a pair ``(q_lb, q_ub)`` or a result with ``q_lb`` and
+        ``q_ub`` (e.g. from Alg. 1), (3n,) each, paper chart.
       x_ref: (3,) or (m, 3) tip target(s) [m], base frame.
       q0: (3n,) or (m, 3n) initial configuration(s), paper chart.
       steps: number of steps (static).
@@ -258,7 +239,7 @@ def constrained_ik(
     Returns:
       :class:`IKResult`; batched fields have a leading ``(m,)`` axis.
     """
-    lb, ub = check_box(robot, box)
+    lb, ub = as_box(box, robot)
     n3 = 3 * robot.n_segments
     x_ref = _check_array(x_ref, (3,), "x_ref", allow_batch=True)
     q0 = _check_array(q0, (n3,), "q0", allow_batch=True)
@@ -370,8 +351,9 @@ def waypoint_trajectory(
       profile: ``"quintic"`` (zero velocity and acceleration at both ends of every
         move) or ``"linear"`` (the paper's constant-velocity interpolation).
       t_start: start time [s].
-      box: optional ``(q_lb, q_ub)``; if given, every waypoint must lie inside it
-        (then the whole trajectory does, by convexity).
+      box: optional :class:`pccjax.Box` (or a pair ``(q_lb, q_ub)``, or a result with
+        ``q_lb``/``q_ub``); if given, every waypoint must lie inside it (then the
+        whole trajectory does, by convexity).
 
     Returns:
       A :class:`WaypointPath` ``t -> (3n,)``.
@@ -392,11 +374,10 @@ def waypoint_trajectory(
     if not np.isfinite(t_start):
         raise ValueError(f"t_start: must be finite, got {t_start!r}")
     if box is not None:
-        if not isinstance(box, (tuple, list)) or len(box) != 2:
-            raise ValueError("box: expected a pair (q_lb, q_ub)")
-        for j, b in enumerate(box):
+        box = as_box(box)
+        for field, b in zip(("q_lb", "q_ub"), box):
             if np.shape(b) != (w.shape[1],):
-                raise ValueError(f"box[{j}]: expected shape ({w.shape[1]},), got {np.shape(b)}")
+                raise ValueError(f"box: {field} expected shape ({w.shape[1]},), got {np.shape(b)}")
         _check_inside(w, box, "waypoints")
     return WaypointPath(w, move_time, dwell_time, profile, t_start)
 
@@ -410,7 +391,7 @@ def linear_trajectory(q_start, q_end, t_fin: float, *, t_start: float = 0.0, box
     Args:
       q_start, q_end: (3n,) configurations, paper chart.
       t_fin: duration [s].
-      box: optional ``(q_lb, q_ub)`` that both ends must lie in.
+      box: optional box (as in :func:`waypoint_trajectory`) that both ends must lie in.
     """
     w = jnp.stack([jnp.asarray(q_start, dtype=jnp.result_type(float)), jnp.asarray(q_end, dtype=jnp.result_type(float))])
     return waypoint_trajectory(w, move_time=t_fin, dwell_time=0.0, profile="linear", t_start=t_start, box=box)
@@ -489,7 +470,7 @@ def plan_waypoints(
       ``(path, ik)``: a :class:`WaypointPath` with ``m + 1`` waypoints and the
       :class:`IKResult` of every target (leading axis m).
     """
-    lb, ub = check_box(robot, box)
+    lb, ub = as_box(box, robot)
     n3 = 3 * robot.n_segments
     x_targets = _check_array(x_targets, (3,), "x_targets", allow_batch=True)
     if x_targets.ndim != 2:

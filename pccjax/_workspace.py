@@ -14,22 +14,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._box import as_box, box_and_count
 from ._kinematics import tip_position
 from ._robot import Robot
-
-
-def _check_box(robot: Robot, q_lb, q_ub):
-    m = 3 * robot.n_segments
-    lb, ub = np.asarray(q_lb, dtype=float), np.asarray(q_ub, dtype=float)
-    for name, a in (("q_lb", lb), ("q_ub", ub)):
-        if a.shape != (m,):
-            raise ValueError(f"{name}: expected shape ({m},), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"{name}: contains NaN or inf")
-    if np.any(lb > ub):
-        i = int(np.argmax(lb > ub))
-        raise ValueError(f"q_lb > q_ub at index {i}: {lb[i]} > {ub[i]}")
-    return jnp.asarray(lb, robot.dtype), jnp.asarray(ub, robot.dtype)
 
 
 @functools.partial(jax.jit, static_argnames=("n",))
@@ -39,21 +26,31 @@ def _tips(key, robot, lb, ub, n):
     return jax.vmap(lambda x: tip_position(robot, x))(q)
 
 
-def tip_workspace(key, robot: Robot, q_lb, q_ub, n: int = 100_000):
-    """Tip positions of ``n`` uniform samples of the box ``[q_lb, q_ub]`` (paper chart).
+def tip_workspace(key, robot: Robot, box, *rest, n_samples: int | None = None):
+    """Tip positions of ``n_samples`` uniform samples of a box (paper chart).
+
+    Called as ``tip_workspace(key, robot, box, n_samples=...)``; the older form
+    ``tip_workspace(key, robot, q_lb, q_ub[, n])`` is accepted too.
 
     Args:
       key: PRNG key.
-      q_lb, q_ub: (3n_seg,) box bounds.
-      n: sample count (static).
+      robot: the robot (n segments).
+      box: :class:`pccjax.Box`, a pair ``(q_lb, q_ub)`` or a result with ``q_lb`` and
+        ``q_ub``, (3n,) each [rad, rad, m].
+      n_samples: sample count (static), default 100 000.
 
     Returns:
-      (n, 3) tip positions [m].
+      (n_samples, 3) tip positions [m], base frame.
     """
-    if not isinstance(n, int) or n < 1:
-        raise ValueError(f"n: must be a positive int, got {n!r}")
-    lb, ub = _check_box(robot, q_lb, q_ub)
-    return _tips(key, robot, lb, ub, n)
+    box, n, name = box_and_count(box, rest, "n_samples", n_samples, 100_000)
+    if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n_samples: must be a positive int, got {n!r}")
+    q_lb, q_ub = as_box(box, robot, name)
+    # through NumPy float64 to the robot's dtype: the samples depend on the box's
+    # values only, not on how (or in which dtype) it was passed
+    lb = jnp.asarray(np.asarray(q_lb, dtype=float), robot.dtype)
+    ub = jnp.asarray(np.asarray(q_ub, dtype=float), robot.dtype)
+    return _tips(key, robot, lb, ub, int(n))
 
 
 def voxel_volume(points, voxel: float = 0.05) -> float:
