@@ -57,7 +57,7 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import numpy_feasible as nf  # noqa: E402
 
-from pccjax._feasible import check_inclusion, find_feasible_box  # noqa: E402
+from pccjax import check_inclusion, find_feasible_box  # noqa: E402
 from pccjax._scenario import load_scenario  # noqa: E402
 
 PAPER_FIGURE = 'MATLAB 2018b, standard laptop: "from few seconds to ten minutes depending on the scenario"'
@@ -112,7 +112,7 @@ import os, json, time
 import jax, numpy as np
 jax.config.update("jax_enable_x64", {x64})
 from pccjax._scenario import load_scenario
-from pccjax._feasible import check_inclusion
+from pccjax import check_inclusion
 robot, sc = load_scenario("experiments/scenarios/wall_target.toml")
 lb, ub = np.array({lb}), np.array({ub})
 n = {n}
@@ -128,7 +128,7 @@ import json
 import jax
 jax.config.update("jax_enable_x64", True)
 from pccjax._scenario import load_scenario
-from pccjax._feasible import find_feasible_box
+from pccjax import find_feasible_box
 robot, sc = load_scenario("experiments/scenarios/free_straight.toml")
 r = find_feasible_box(jax.random.PRNGKey(0), robot, sc, n_trials={n_trials}, n_check={n_check}, mode="anchored", progress=False)
 print(json.dumps(dict(status=r.status, n_evaluated=r.n_evaluated, maxrss_mb=peak_mb())))

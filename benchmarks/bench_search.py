@@ -4,11 +4,11 @@ Issue 4 (item 4) asks for a search that finds larger boxes than Alg. 1 for the s
 number of checks; its target: a *certified* box at least as large as Alg. 1's with at
 most 1/10 of Alg. 1's checks. For each scenario this script runs
 
-1. Alg. 1 (:func:`pccjax._feasible.find_feasible_box`) at the paper's size
+1. Alg. 1 (:func:`pccjax.find_feasible_box`) at the paper's size
    (``--trials`` x ``--checks``, default 10^3 x 10^3) in ``"anchored"`` mode (around
    the scenario's target configuration; the paper's sampling rarely draws a box that
    contains it, so ``"paper"`` mode is run too and reported);
-2. :func:`pccjax._search.grow_box` with a budget of 1/10 of (``grow_tenth``) and equal
+2. :func:`pccjax.grow_box` with a budget of 1/10 of (``grow_tenth``) and equal
    to (``grow_equal``) the configurations that Alg. 1 actually evaluated
    (``n_evaluated``, already reduced by Alg. 1's early rejection of a candidate at its
    first infeasible sample round; the nominal ``n_checked x N_check`` is ~100x larger).
@@ -21,7 +21,7 @@ most 1/10 of Alg. 1's checks. For each scenario this script runs
    checks without corners (32 samples + face centres + aligned points + 2 x 2 x 11
    gradient steps = 127 each, three affordable). A budget that cannot pay for its
    final checks is reported as "budget too small", not exceeded;
-3. :func:`pccjax._search.certify_box` on every box found (``--samples`` fresh
+3. :func:`pccjax.certify_box` on every box found (``--samples`` fresh
    samples, default 10^6, + 2^(3n) corners + face centres + gradient search).
 
 Reported per method: the objective ``1/2 ||q_ub - q_lb||^2``, the checks used
@@ -60,9 +60,9 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from pccjax._feasible import find_feasible_box  # noqa: E402
+from pccjax import find_feasible_box  # noqa: E402
 from pccjax._scenario import load_scenario  # noqa: E402
-from pccjax._search import certify_box, grow_box  # noqa: E402
+from pccjax import certify_box, grow_box  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

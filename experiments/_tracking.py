@@ -1,6 +1,6 @@
 """The full pipeline of paper Fig. 3 on a tracking task (Figs. 8-10).
 
-feasible box I_ref (grown face by face, pccjax._search.grow_box) -> constrained IK of every tip target inside
+feasible box I_ref (grown face by face, pccjax.grow_box) -> constrained IK of every tip target inside
 I_ref (eq. 20) -> waypoint trajectory in q (linear as in the paper, or quintic) ->
 PD + compensation (eq. 17) -> alpha^-1 -> optimal allocation -> chamber forces ->
 plant (RK4, curvature chart). The reference is sampled at every step and passed as
@@ -32,7 +32,7 @@ def find_box(robot, scenario, key, size):
     the IK solutions of its target boxes, with a tenth of Alg. 1's full-size budget,
     final checks included (``_common.GROW_BUDGET``; anchored
     Alg. 1 finds no box for these scenarios at the paper's budget: see fig6)."""
-    from pccjax._search import grow_box
+    from pccjax import grow_box
 
     return grow_box(key, robot, scenario, **_common.grow_options(size))
 
@@ -47,7 +47,7 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
 
     import pccjax as p
     from pccjax._control import PDController, State, default_gains, reference_from_paper
-    from pccjax._feasible import config_margins
+    from pccjax import config_margins
     from pccjax._planning import plan_waypoints
     from pccjax._simulation import simulate
 

@@ -1,6 +1,6 @@
 """A feasible box for a scenario file: Alg. 1 (anchored when the scenario has a target
 configuration, the paper's sampling otherwise) and the face-by-face growth
-(:func:`pccjax._search.grow_box`) with a tenth of Alg. 1's budget at the full size,
+(:func:`pccjax.grow_box`) with a tenth of Alg. 1's budget at the full size,
 final checks included (``_common.GROW_BUDGET``); the larger box
 found is certified, and if certification finds a violation in it, the other one;
 if neither certifies, the violations are cut out of the grown box (at most
@@ -13,7 +13,6 @@ Used by ``pccjax feasible --scenario FILE``, ``pccjax certify`` and Fig. 7.
 
 from __future__ import annotations
 
-import itertools
 import json
 import sys
 from pathlib import Path
@@ -38,9 +37,8 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
 
     import pccjax as p
     from pccjax import plotting
-    from pccjax._feasible import find_feasible_box
-    from pccjax._scenario import padded_for_evaluation
-    from pccjax._search import _cut_violations, grow_box
+    from pccjax import find_feasible_box
+    from pccjax import cut_violations, grow_box
     from pccjax._workspace import tip_workspace, voxel_volume
 
     b = BUDGETS[_common.check_size(size)]
@@ -74,20 +72,18 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     if grown.status == "found" and not chosen[2]["certified"]:
         # no candidate certified: cut the violations out of the grown box (as grow_box's
         # own final checks do, never into its anchor box), certifying again after each cut
-        cuts = itertools.count(1)
-
         def graded(c):
             bad = c["violating_configuration"]
             return c, None if bad is None else np.asarray(bad)
 
-        def check(lb, ub):
-            return graded(certify(robot, scenario, (lb, ub), jax.random.fold_in(k_cert, next(cuts)), b["n_certify"],
-                                  block_size=_common.CERTIFY_BLOCK[size]))
+        def check(lb, ub, cut):  # cut: the number of this cut, which names its key
+            c, bad = graded(certify(robot, scenario, (lb, ub), jax.random.fold_in(k_cert, cut), b["n_certify"],
+                                    block_size=_common.CERTIFY_BLOCK[size]))
+            return c, bad, cut + 1
 
-        scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
-        lb, ub, c, m["repairs"] = _cut_violations(
-            robot, scen, np.asarray(grown.q_lb), np.asarray(grown.q_ub), np.asarray(grown.anchor_lb),
-            np.asarray(grown.anchor_ub), check, graded(next(c for g, n, c in tried if n == "grow")), MAX_REPAIRS)
+        lb, ub, c, m["repairs"], _ = cut_violations(
+            robot, scenario, grown, (grown.anchor_lb, grown.anchor_ub), check,
+            graded(next(c for g, n, c in tried if n == "grow")), max_cuts=MAX_REPAIRS, carry=1)
         if c["certified"]:
             d = ub - lb
             chosen = (grown._replace(q_lb=lb, q_ub=ub, objective=float(0.5 * d @ d)), "grow, repaired", c)
@@ -124,7 +120,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
 
 def certify(robot, scenario, box, key, n_samples, block_size=2**16):
     """certify_box on ``box``; a dict for metrics.json."""
-    from pccjax._search import certify_box
+    from pccjax import certify_box
 
     with _common.Stopwatch() as sw:
         c = certify_box(key, robot, scenario, (np.asarray(box[0]), np.asarray(box[1])), n_samples=n_samples,

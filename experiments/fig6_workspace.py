@@ -7,7 +7,7 @@ rest length. Free space; the box must contain the straight configuration
 for the short one). Alg. 1 runs in both modes on the same budget: ``"paper"``
 (boxes drawn as on Alg. 1 lines 4-5; they essentially never contain a set of
 measure zero, so we expect no box) and ``"anchored"`` (boxes around the target
-configuration); the face-by-face growth (:func:`pccjax._search.grow_box`) gets a
+configuration); the face-by-face growth (:func:`pccjax.grow_box`) gets a
 tenth of that budget at the full size, final checks included (``_common.GROW_BUDGET``).
 The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
 uniform samples of the box (10^4 at the small size).
@@ -53,7 +53,7 @@ def _min_margins():
     scenario are arguments, so the three robots share one executable."""
     import jax
 
-    from pccjax._feasible import config_margins, min_margin
+    from pccjax import config_margins, min_margin
 
     return jax.jit(jax.vmap(lambda r, s, x: min_margin(config_margins(r, s, x)), in_axes=(None, None, 0)))
 
@@ -74,9 +74,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
 
     import pccjax as p
     from pccjax import plotting
-    from pccjax._feasible import config_margins, find_feasible_box
+    from pccjax import config_margins, find_feasible_box
     from pccjax._scenario import make_scenario
-    from pccjax._search import grow_box
+    from pccjax import grow_box
     from pccjax._workspace import tip_workspace, voxel_volume
 
     _common.check_size(size)

@@ -26,7 +26,7 @@ def dense_clearance(res, num=20, every=10):
     import jax.numpy as jnp
 
     import pccjax as p
-    from pccjax._feasible import box_signed_distance
+    from pccjax import box_signed_distance
 
     robot, sc = res["robot"], res["scenario"]
     q = jnp.asarray(res["q"][::every])

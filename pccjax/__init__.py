@@ -61,17 +61,26 @@ from ._scenario import Scenario as Scenario
 from ._scenario import load_scenario as load_scenario
 from ._scenario import make_scenario as make_scenario
 from ._actuation import SINGULAR_MARGIN as SINGULAR_MARGIN
-from ._feasible import BoxResult as BoxResult
-from ._feasible import Inclusion as Inclusion
-from ._feasible import Margins as Margins
-from ._feasible import box_signed_distance as box_signed_distance
-from ._feasible import check_inclusion as check_inclusion
-from ._feasible import config_margins as config_margins
-from ._feasible import find_feasible_box as find_feasible_box
-from ._feasible import is_feasible as is_feasible
-from ._feasible import min_margin as min_margin
-from ._feasible import targets_reached as targets_reached
-from ._feasible import trial_box as trial_box
+from ._margins import Margins as Margins
+from ._margins import box_signed_distance as box_signed_distance
+from ._margins import config_margins as config_margins
+from ._margins import is_feasible as is_feasible
+from ._margins import min_margin as min_margin
+from ._margins import targets_reached as targets_reached
+from ._inclusion import Inclusion as Inclusion
+from ._inclusion import check_inclusion as check_inclusion
+from ._find_box import BoxResult as BoxResult
+from ._find_box import find_feasible_box as find_feasible_box
+from ._find_box import trial_box as trial_box
+from ._sampling import aligned_points as aligned_points
+from ._sampling import box_points as box_points
+from ._certify import Certificate as Certificate
+from ._certify import certify_box as certify_box
+from ._certify import singular_inside as singular_inside
+from ._grow import Budget as Budget
+from ._grow import GrowResult as GrowResult
+from ._grow import cut_violations as cut_violations
+from ._grow import grow_box as grow_box
 from ._workspace import tip_workspace as tip_workspace
 from ._workspace import voxel_volume as voxel_volume
 from ._planning import IK_NONFINITE as IK_NONFINITE
@@ -85,13 +94,6 @@ from ._planning import linear_trajectory as linear_trajectory
 from ._planning import plan_waypoints as plan_waypoints
 from ._planning import quintic_trajectory as quintic_trajectory
 from ._planning import waypoint_trajectory as waypoint_trajectory
-from ._search import Certificate as Certificate
-from ._search import GrowResult as GrowResult
-from ._search import aligned_points as aligned_points
-from ._search import box_points as box_points
-from ._search import certify_box as certify_box
-from ._search import grow_box as grow_box
-from ._search import singular_inside as singular_inside
 
 from . import identification as identification  # noqa: E402
 

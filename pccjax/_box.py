@@ -103,3 +103,10 @@ def box_and_count(box, rest: tuple, count_name: str, count, default):
             raise TypeError(f"{count_name} given twice")
         count = given
     return box, default if count is None else count, name
+
+
+def positive_int(name: str, v, low: int = 1) -> int:
+    """``v`` as an int >= ``low`` (not a bool), else a ValueError naming ``name``."""
+    if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
+        raise ValueError(f"{name}: must be an int >= {low}, got {v!r}")
+    return int(v)

@@ -11,7 +11,7 @@ Bit-identical to ``jax.extend.random.threefry_2x32`` and, for raw threefry keys
 ``(2,) uint32``, to ``jax.random.fold_in``, ``jax.random.split(key, 2)`` and
 ``jax.random.bits(key, shape, uint32)`` under JAX's default
 ``jax_threefry_partitionable=True`` (tests/test_feasible.py checks all four), so the
-draws of :mod:`pccjax._feasible` did not change. They no longer depend on that flag.
+draws of the feasibility checks did not change. They no longer depend on that flag.
 """
 
 from __future__ import annotations

@@ -5,7 +5,7 @@ without importing ``pccjax``. Batched over a leading axis ``B``. Vacuum robots w
 unbounded chamber forces only (the paper's case): the admissible set is the cone
 ``|tau_x| + |tau_y| <= -Delta tau_z``.
 
-Conventions follow ``pccjax._feasible``: clearance rows are boxes then spheres,
+Conventions follow ``pccjax._margins``: clearance rows are boxes then spheres,
 columns the check points ``[mid_1, end_1, ...]``; a segment with
 ``|sin(theta)/theta| <= singular_tol`` (and ``|theta| > 1``) has actuation margin
 ``SINGULAR_MARGIN``.

@@ -16,9 +16,9 @@ import pytest
 
 import numpy_feasible as nf
 import pccjax as p
-from pccjax._feasible import (
-    SINGULAR_MARGIN,
-    _fast_margins,
+from pccjax._actuation import SINGULAR_MARGIN
+from pccjax._margin_kernel import fast_margins as _fast_margins
+from pccjax._margins import (
     Margins,
     box_signed_distance,
     config_margins,
@@ -198,14 +198,11 @@ def test_empty_scenario_shapes_and_bad_input():
 # Algorithms 1 and 2
 # ---------------------------------------------------------------------------------------
 
-from pccjax._feasible import (  # noqa: E402
-    STATUS_FOUND,
-    STATUS_NONE,
-    _rounds,
-    check_inclusion,
-    find_feasible_box,
-    trial_box,
-)
+from pccjax._find_box import _rounds, find_feasible_box, trial_box  # noqa: E402
+from pccjax._inclusion import check_inclusion  # noqa: E402
+from pccjax._status import Status  # noqa: E402
+
+STATUS_FOUND, STATUS_NONE = Status.FOUND, Status.NO_CANDIDATE
 
 ONE = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
 ONE_OBSTACLE = ([0.3, -1.0, 0.0], [1.0, 1.0, 0.4])
@@ -289,7 +286,8 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
     margins agree to round-off (the emitters order some operations differently), and
     Alg. 2 inside an enclosing jit (no options there) gives the same Inclusion."""
     from pccjax._batching import compiler_options
-    from pccjax._feasible import _padded_for_evaluation, _sample_evaluator
+    from pccjax._inclusion import sample_evaluator as _sample_evaluator
+    from pccjax._scenario import padded_for_evaluation as _padded_for_evaluation
 
     import types
 
@@ -366,7 +364,7 @@ def test_two_host_devices_give_the_same_box():
         jax.config.update("jax_enable_x64", True)
         import pccjax as p
         from pccjax._scenario import make_scenario
-        from pccjax._feasible import find_feasible_box
+        from pccjax import find_feasible_box
         assert len(jax.devices()) == 2, jax.devices()
         one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
         sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
@@ -398,7 +396,7 @@ def test_float32_run_agrees_with_float64():
         jax.config.update("jax_enable_x64", False)
         import pccjax as p
         from pccjax._scenario import make_scenario
-        from pccjax._feasible import find_feasible_box, check_inclusion, config_margins
+        from pccjax import find_feasible_box, check_inclusion, config_margins
         one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
         assert one.dtype == np.float32
         sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
@@ -427,7 +425,7 @@ def test_progress_line_on_stderr(capsys):
 
 
 def test_inert_padding_leaves_verdicts_unchanged():
-    from pccjax._feasible import _padded_for_evaluation
+    from pccjax._scenario import padded_for_evaluation as _padded_for_evaluation
 
     boxes = [ONE_OBSTACLE, ([-1.0, -1.0, 0.2], [-0.5, 1.0, 0.6]), ([0.0, 0.4, 0.0], [0.2, 0.6, 2.0])]
     targets = [ONE_TARGET, ([-1.0, -1.0, 0.5], [0.0, 1.0, 1.0]), ([0.0, -1.0, 0.0], [1.0, 0.0, 1.0])]
@@ -444,7 +442,7 @@ def test_inert_padding_leaves_verdicts_unchanged():
 
 
 def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
-    from pccjax._feasible import _margins, _margins_jit, box_signed_distance
+    from pccjax._margins import _margins_jit, box_signed_distance, margins as _margins
     from pccjax._scenario import padded_for_evaluation
 
     TOL = float(np.sqrt(np.finfo(np.float64).eps))  # config_margins' default singular_tol

@@ -20,18 +20,22 @@ import pytest
 import numpy_feasible as nf
 import numpy_reference as ref
 import pccjax as p
-from pccjax._feasible import check_inclusion, config_margins, find_feasible_box
-from pccjax._scenario import make_scenario
-from pccjax._search import (
-    STATUS_FOUND,
+from pccjax import (
     Certificate,
     GrowResult,
     aligned_points,
     box_points,
     certify_box,
+    check_inclusion,
+    config_margins,
+    find_feasible_box,
     grow_box,
     singular_inside,
 )
+from pccjax._scenario import make_scenario
+from pccjax._status import Status
+
+STATUS_FOUND = Status.FOUND
 
 # One-segment robots and scenarios of one shape (one obstacle box, one target
 # configuration, no target box) throughout, so that every test shares one compilation
@@ -250,7 +254,7 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
 
 
 def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
-    from pccjax._search import _aligned_sample
+    from pccjax._sampling import aligned_sample as _aligned_sample
 
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -269,7 +273,7 @@ def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
 
 def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     from pccjax._scenario import padded_for_evaluation
-    from pccjax._search import _slab_samples
+    from pccjax._grow import _slab_samples
 
     scen = padded_for_evaluation(SCEN)
     key = jax.random.key_data(jax.random.key(2))
@@ -281,7 +285,8 @@ def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     # theta's upper bound at pi: the aligned samples sit on the singular alpha, reported
     # infeasible with SINGULAR_MARGIN; the slab's worst margin is finite and negative
     from pccjax._actuation import SINGULAR_MARGIN
-    from pccjax._search import _aligned_sample, _point_eval
+    from pccjax._point_search import point_eval as _point_eval
+    from pccjax._sampling import aligned_sample as _aligned_sample
 
     lo, hi = jnp.array([0.0, 2.0, -0.2]), jnp.array([1.0, np.pi, -0.1])
     w, q, _, _ = _slab_samples(ONE, scen, key, lo, hi, n=16)
@@ -326,7 +331,7 @@ def test_certify_paper_size_and_two_devices_agree():
         jax.config.update("jax_enable_x64", True)
         import pccjax as p
         from pccjax._scenario import make_scenario
-        from pccjax._search import certify_box
+        from pccjax import certify_box
         r = p.paper_robot()
         s = make_scenario(r, obstacles=[([0.5, -0.2, 0.0], [0.9, 0.2, 2.0])])
         lb = np.array([0.0, 0.0, -0.4] * 3); ub = np.array([6.283185307179586, 0.3, -0.2] * 3)

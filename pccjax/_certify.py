@@ -1,0 +1,339 @@
+"""Certification of a feasible box: a far larger and sharper check than Algorithm 2.
+
+Alg. 2 is probabilistic, so an accepted box can still contain infeasible
+configurations. :func:`certify_box` evaluates the "for all" constraints of problem
+(19) — the actuation constraint (eq. 18) and the obstacle clearance of the check
+points — on
+
+1. every corner (``2^(3n)``; 512 for three segments), every face centre (``2 * 3n``),
+   the centre of the box and the ``2 * 16`` points of :func:`aligned_points` (all
+   segments bent in one plane, theta at its upper bound);
+2. ``n_samples`` fresh uniform samples (:func:`pccjax._sampling.uniform_in_box`), in
+   fixed-size device blocks (``vmap`` in chunks, sharded over the devices), reduced on
+   the device, so memory does not grow with ``n_samples``;
+3. a projected-gradient search (:mod:`pccjax._point_search`) for the worst margin
+   inside the box from the ``n_starts`` worst points of each constraint family.
+
+The limits, the singular angles ``theta = pi, 2 pi`` (alpha is singular there, a set
+of measure zero that no sample hits) and the target configurations are checked
+exactly on the box's bounds; target boxes are reported as reached if any evaluated
+point's tip lies in them. The driver passes one explicit tally (:class:`_Tally`: the
+worst points so far, violation count, targets reached) through the three phases.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._batching import batched, host_jit
+from ._box import as_box, box_and_count, positive_int
+from ._margins import check_scenario
+from ._point_search import pgd_search, point_eval
+from ._robot import Robot
+from ._sampling import aligned_points, box_points, draw_block, key_data
+from ._scenario import Scenario, padded_for_evaluation
+from ._status import Status
+
+
+def singular_inside(robot: Robot, box, *legacy, pad: float | None = None) -> bool:
+    """Whether some segment's theta interval of the box, widened by ``pad`` [rad]
+    (default 1e-6), contains a nonzero multiple of pi (alpha is singular there, paper
+    eq. 7). ``box``: a :class:`pccjax.Box`, a pair or a result (also the older
+    ``singular_inside(robot, q_lb, q_ub[, pad])``)."""
+    box, pad, name = box_and_count(box, legacy, "pad", pad, 1e-6)
+    q_lb, q_ub = as_box(box, robot, name)
+    n = robot.n_segments
+    lo = np.asarray(q_lb, dtype=np.float64).reshape(n, 3)[:, 1] - pad
+    hi = np.asarray(q_ub, dtype=np.float64).reshape(n, 3)[:, 1] + pad
+    k_lo, k_hi = np.ceil(lo / np.pi), np.floor(hi / np.pi)
+    return bool(np.any((k_lo <= k_hi) & ~((k_lo == 0) & (k_hi == 0))))
+
+
+
+class Certificate(NamedTuple):
+    """Result of :func:`certify_box` (NumPy arrays and Python numbers).
+
+    Attributes:
+      certified: no violation found: every evaluated point feasible, the box inside
+        the limits, no singular angle inside, every target configuration contained
+        and every target box reached by some evaluated point.
+      all_feasible: every evaluated point (samples, corners, faces, gradient search)
+        satisfied the actuation and clearance constraints.
+      min_margin: the smallest actuation [N m] or clearance [m] margin found.
+      worst_q: (3n,) where it was found.
+      violating_q: (3n,) a configuration with a negative margin (the worst one), or
+        NaN-filled when none was found.
+      actuation_margin, clearance_margin: the smallest of each family (``inf``
+        without obstacles).
+      within_limits, singular_inside, contains_targets: the exact box checks.
+      targets_reached: (n_t,) some evaluated point's tip lies in target box j.
+      n_samples, n_points, n_gradient: configurations evaluated: random samples,
+        corners + face centres + centre, gradient-search steps.
+      n_violating: random samples, corners and faces with a negative margin.
+      status: :class:`pccjax.Status`, ``CERTIFIED`` or ``NOT_CERTIFIED`` (``certified``
+        as the one status vocabulary).
+    """
+
+    certified: bool
+    all_feasible: bool
+    min_margin: float
+    worst_q: np.ndarray
+    violating_q: np.ndarray
+    actuation_margin: float
+    clearance_margin: float
+    within_limits: bool
+    singular_inside: bool
+    contains_targets: bool
+    targets_reached: np.ndarray
+    n_samples: int
+    n_points: int
+    n_gradient: int
+    n_violating: int
+    status: Status = Status.NOT_CERTIFIED
+
+
+
+# --------------------------------------------------------------------------- device kernels
+
+
+@functools.lru_cache(maxsize=32)
+def _evaluator(chunk_size: int, devices: tuple | None):
+    """Batched ``(robot, scenario, q (B, 3n)) -> (act (B,), clear (B,), reached (B, n_t + 1))``."""
+    return batched(point_eval, in_axes=(None, None, 0), chunk_size=chunk_size, devices=devices)
+
+
+def _reduce(act, clear, reached, qs, valid, k: int):
+    """Device-side reduction of one block (``valid`` (B,) masks padding): per family
+    the k worst values and their configurations, the violation count and the
+    per-target reached flags."""
+    act, clear = jnp.where(valid, act, jnp.inf), jnp.where(valid, clear, jnp.inf)
+    out = []
+    for v in (act, clear):
+        kk = min(k, v.shape[0])
+        neg, idx = jax.lax.top_k(-v, kk)
+        out.append((-neg, qs[idx]))
+    n_bad = jnp.sum(jnp.minimum(act, clear) < 0)
+    return out, n_bad, jnp.any(reached & valid[:, None], axis=0)
+
+
+@functools.lru_cache(maxsize=32)
+def _block_fn(k: int, chunk_size: int, devices: tuple | None):
+    """Jitted ``(robot, scenario, qs (B, 3n)) ->`` :func:`_reduce` of the block (one
+    compilation per block shape, shared by the samples and the corner/face points)."""
+    evaluate = _evaluator(chunk_size, devices)
+
+    @host_jit
+    def run(robot, scenario, qs, valid):
+        act, clear, reached = evaluate(robot, scenario, qs)
+        return _reduce(act, clear, reached, qs, valid, k)
+
+    return run
+
+
+
+# --------------------------------------------------------------------------- the phases
+
+
+class _Tally(NamedTuple):
+    """What the evaluations so far found: per family (0 actuation, 1 clearance) the k
+    worst values (ascending) and their configurations, the violation count, and the
+    per-target reached flags (padded targets, then one always-True column)."""
+
+    values: tuple  # ((<=k,), (<=k,)) float64
+    points: tuple  # ((<=k, 3n), (<=k, 3n)) float64
+    n_violating: int
+    reached: np.ndarray
+
+    @classmethod
+    def empty(cls, m: int, n_targets: int) -> "_Tally":
+        none = np.full((0,), np.inf)
+        return cls((none, none.copy()), (np.zeros((0, m)), np.zeros((0, m))), 0,
+                   np.zeros((n_targets + 1,), dtype=bool))
+
+    def add(self, families, k: int, n_violating=0, reached=None) -> "_Tally":
+        """The tally with the (values, points) of each family merged in (stable: among
+        equal values the earlier evaluation stays first)."""
+        values, points = [], []
+        for f, (v, q) in enumerate(families):
+            v, q = np.asarray(v, dtype=np.float64), np.asarray(q, dtype=np.float64)
+            allv, allq = np.concatenate([self.values[f], v]), np.concatenate([self.points[f], q])
+            order = np.argsort(allv, kind="stable")[:k]
+            values.append(allv[order])
+            points.append(allq[order])
+        reached = self.reached if reached is None else self.reached | np.asarray(reached)
+        return _Tally(tuple(values), tuple(points), self.n_violating + int(n_violating), reached)
+
+    def worst(self, family: int) -> float:
+        return float(self.values[family][0]) if self.values[family].size else np.inf
+
+
+class _Setup(NamedTuple):
+    """The validated inputs every phase reads."""
+
+    robot: Robot
+    scenario: Scenario  # padded, in the robot's dtype
+    key: jax.Array
+    lb: np.ndarray  # (3n,) float64
+    ub: np.ndarray
+    q_lb: jax.Array  # (3n,) in the robot's dtype
+    q_ub: jax.Array
+    k: int  # worst points kept per family
+    block_size: int
+    run: object  # _block_fn
+
+
+def _tally_points(setup: _Setup, tally: _Tally, pts) -> _Tally:
+    """Evaluates the fixed points (P, 3n), padded to whole blocks (one compilation)."""
+    dtype, B = setup.robot.dtype, setup.block_size
+    for p0 in range(0, pts.shape[0], B):
+        chunk = pts[p0:p0 + B]
+        pad = B - chunk.shape[0]
+        padded = np.concatenate([chunk, np.repeat(chunk[-1:], pad, axis=0)]) if pad else chunk
+        valid = np.arange(B) < chunk.shape[0]
+        fams, nv, rch = setup.run(setup.robot, setup.scenario, jnp.asarray(padded, dtype=dtype), jnp.asarray(valid))
+        tally = tally.add(fams, setup.k, nv, rch)
+    return tally
+
+
+def _tally_samples(setup: _Setup, tally: _Tally, n_blocks: int) -> _Tally:
+    """Evaluates ``n_blocks`` blocks of fresh uniform samples of the box."""
+    all_valid = jnp.ones((setup.block_size,), bool)
+    for b in range(n_blocks):
+        qs = draw_block(setup.key, setup.q_lb, setup.q_ub, jnp.asarray(b * setup.block_size, dtype=jnp.uint32),
+                        block=setup.block_size)
+        fams, nv, rch = setup.run(setup.robot, setup.scenario, qs, all_valid)
+        tally = tally.add(fams, setup.k, nv, rch)
+    return tally
+
+
+def _gradient_phase(setup: _Setup, tally: _Tally, n_starts: int, pgd_steps: int, eta) -> tuple[_Tally, int]:
+    """The gradient search from the ``n_starts`` worst points of each family (finite
+    ones): the tally with its results merged in, and the configurations it evaluated."""
+    if not (n_starts and pgd_steps):
+        return tally, 0
+    starts, families = [], []
+    for f in (0, 1):
+        ok = np.isfinite(tally.values[f])
+        starts.append(tally.points[f][ok][:n_starts])
+        families += [f] * int(ok[:n_starts].sum())
+    starts = np.concatenate(starts)
+    if not starts.shape[0]:
+        return tally, 0
+    dtype = setup.robot.dtype
+    v, q, _ = pgd_search(setup.robot, setup.scenario, setup.q_lb, setup.q_ub, jnp.asarray(starts, dtype=dtype),
+                         jnp.asarray(families, dtype=jnp.int32), eta[0], eta[1], pgd_steps)
+    fam = np.asarray(families)
+    return tally.add([(v[fam == f], q[fam == f]) for f in (0, 1)], setup.k), starts.shape[0] * (pgd_steps + 1)
+
+
+def _verdict(setup: _Setup, scenario: Scenario, tally: _Tally, n_samples: int, n_points: int,
+             n_gradient: int) -> Certificate:
+    """The exact box checks and the :class:`Certificate` of everything evaluated."""
+    lb, ub, robot = setup.lb, setup.ub, setup.robot
+    act_v, clear_v = tally.worst(0), tally.worst(1)
+    f_min = 0 if act_v <= clear_v else 1
+    min_m = min(act_v, clear_v)
+    worst_q = tally.points[f_min][0] if tally.points[f_min].size else 0.5 * (lb + ub)
+    all_feasible = bool(min_m >= 0)
+    within = bool(np.all(lb >= np.asarray(scenario.q_lower)) and np.all(ub <= np.asarray(scenario.q_upper)))
+    sing = singular_inside(robot, (lb, ub))
+    qt = np.asarray(scenario.target_configurations, dtype=np.float64)
+    contains = bool(np.all((qt >= lb[None, :]) & (qt <= ub[None, :])))
+    reached_t = tally.reached[: scenario.n_targets]
+    certified = all_feasible and within and not sing and contains and bool(np.all(reached_t))
+    return Certificate(
+        certified=certified,
+        all_feasible=all_feasible,
+        min_margin=float(min_m),
+        worst_q=np.asarray(worst_q),
+        violating_q=worst_q.copy() if min_m < 0 else np.full((lb.size,), np.nan),
+        actuation_margin=act_v,
+        clearance_margin=clear_v,
+        within_limits=within,
+        singular_inside=sing,
+        contains_targets=contains,
+        targets_reached=reached_t,
+        n_samples=n_samples,
+        n_points=n_points,
+        n_gradient=n_gradient,
+        n_violating=tally.n_violating,
+        status=Status.CERTIFIED if certified else Status.NOT_CERTIFIED,
+    )
+
+
+# --------------------------------------------------------------------------- driver
+
+
+def certify_box(
+    key,
+    robot: Robot,
+    scenario: Scenario,
+    box,
+    *,
+    n_samples: int = 10**6,
+    chunk_size: int = 1024,
+    block_size: int = 2**16,
+    n_starts: int = 8,
+    pgd_steps: int = 100,
+    eta: tuple[float, float] = (0.25, 1e-4),
+    corners: bool = True,
+    devices=None,
+) -> Certificate:
+    """Validates a box: corners, face centres, aligned points, samples and a gradient
+    search (module docstring).
+
+    Args:
+      key: a PRNG key (the samples are independent of those of Alg. 1 and 2 for a
+        different key).
+      robot, scenario: the robot and the scenario.
+      box: a :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result with
+        ``q_lb``/``q_ub``; (3n,) each, paper chart.
+      n_samples: fresh uniform samples (rounded up to whole blocks; all counted).
+      chunk_size: samples per ``vmap`` chunk on each device.
+      block_size: samples per device call (one compiled shape; memory is flat in
+        ``n_samples``).
+      n_starts: gradient-search starts per constraint family (the worst points).
+      pgd_steps: projected-gradient steps per start.
+      eta: first and last step, as fractions of the box's widths.
+      corners: evaluate the ``2^(3n)`` corners (default). ``False`` keeps the face
+        centres, the centre and the aligned points only (a cheaper check, e.g.
+        inside a small search budget; not a certification to rely on alone).
+      devices: devices to shard the samples over (default ``jax.devices()``).
+
+    Returns:
+      :class:`Certificate`.
+    """
+    check_scenario(robot, scenario)
+    lb, ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))
+    n_samples = positive_int("n_samples", n_samples, 0)
+    block_size = positive_int("block_size", block_size)
+    n_starts = positive_int("n_starts", n_starts, 0)
+    pgd_steps = positive_int("pgd_steps", pgd_steps, 0)
+    chunk_size = positive_int("chunk_size", chunk_size)
+    if corners and 3 * robot.n_segments > 18:
+        raise ValueError(f"certify_box: 2^(3n) corners are too many for n = {robot.n_segments} segments")
+    eta0, eta1 = (float(e) for e in eta)
+    if not (0 < eta1 <= eta0 <= 1):
+        raise ValueError(f"eta: expected 0 < last <= first <= 1, got {eta}")
+    dtype = robot.dtype
+    k = max(n_starts, 1)
+    setup = _Setup(
+        robot=robot, scenario=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)),
+        key=key_data(key), lb=lb, ub=ub, q_lb=jnp.asarray(lb, dtype=dtype), q_ub=jnp.asarray(ub, dtype=dtype), k=k,
+        block_size=block_size,
+        run=_block_fn(max(k, 16), chunk_size, None if devices is None else tuple(devices)),  # one executable for n_starts <= 16
+    )
+    m = lb.size
+    pts = box_points(lb, ub)
+    pts = np.concatenate([pts if corners else pts[2**m:], aligned_points(lb, ub)])
+    n_blocks = -(-n_samples // block_size) if n_samples else 0
+    tally = _Tally.empty(m, setup.scenario.n_targets)
+    tally = _tally_points(setup, tally, pts)
+    tally = _tally_samples(setup, tally, n_blocks)
+    tally, n_gradient = _gradient_phase(setup, tally, n_starts, pgd_steps, (eta0, eta1))
+    return _verdict(setup, scenario, tally, n_blocks * block_size, pts.shape[0], n_gradient)

@@ -1,0 +1,173 @@
+"""Algorithm 2 (CheckInclusion, corrected): is a box feasible on N_check samples?
+
+:func:`check_inclusion` draws ``n_check`` samples of the box (:func:`pccjax._sampling.check_sample`)
+and evaluates every one with the fused margin kernel (:mod:`pccjax._margin_kernel`),
+batched with ``vmap`` in chunks and sharded over the devices. The per-sample
+evaluator built here is shared with Algorithm 1 (:mod:`pccjax._find_box`), which
+evaluates the samples of many trial boxes at once.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._actuation import default_singular_tol
+from ._batching import batched, host_jit
+from ._box import as_box, box_and_count
+from ._margin_kernel import fast_margins
+from ._margins import VARIANTS, check_scenario, min_margin, targets_reached
+from ._robot import Robot
+from ._sampling import check_sample, check_sample_count, key_data
+from ._scenario import Scenario, padded_for_evaluation
+
+
+class Inclusion(NamedTuple):
+    """Result of Algorithm 2 for one box.
+
+    Attributes:
+      included: bool, the box passed: inside the limits, contains every target
+        configuration, every sample feasible and every target reached.
+      all_feasible: bool, every sample satisfied the actuation (eq. 18), obstacle
+        and limit constraints (non-strict, see :func:`is_feasible`).
+      reached: (n_t,) bool, some sample's tip lies in target box j.
+      contains: bool, every target configuration lies in the box (closed).
+      within_limits: bool, the box lies inside the scenario's limits.
+      worst_margin: scalar, the smallest :func:`min_margin` over the samples.
+    """
+
+    included: jax.Array
+    all_feasible: jax.Array
+    reached: jax.Array
+    contains: jax.Array
+    within_limits: jax.Array
+    worst_margin: jax.Array
+
+
+def sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
+    """(feasible bool, reached (n_t,) bool, min margin) of sample j of a box."""
+    q = check_sample(check_key, j, q_lb, q_ub)
+    m = fast_margins(robot, scenario, q, variant, default_singular_tol(q.dtype))
+    worst = min_margin(m)
+    return worst >= 0, targets_reached(m), worst
+
+
+def box_checks(scenario, q_lb, q_ub):
+    """(contains the target configurations, within the limits) of a box."""
+    qt = scenario.target_configurations
+    contains = jnp.all((qt >= q_lb[None, :]) & (qt <= q_ub[None, :]))
+    within = jnp.all((q_lb >= scenario.q_lower) & (q_ub <= scenario.q_upper) & (q_lb <= q_ub))
+    return contains, within
+
+
+@functools.lru_cache(maxsize=64)
+def sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_box: bool = False):
+    """Batched (over samples, sharded over devices) verdict function:
+    (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample
+    (feasible (S,), reached (S, n_t), worst (S,)). With ``one_box`` the key and the box
+    are shared by all samples (not batched): memory is O(S) bytes, not O(S n).
+    Called from the host it compiles with :func:`pccjax.compiler_options`
+    (:func:`pccjax._batching.host_jit`)."""
+    def one(robot, scenario, check_key, j, q_lb, q_ub):
+        feasible, reached, worst = sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
+        # one extra always-True column: lax.map(batch_size=...) fails on zero-size outputs
+        return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst
+
+    axes = (None, None, None, 0, None, None) if one_box else (None, None, 0, 0, 0, 0)
+    run = batched(one, in_axes=axes, chunk_size=chunk_size, devices=devices)
+
+    @host_jit
+    def evaluate(*args):
+        feasible, reached, worst = run(*args)
+        return feasible, reached[:, :-1], worst
+
+    return evaluate
+
+
+def check_inclusion(
+    key,
+    robot: Robot,
+    scenario: Scenario,
+    box,
+    *legacy,
+    n_check: int | None = None,
+    variant: str = "curvature",
+    chunk_size: int = 1024,
+    devices=None,
+) -> Inclusion:
+    """Algorithm 2 (corrected): is the box ``I(q_lb, q_ub)`` feasible?
+
+    Draws ``n_check`` configurations uniformly in the box (sample ``j``:
+    :func:`pccjax._sampling.check_sample`) and accepts the box iff every sample
+    satisfies the actuation constraint (eq. 18, non-strict: the cone boundary is
+    admissible) and keeps every check point out of every obstacle (line 11: *any*
+    point in *any* obstacle rejects), every target box is reached by some sample (one
+    flag per target, all starting False), the box contains every target configuration
+    and lies inside the limits. All samples are evaluated (batched with ``vmap`` in
+    chunks, sharded over ``devices``); the verdict equals the printed loop's early exit.
+
+    Args:
+      key: a PRNG key.
+      robot, scenario: the robot and the scenario.
+      box: a :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result with
+        ``q_lb``/``q_ub``; (3n,) corners, paper chart. The older form
+        ``check_inclusion(key, robot, scenario, q_lb, q_ub, n_check)`` is accepted too.
+      n_check: number of samples N_check (static int >= 1; default 1000, the paper's).
+      variant: steady-state wrench variant (see :func:`pccjax.config_margins`).
+      chunk_size: samples per ``vmap`` chunk on each device.
+      devices: devices to shard the samples over (default ``jax.devices()``).
+
+    Returns:
+      :class:`Inclusion`. Memory is about 15 bytes per sample (the per-sample
+      verdicts).
+    """
+    box, n_check, name = box_and_count(box, legacy, "n_check", n_check, 1000)
+    if not isinstance(n_check, (int, np.integer)) or isinstance(n_check, bool) or n_check < 1:
+        raise ValueError(f"n_check: must be a positive int, got {n_check!r}")
+    check_sample_count(robot, n_check)
+    if variant not in VARIANTS:
+        raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
+    check_scenario(robot, scenario)
+    q_lb, q_ub = as_box(box, robot, name)
+    scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
+    check = _inclusion_checker(variant, int(chunk_size), None if devices is None else tuple(devices))
+    return check(robot, scenario, padded, key_data(key), q_lb, q_ub, n_check=int(n_check))
+
+
+@functools.lru_cache(maxsize=64)
+def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
+    """Alg. 2 after the input checks as one executable per ``n_check``: the sample
+    indices, the sharded evaluator and the verdict (one executable, not three small
+    ones that each cost a compilation on the first call). Called from the host it
+    compiles with :func:`pccjax.compiler_options` (:func:`pccjax._batching.host_jit`)."""
+    evaluate = sample_evaluator(variant, chunk_size, devices, True)
+
+    @functools.partial(host_jit, static_argnames=("n_check",))
+    def check(robot, scenario, padded, key, q_lb, q_ub, n_check):
+        j = jnp.arange(n_check, dtype=jnp.uint32)
+        feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)
+        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst)
+
+    return check
+
+
+# The bookkeeping around the sample evaluator as one executable: run eagerly, each
+# dtype conversion and pad compiles a tiny executable of its own on the first call.
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
+    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
+    q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
+    return scenario, padded_for_evaluation(scenario), q_lb, q_ub
+
+
+def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst):
+    reached = reached[:, : scenario.n_targets]
+    contains, within = box_checks(scenario, q_lb, q_ub)
+    all_feasible = jnp.all(feasible)
+    reached_any = jnp.any(reached, axis=0)
+    included = all_feasible & jnp.all(reached_any) & contains & within
+    return Inclusion(included, all_feasible, reached_any, contains, within, jnp.min(worst))
