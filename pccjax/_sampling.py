@@ -114,8 +114,7 @@ def aligned_points(box, *legacy, n_phi: int | None = None):
     The moment of gravity on the lower segments is largest when the segments bend in
     one plane, and the actuation cone is narrowest between chambers: these points
     are where the actuation margin tends to be smallest, and neither the corners
-    (phi at its bounds) nor uniform samples in 3n dimensions hit them (a violation
-    of -0.52 N m at phi_i = 7 pi / 4 escaped 2^16 samples in Fig. 7(a)).
+    (phi at its bounds) nor uniform samples in 3n dimensions come near them.
     """
     box, n_phi, name = box_and_count(box, legacy, "n_phi", n_phi, ALIGNED_PHI)
     lb, ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, name=name))

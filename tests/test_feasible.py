@@ -106,6 +106,22 @@ def test_margins_match_numpy_reference_on_random_configurations(variant):
     assert got.actuation[0, 0] == SINGULAR_MARGIN and got.actuation[2, 2] == SINGULAR_MARGIN
 
 
+@pytest.mark.parametrize("variant", ["curvature", "paper"])
+def test_fused_kernel_equals_the_general_margins(variant):
+    """The fused kernel of the batched checks (its own gravity recursion) against the
+    general, differentiable kernel (gravity by autodiff of the energy), to 1e-12, also
+    at theta = 0 exactly, just off it, and across the series/closed-form switch."""
+    rng = np.random.default_rng(7)
+    q = rng.uniform(ROBOT.q_lower, ROBOT.q_upper, (64, 9))
+    q[:8, 1::3] = 0.0  # straight segments
+    q[8:16, 1::3] = 1e-7
+    q[16:24, 1::3] = rng.uniform(0.99, 1.01, (8, 3))  # u = theta^2 around the switch at 1
+    q[24:28, 4] = 2 * rng.uniform(0.99, 1.01, 4)  # mid points: (theta/2)^2 around 1
+    got = Margins(*(np.asarray(x) for x in _batch_fast(jnp.asarray(q), variant)))
+    want = _batch_margins(q, variant)
+    _assert_margins_close(got, {f: np.asarray(getattr(want, f)) for f in Margins._fields}, tol=1e-12)
+
+
 def test_margins_signs_on_hand_checked_cases():
     # box [0,1]^3: a point 0.25 inside from the nearest face, one at distance 5 (3-4-5)
     box = jnp.array([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
