@@ -79,7 +79,7 @@ from ._certify import certify_box as certify_box
 from ._certify import singular_inside as singular_inside
 from ._grow import Budget as Budget
 from ._grow import GrowResult as GrowResult
-from ._grow import cut_violations as cut_violations
+from ._cuts import cut_violations as cut_violations
 from ._grow import grow_box as grow_box
 from ._workspace import tip_workspace as tip_workspace
 from ._workspace import voxel_volume as voxel_volume

@@ -28,9 +28,10 @@ from ._box import as_box, positive_int
 from ._certify import certify_box
 from ._kinematics import tip_position
 from ._planning import constrained_ik
-from ._point_search import eval_points, pgd_search, point_eval
+from ._cuts import cut_violations
+from ._point_search import eval_points, slab_test
 from ._robot import Robot
-from ._sampling import ALIGNED_PHI, aligned_sample, key_data, uniform_in_box
+from ._sampling import ALIGNED_PHI, key_data
 from ._scenario import Scenario, padded_for_evaluation
 from ._status import Status
 
@@ -83,43 +84,6 @@ class Budget(NamedTuple):
         return (self.total - self.spent) // cost
 
 
-# --------------------------------------------------------------------------- slab tests
-
-
-@functools.partial(jax.jit, static_argnames=("n",))
-def _slab_samples(robot, scenario, key, lo, hi, *, n: int):
-    """n samples of a box: (worst margin, where, the worst sample of each family
-    (2, 3n), reached (n_t,)). The first ``n - n // 4`` are uniform, the last
-    ``n // 4`` uniform samples moved onto the aligned set (:func:`aligned_sample`),
-    which uniform samples in 3n dimensions rarely come near."""
-    j = jnp.arange(n, dtype=jnp.uint32)
-    qs = jax.vmap(lambda jj: uniform_in_box(key, jj, lo, hi))(j)
-    n_aligned = n // 4
-    if n_aligned:
-        tail = jax.vmap(lambda q: aligned_sample(q, lo, hi))(qs[n - n_aligned:])
-        qs = jnp.concatenate([qs[: n - n_aligned], tail])
-    act, clear, reached = jax.vmap(lambda q: point_eval(robot, scenario, q))(qs)
-    worst = jnp.minimum(act, clear)
-    i = jnp.argmin(worst)
-    starts = jnp.stack([qs[jnp.argmin(act)], qs[jnp.argmin(clear)]])
-    return worst[i], qs[i], starts, jnp.any(reached, axis=0)[:-1]
-
-
-def _slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
-    """Test of a box by n samples, then ``pgd_steps`` projected-gradient steps from the
-    worst sample of each constraint family: (worst margin, where, reached (n_t,)) as
-    host values."""
-    w, q, starts, reached = _slab_samples(robot, scenario, key, lo, hi, n=n)
-    w, q = float(w), np.asarray(q, dtype=np.float64)
-    if pgd_steps:
-        v, qp, _ = pgd_search(robot, scenario, lo, hi, starts, jnp.array([0, 1], dtype=jnp.int32), 0.5, 1e-3,
-                              pgd_steps)  # one start per family
-        k = int(np.argmin(v))
-        if v[k] < w:
-            w, q = float(v[k]), qp[k]
-    return w, q, np.asarray(reached)
-
-
 # --------------------------------------------------------------------------- state
 
 
@@ -161,7 +125,7 @@ def _test(setup: _Setup, st: _Search, t_lo, t_hi):
     reached (n_t,), state)."""
     dtype = setup.robot.dtype
     k = jax.random.fold_in(setup.key, st.draws)
-    w, q, rch = _slab_test(setup.robot, setup.padded, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
+    w, q, rch = slab_test(setup.robot, setup.padded, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
                            setup.n_slab, setup.n_pgd)
     ok = w >= 0
     st = st._replace(budget=st.budget.pay(setup.test_cost), n_tests=st.n_tests + 1, n_pass=st.n_pass + ok,
@@ -329,69 +293,6 @@ def _grow_rounds(setup: _Setup, st: _Search, faces, n_bisect: int, keep: int) ->
 # --------------------------------------------------------------------------- final checks and repair
 
 
-def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
-    """Moves one face to exclude the violating q, never into the anchor box [a_lb, a_ub]:
-    the face across which the margin improves fastest (largest ``|dm/dq_i| (ub_i - lb_i)``;
-    the lower face if the margin grows with q_i, else the upper one), to ``q_i`` plus
-    ``frac`` of the width."""
-    act, clear, _ = eval_points(robot, scenario, q[None, :])
-    fam = 0 if act[0] <= clear[0] else 1  # the smaller family margin's gradient at q
-    dtype = robot.dtype
-    g = pgd_search(robot, scenario, jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype),
-                   jnp.asarray(q[None, :], dtype=dtype), jnp.array([fam], dtype=jnp.int32), 0.5, 1e-3, 0)[2][0]
-    w = ub - lb
-    order = np.argsort(-np.abs(g) * w)
-    for i in order:
-        if g[i] == 0 or w[i] == 0:
-            break
-        nl, nu = lb.copy(), ub.copy()
-        if g[i] > 0 and q[i] < a_lb[i]:  # larger q_i is better: raise the lower face
-            nl[i] = min(a_lb[i], q[i] + frac * w[i])
-            return nl, nu
-        if g[i] < 0 and q[i] > a_ub[i]:
-            nu[i] = max(a_ub[i], q[i] - frac * w[i])
-            return nl, nu
-    return 0.5 * (lb + a_lb), 0.5 * (ub + a_ub)  # no such face: shrink towards the anchors
-
-
-def cut_violations(robot: Robot, scenario: Scenario, box, anchor_box, check, first, *, max_cuts: int,
-                   carry=None, can_check=None):
-    """Cuts the violating configurations a check finds out of a box and checks again.
-
-    Each cut moves the face of ``box`` across which the smaller family margin improves
-    fastest (largest ``|dm/dq_i| (q_ub_i - q_lb_i)``) past the violating configuration,
-    by 10 % of the box's width, never into ``anchor_box``; at most ``max_cuts`` cuts,
-    and only while ``can_check(carry)``.
-
-    Args:
-      robot, scenario: the robot and the scenario.
-      box, anchor_box: the box to repair and the box it must keep containing (each a
-        :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result).
-      check: ``check(q_lb, q_ub, carry) -> (result, violating configuration (3n,) or
-        None, carry)``; ``carry`` is threaded through the checks (e.g. a budget or a
-        key counter).
-      first: ``(result, violating configuration or None)``, the check's verdict on ``box``.
-      max_cuts: the most cuts.
-      carry: the initial carry.
-      can_check: ``can_check(carry) -> bool``, whether another check may run
-        (default: always).
-
-    Returns:
-      ``(q_lb, q_ub, result, cuts, carry)`` of the last box checked (NumPy float64
-      arrays).
-    """
-    lb, ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))
-    a_lb, a_ub = (np.asarray(b, dtype=np.float64) for b in as_box(anchor_box, robot, "anchor_box"))
-    scen = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
-    result, q = first
-    cuts = 0
-    while q is not None and cuts < max_cuts and (can_check is None or can_check(carry)):
-        lb, ub = _cut(robot, scen, lb, ub, a_lb, a_ub, q)
-        cuts += 1
-        result, q, carry = check(lb, ub, carry)
-    return lb, ub, result, cuts, carry
-
-
 def _graded_check(setup: _Setup, b_lb, b_ub, st: _Search):
     """:func:`_final_check` in :func:`cut_violations`' form."""
     c, st = _final_check(setup, st, b_lb, b_ub)
@@ -455,6 +356,50 @@ def _no_box(st: _Search, m: int, a_lb=None, a_ub=None) -> GrowResult:
     nan = np.full((m,), np.nan)
     return GrowResult(nan, nan.copy(), -np.inf, st.n_tests, st.n_pass, Status.ANCHOR_INFEASIBLE, st.budget.spent,
                       nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0)
+
+
+def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_slab, n_pgd, n_final, final_reserve,
+           final_starts, final_pgd_steps, n_ik_starts, max_hull_tests, final_corners) -> _Setup:
+    """Validates :func:`grow_box`'s inputs and prices its work: the :class:`_Setup`.
+
+    Raises:
+      ValueError: a bad option, or a budget that cannot pay for the anchor box and
+        ``1 + final_reserve`` final checks.
+    """
+    n_check_budget = positive_int("n_check_budget", n_check_budget)
+    n_slab = positive_int("n_slab", n_slab)
+    n_pgd = positive_int("n_pgd", n_pgd, 0)
+    n_final = positive_int("n_final", n_final, 0)
+    final_reserve = positive_int("final_reserve", final_reserve, 1)
+    final_starts = positive_int("final_starts", final_starts, 0)
+    final_pgd_steps = positive_int("final_pgd_steps", final_pgd_steps, 0)
+    n_ik_starts = positive_int("n_ik_starts", n_ik_starts)
+    m = 3 * robot.n_segments
+    test_cost, final_cost = _costs(m, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners)
+    n_t = scenario.n_targets
+    # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
+    anchor_cost = (n_t * (n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
+                   + scenario.n_target_configurations + n_t + test_cost)
+    need = anchor_cost + (1 + final_reserve) * final_cost
+    if n_check_budget < need:
+        raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
+                         f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
+                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient "
+                         f"steps): {need} in all; "
+                         f"raise it or lower n_final, final_starts or final_pgd_steps")
+    if np.shape(scenario.q_lower) != (m,):
+        raise ValueError(f"scenario: limits have {np.shape(scenario.q_lower)[0]} entries for a "
+                         f"{robot.n_segments}-segment robot (expected {m})")
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in as_box((scenario.q_lower, scenario.q_upper), robot,
+                                                               "scenario limits"))
+    setup = _Setup(
+        robot=robot, scenario=scenario,
+        padded=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)),
+        key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_cost=test_cost, n_final=n_final,
+        final_starts=final_starts, final_pgd_steps=final_pgd_steps, final_corners=final_corners,
+        final_cost=final_cost, final_reserve=final_reserve,
+    )
+    return setup
 
 
 def grow_box(
@@ -539,46 +484,19 @@ def grow_box(
     """
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: must be one of {SCHEDULES}, got {schedule!r}")
-    n_check_budget = positive_int("n_check_budget", n_check_budget)
-    n_slab = positive_int("n_slab", n_slab)
-    n_pgd = positive_int("n_pgd", n_pgd, 0)
+    setup = _setup(key, robot, scenario, anchor, n_check_budget=n_check_budget, n_slab=n_slab, n_pgd=n_pgd,
+                   n_final=n_final, final_reserve=final_reserve, final_starts=final_starts,
+                   final_pgd_steps=final_pgd_steps, n_ik_starts=n_ik_starts, max_hull_tests=max_hull_tests,
+                   final_corners=final_corners)
     n_bisect = positive_int("n_bisect", n_bisect, 0)
-    n_final = positive_int("n_final", n_final, 0)
     max_repairs = positive_int("max_repairs", max_repairs, 0)
     n_shrink = positive_int("n_shrink", n_shrink, 0)
-    final_reserve = positive_int("final_reserve", final_reserve, 1)
-    final_starts = positive_int("final_starts", final_starts, 0)
-    final_pgd_steps = positive_int("final_pgd_steps", final_pgd_steps, 0)
     n_ik_starts = positive_int("n_ik_starts", n_ik_starts)
-    m = 3 * robot.n_segments
-    test_cost, final_cost = _costs(m, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners)
-    n_t = scenario.n_targets
-    # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
-    anchor_cost = (n_t * (n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
-                   + scenario.n_target_configurations + n_t + test_cost)
-    need = anchor_cost + (1 + final_reserve) * final_cost
-    if n_check_budget < need:
-        raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
-                         f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
-                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient "
-                         f"steps): {need} in all; "
-                         f"raise it or lower n_final, final_starts or final_pgd_steps")
-    if np.shape(scenario.q_lower) != (m,):
-        raise ValueError(f"scenario: limits have {np.shape(scenario.q_lower)[0]} entries for a "
-                         f"{robot.n_segments}-segment robot (expected {m})")
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in as_box((scenario.q_lower, scenario.q_upper), robot,
-                                                               "scenario limits"))
-    setup = _Setup(
-        robot=robot, scenario=scenario,
-        padded=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)),
-        key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_cost=test_cost, n_final=n_final,
-        final_starts=final_starts, final_pgd_steps=final_pgd_steps, final_corners=final_corners,
-        final_cost=final_cost, final_reserve=final_reserve,
-    )
+    m, n_t = 3 * robot.n_segments, scenario.n_targets
     anchors = _given_anchors(setup, anchor, m)
     if not anchors and not n_t:
         raise ValueError("grow_box: needs an anchor, a target configuration or a target box")
-    st = _Search(None, None, Budget(n_check_budget))
+    st = _Search(None, None, Budget(int(n_check_budget)))
     anchors, st = _ik_anchors(setup, st, anchors, n_ik_starts, max_hull_tests)
     if not anchors:
         return _no_box(st, m)
@@ -588,9 +506,9 @@ def grow_box(
     st = st._replace(lb=a_lb.copy(), ub=a_ub.copy())
     faces = sorted(((i, side) for i in range(m) for side in (0, 1)), key=lambda f: -_room(setup, st, f))
     grow = _grow_greedy if schedule == "greedy" else _grow_rounds
-    st = grow(setup, st, faces, n_bisect, final_reserve * final_cost)
+    st = grow(setup, st, faces, n_bisect, setup.final_reserve * setup.final_cost)
     n_repairs = 0
-    if n_final:
+    if setup.n_final:
         st, n_repairs = _repair(setup, st, a_lb, a_ub, max_repairs, n_shrink)
     d = st.ub - st.lb
     return GrowResult(st.lb, st.ub, float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,

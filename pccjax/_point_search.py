@@ -1,5 +1,6 @@
 """Point evaluations and the projected-gradient search for a box's worst margin, shared by
-the certification (:mod:`pccjax._certify`) and the box growth (:mod:`pccjax._grow`).
+the certification (:mod:`pccjax._certify`) and the box growth (:mod:`pccjax._grow`),
+and the growth's slab test (samples of a box, then the gradient search).
 
 Both evaluate configurations with the differentiable margins of
 :func:`pccjax.config_margins` and reduce them to two constraint families: 0, the
@@ -17,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._margins import config_margins
+from ._sampling import aligned_sample, uniform_in_box
 from ._robot import Robot
 from ._scenario import Scenario, bucket_size
 
@@ -107,3 +109,36 @@ def pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps:
         out.append([np.asarray(r, dtype=np.float64)[:PGD_STARTS - pad] for r in res])
     return tuple(np.concatenate(parts) for parts in zip(*out))
 
+
+@functools.partial(jax.jit, static_argnames=("n",))
+def slab_samples(robot, scenario, key, lo, hi, *, n: int):
+    """n samples of a box: (worst margin, where, the worst sample of each family
+    (2, 3n), reached (n_t,)). The first ``n - n // 4`` are uniform, the last
+    ``n // 4`` uniform samples moved onto the aligned set (:func:`aligned_sample`),
+    which uniform samples in 3n dimensions rarely come near."""
+    j = jnp.arange(n, dtype=jnp.uint32)
+    qs = jax.vmap(lambda jj: uniform_in_box(key, jj, lo, hi))(j)
+    n_aligned = n // 4
+    if n_aligned:
+        tail = jax.vmap(lambda q: aligned_sample(q, lo, hi))(qs[n - n_aligned:])
+        qs = jnp.concatenate([qs[: n - n_aligned], tail])
+    act, clear, reached = jax.vmap(lambda q: point_eval(robot, scenario, q))(qs)
+    worst = jnp.minimum(act, clear)
+    i = jnp.argmin(worst)
+    starts = jnp.stack([qs[jnp.argmin(act)], qs[jnp.argmin(clear)]])
+    return worst[i], qs[i], starts, jnp.any(reached, axis=0)[:-1]
+
+
+def slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
+    """Test of a box by n samples, then ``pgd_steps`` projected-gradient steps from the
+    worst sample of each constraint family: (worst margin, where, reached (n_t,)) as
+    host values."""
+    w, q, starts, reached = slab_samples(robot, scenario, key, lo, hi, n=n)
+    w, q = float(w), np.asarray(q, dtype=np.float64)
+    if pgd_steps:
+        v, qp, _ = pgd_search(robot, scenario, lo, hi, starts, jnp.array([0, 1], dtype=jnp.int32), 0.5, 1e-3,
+                              pgd_steps)  # one start per family
+        k = int(np.argmin(v))
+        if v[k] < w:
+            w, q = float(v[k]), qp[k]
+    return w, q, np.asarray(reached)

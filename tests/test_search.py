@@ -273,7 +273,7 @@ def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
 
 def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     from pccjax._scenario import padded_for_evaluation
-    from pccjax._grow import _slab_samples
+    from pccjax._point_search import slab_samples as _slab_samples
 
     scen = padded_for_evaluation(SCEN)
     key = jax.random.key_data(jax.random.key(2))
