@@ -433,31 +433,56 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
     """
     path = os.fspath(path)
     r = _Reader(path)
+    doc = _read_toml(path)
+    r.table("(top level)", doc, _TOP_KEYS)
+    robot = _toml_robot(r, doc)
+    n = robot.n_segments
+    limits_t = r.table("limits", doc.get("limits", {}), {"lower", "upper"})
+    lower = r.vector("limits.lower", limits_t["lower"], (3, 3 * n)) if "lower" in limits_t else None
+    upper = r.vector("limits.upper", limits_t["upper"], (3, 3 * n)) if "upper" in limits_t else None
+    obstacles = [r.box(f"obstacles[{i}]", e) for i, e in enumerate(r.array_of_tables("obstacles", doc.get("obstacles", [])))]
+    targets = [r.box(f"targets[{i}]", e) for i, e in enumerate(r.array_of_tables("targets", doc.get("targets", [])))]
+    spheres = _toml_spheres(r, doc)
+    configs = _toml_configurations(r, doc, n)
+    try:
+        scenario = make_scenario(
+            robot,
+            obstacles=np.stack(obstacles) if obstacles else None,
+            spheres=spheres,
+            targets=np.stack(targets) if targets else None,
+            target_configurations=np.stack(configs) if configs else None,
+            lower=lower,
+            upper=upper,
+        )
+    except ValueError as e:  # cross-field checks (lower > upper, q outside limits)
+        raise ValueError(f"{path}: {e}") from None
+    return robot, scenario
+
+
+def _read_toml(path: str) -> dict:
     try:
         with open(path, "rb") as fh:
-            doc = tomllib.load(fh)
+            return tomllib.load(fh)
     except FileNotFoundError:
         raise ValueError(f"{path}: file not found") from None
     except OSError as e:
         raise ValueError(f"{path}: cannot read: {e}") from None
     except tomllib.TOMLDecodeError as e:
         raise ValueError(f"{path}: malformed TOML: {e}") from None
-    r.table("(top level)", doc, _TOP_KEYS)
 
+
+def _toml_robot(r: "_Reader", doc: dict) -> Robot:
+    """The ``[robot]`` table: a preset with optional scales."""
     robot_t = r.table("robot", doc.get("robot", {}), _ROBOT_KEYS)
     preset = robot_t.get("preset", "paper")
     if preset not in _PRESETS:
         r.fail("robot.preset", f"unknown preset {preset!r}; known: {sorted(_PRESETS)}")
     scales = {k: r.number(f"robot.{k}", robot_t[k], positive=True) for k in ("mass_scale", "length_scale") if k in robot_t}
-    robot = _PRESETS[preset](**scales)
-    n = robot.n_segments
+    return _PRESETS[preset](**scales)
 
-    limits_t = r.table("limits", doc.get("limits", {}), {"lower", "upper"})
-    lower = r.vector("limits.lower", limits_t["lower"], (3, 3 * n)) if "lower" in limits_t else None
-    upper = r.vector("limits.upper", limits_t["upper"], (3, 3 * n)) if "upper" in limits_t else None
 
-    obstacles = [r.box(f"obstacles[{i}]", e) for i, e in enumerate(r.array_of_tables("obstacles", doc.get("obstacles", [])))]
-    targets = [r.box(f"targets[{i}]", e) for i, e in enumerate(r.array_of_tables("targets", doc.get("targets", [])))]
+def _toml_spheres(r: "_Reader", doc: dict) -> list:
+    """The ``[[spheres]]`` tables: [(center (3,), radius)]."""
     spheres = []
     for i, e in enumerate(r.array_of_tables("spheres", doc.get("spheres", []))):
         key = f"spheres[{i}]"
@@ -472,6 +497,11 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
         if not (np.isfinite(c).all() and math.isfinite(rad) and rad >= 0):
             r.fail(key, f"center must be finite and radius a finite number >= 0, got {rad}")
         spheres.append((c, rad))
+    return spheres
+
+
+def _toml_configurations(r: "_Reader", doc: dict, n: int) -> list:
+    """The ``[[target_configurations]]`` tables: [(3n,)]."""
     configs = []
     for i, e in enumerate(r.array_of_tables("target_configurations", doc.get("target_configurations", []))):
         key = f"target_configurations[{i}]"
@@ -479,16 +509,4 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
         if "q" not in e:
             r.fail(key, "missing key 'q'")
         configs.append(r.vector(f"{key}.q", e["q"], (3 * n,)))
-    try:
-        scenario = make_scenario(
-            robot,
-            obstacles=np.stack(obstacles) if obstacles else None,
-            spheres=spheres,
-            targets=np.stack(targets) if targets else None,
-            target_configurations=np.stack(configs) if configs else None,
-            lower=lower,
-            upper=upper,
-        )
-    except ValueError as e:  # cross-field checks (lower > upper, q outside limits)
-        raise ValueError(f"{path}: {e}") from None
-    return robot, scenario
+    return configs
