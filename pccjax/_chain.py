@@ -346,3 +346,11 @@ def inertial_force(robot: Robot, segs: Segment, dsegs: Segment, mw, v, a):
     inverse dynamics of eq. 1."""
     acc = node_accelerations(segs, dsegs, v) + node_velocities(segs, a)
     return coriolis_force(robot, segs, mw, acc)
+
+
+def inertial_gravity_force(robot: Robot, segs: Segment, dsegs: Segment, mw, v, a):
+    """``B(q) a + C(q, qd) v + G(q)`` (3n,): :func:`inertial_force` plus :func:`gravity`,
+    the model terms of eq. 1 that need the chain. With ``v = qd_ref``, ``a = qdd_ref``
+    it is the compensation of eq. 17; with ``v = qd``, ``a = qdd`` the inverse dynamics
+    of eq. 1 less its diagonal ``K q + D qd``."""
+    return inertial_force(robot, segs, dsegs, mw, v, a) + gravity(robot, segs)

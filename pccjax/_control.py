@@ -172,18 +172,13 @@ def compensation_torque(robot: Robot, q, qd, qd_ref, qdd_ref, chart: str):
     recursive Newton-Euler sum ``sum_nodes w m J^T (J qdd_ref + J_dot qd_ref)``
     (:func:`pccjax._chain.inertial_force`; ``C(q, qd) qd_ref`` is the Christoffel form
     of :func:`pccjax.coriolis_matrix`, for a metric built from point masses, and
-    ``J_dot qd_ref`` is linear in ``qd_ref``) plus G: B itself is never formed, so
+    ``J_dot qd_ref`` is linear in ``qd_ref``) plus G
+    (:func:`pccjax._chain.inertial_gravity_force`): B itself is never formed, so
     neither is its derivative in a gradient.
     """
     s, mw = node_weights(robot, q.dtype)
     segs, dsegs = jax.jvp(lambda x: _chain.segments(robot, x, chart, s), (q,), (qd,))
-    return compensation_terms(robot, segs, dsegs, mw, qd_ref, qdd_ref)
-
-
-def compensation_terms(robot: Robot, segs, dsegs, mw, qd_ref, qdd_ref):
-    """``B qdd_ref + C(q, qd) qd_ref + G`` (3n,) from the chain at ``q`` and its
-    derivative along ``qd`` (``segs``, ``dsegs``) and the node mass weights."""
-    return _chain.inertial_force(robot, segs, dsegs, mw, qd_ref, qdd_ref) + _chain.gravity(robot, segs)
+    return _chain.inertial_gravity_force(robot, segs, dsegs, mw, qd_ref, qdd_ref)
 
 
 def _pd_compensation(robot, gains, q, qd, q_ref, qd_ref, qdd_ref, chart):

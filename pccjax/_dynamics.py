@@ -22,13 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._kinematics import (
-    as_curvature,
-    base_frames,
-    check_chart,
-    check_config,
-    points_on_segments,
-)
+from ._kinematics import as_curvature, check_chart, check_config, points_on_segments
 from . import _chain
 from ._robot import Robot
 
@@ -114,19 +108,12 @@ def coriolis_matrix(robot: Robot, q, qd, *, chart: str = "paper"):
     return jnp.einsum("ij,ijak,ijal->kl", mw, J, Jd)
 
 
-def _node_accelerations(robot: Robot, q, qd, chart: str, s):
-    """d^2 p [qd, qd] (n, m, 3): node accelerations at zero qdd (nested forward mode)."""
-    points = _mass_points_fn(robot, chart, s)
-    velocity = lambda x: jax.jvp(points, (x,), (qd,))[1]
-    return jax.jvp(velocity, (q,), (qd,))[1]
-
-
 def _potential_gravity(robot: Robot, q, chart: str):
-    """Gravitational energy -sum_i m_i g . centroid_i (exact arc centroids)."""
-    k = as_curvature(robot, q, chart)
-    Rs, os = base_frames(robot, k)
-    centroids = [os[i] + Rs[i] @ _chain.arc_centroid(k[i], robot.rest_length[i]) for i in range(robot.n_segments)]
-    return -jnp.dot(robot.mass, jnp.stack(centroids) @ robot.gravity)
+    """Gravitational energy ``U = -sum_i m_i g . c_i`` [J] with ``c_i`` the exact arc
+    centroids (n, 3) of :func:`pccjax._chain.segments`, the same chain whose
+    generalized force :func:`pccjax._chain.gravity` is ``G = dU/dq``."""
+    centroids = _chain.segments(robot, q, chart, jnp.zeros((0,), dtype=q.dtype)).centroid
+    return -jnp.dot(robot.mass, centroids @ robot.gravity)
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -297,10 +284,9 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
 
 def _inverse_dynamics(chart, robot, segs, dsegs, mw, q, qd, qdd):
     """Left-hand side of eq. 1, ``B qdd + C qd + G + K q + D qd`` (3n,), without B
-    (:func:`pccjax._chain.inertial_force`)."""
+    (:func:`pccjax._chain.inertial_gravity_force`)."""
     return (
-        _chain.inertial_force(robot, segs, dsegs, mw, qd, qdd)
-        + _chain.gravity(robot, segs)
+        _chain.inertial_gravity_force(robot, segs, dsegs, mw, qd, qdd)
         + stiffness_diag(robot, chart) * q
         + damping_diag(robot, q, chart) * qd
     )

@@ -39,7 +39,6 @@ from ._control import (
     State,
     as_pair,
     as_reference,
-    compensation_terms,
     pd_torque,
     to_forces,
 )
@@ -185,7 +184,7 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     s, mw = node_weights(robot, dtype)
     chain = lambda x, v: jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (x,), (v,))
     segs, dsegs = chain(k, kd)
-    compensation = compensation_terms(robot, segs, dsegs, mw, reference.kd, reference.kdd)
+    compensation = _chain.inertial_gravity_force(robot, segs, dsegs, mw, reference.kd, reference.kdd)
     tau = pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
     f, info = to_forces(robot, k, tau)
     wrench = _local_wrench(robot, f).reshape(n, 3)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._kinematics import points_on_segments
+from pccjax._chain import arc_centroid
+from pccjax._kinematics import as_curvature, base_frames, points_on_segments
 
 ROBOTS = {
     "paper": p.paper_robot(bend_damping=0.05, axial_damping=0.3),
@@ -268,6 +269,35 @@ def test_gravity_exact_centroid_matches_dense_quadrature():
         P = points_on_segments(robot, p.to_curvature(qq).reshape(-1, 3), jnp.asarray(s))
         U_ref = -np.sum(np.asarray(robot.mass)[:, None] * w[None, :] * (np.asarray(P) @ np.asarray(robot.gravity)))
         np.testing.assert_allclose(U, U_ref, rtol=1e-13)
+
+
+def kinematic_gravity_potential(robot, q, chart):
+    """U = -sum_i m_i g . c_i from the general kinematics: the base frames of
+    pccjax._kinematics and each arc's centroid in its own base frame."""
+    k = as_curvature(robot, q, chart)
+    Rs, os = base_frames(robot, k)
+    c = jnp.stack([os[i] + Rs[i] @ arc_centroid(k[i], robot.rest_length[i]) for i in range(robot.n_segments)])
+    return -jnp.dot(robot.mass, c @ robot.gravity)
+
+
+@pytest.mark.parametrize("name,chart", [("paper", "paper"), ("paper", "curvature"), ("two", "paper")])
+def test_gravity_vector_is_the_exact_gradient_of_the_potential(name, chart):
+    """G of pccjax._chain.gravity (the recursion eq. 1 and eq. 17 use) equals, to
+    round-off, the reverse-mode gradient of the energy's gravitational potential and of
+    the potential built from the general kinematics; the two potentials agree too."""
+    robot = ROBOTS[name]
+    q = jnp.concatenate([random_states(robot, 4, 12)[0], random_states(robot, 2, 13, zero_segment=0)[0]])
+    if chart == "curvature":
+        q = jax.vmap(p.to_curvature)(q)
+    G = jax.jit(jax.vmap(lambda x: p.gravity_vector(robot, x, chart=chart)))(q)
+    U = lambda x: gravity_potential(robot, x, chart)
+    U_kin = lambda x: kinematic_gravity_potential(robot, x, chart)
+    both = jax.jit(jax.vmap(lambda x: (U(x), U_kin(x), jax.grad(U)(x), jax.grad(U_kin)(x))))
+    u, u_kin, dU, dU_kin = both(q)
+    scale = 1.0 + float(np.abs(G).max())
+    np.testing.assert_allclose(u, u_kin, rtol=0, atol=1e-12 * (1.0 + float(np.abs(u).max())))
+    np.testing.assert_allclose(G, dU, rtol=0, atol=1e-12 * scale)
+    np.testing.assert_allclose(G, dU_kin, rtol=0, atol=1e-12 * scale)
 
 
 FINITE_AT_ZERO = [
