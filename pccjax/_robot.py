@@ -31,10 +31,16 @@ _DATA_FIELDS = _PER_SEGMENT + ("gravity", "q_lower", "q_upper")
 _STATIC_FIELDS = ("actuation", "quad_order")
 
 
-def _is_concrete(x: Any) -> bool:
+def is_concrete_data(x: Any) -> bool:
+    """Whether ``x`` is array data with values (an array, a number or a sequence, not a
+    tracer): the fields a constructor can validate. Anything else (tracers, ``None``,
+    other pytree leaves) is taken as given."""
     return not isinstance(x, jax.core.Tracer) and isinstance(
         x, (np.ndarray, jax.Array, list, tuple, float, int, np.floating, np.integer)
     )
+
+
+_is_concrete = is_concrete_data  # the name _scenario still imports
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -87,7 +93,7 @@ class Robot:
         if not isinstance(self.quad_order, (int, np.integer)) or self.quad_order < 1:
             raise ValueError(f"quad_order: must be a positive int, got {self.quad_order!r}")
         values = {name: getattr(self, name) for name in _DATA_FIELDS}
-        if not all(_is_concrete(v) for v in values.values()):
+        if not all(is_concrete_data(v) for v in values.values()):
             return  # traced or abstract values: trust the caller
         arrays = {}
         for name, v in values.items():
@@ -234,7 +240,7 @@ def make_robot(
 
 
 def paper_robot(mass_scale: float = 1.0, length_scale: float = 1.0, **overrides) -> Robot:
-    """The robot of the paper's Sec. VII (design.md section 10).
+    """The robot of the paper's Sec. VII.
 
     Three segments, each ``L0 = 1 m`` (times ``length_scale``), ``m = 0.4 kg``
     (times ``mass_scale``), bending stiffness 0.1 N m/rad, axial stiffness

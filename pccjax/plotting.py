@@ -77,13 +77,12 @@ def draw_sphere(ax, centre, radius, color="tab:red", alpha=0.2):
 
 def draw_robot(ax, robot, q, *, chart="paper", num=20, color="k", lw=2.0, alpha=1.0, check_points=True):
     """The robot's backbone at ``q`` (3n,), segment ends marked; returns the (n*num, 3) points."""
-    from ._kinematics import backbone
-    from ._kinematics import check_points as _check_points
+    from . import _kinematics  # (the argument check_points shadows the function's name)
 
-    pts = np.asarray(backbone(robot, q, num, chart=chart))
+    pts = np.asarray(_kinematics.backbone(robot, q, num, chart=chart))
     ax.plot(*pts.T, color=color, lw=lw, alpha=alpha)
     if check_points:
-        cp = np.asarray(_check_points(robot, q, chart=chart))
+        cp = np.asarray(_kinematics.check_points(robot, q, chart=chart))
         ax.scatter(*cp.T, color=color, s=8, alpha=alpha, depthshade=False)
     return pts
 
