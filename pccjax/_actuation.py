@@ -1,4 +1,4 @@
-"""Actuation map ``tau = g(q) f = alpha(q) M f`` (paper eq. 3-8, design.md section 5).
+"""Actuation map ``tau = g(q) f = alpha(q) M f`` (paper eq. 3-8).
 
 Per segment, ``M`` (eq. 4) maps the four chamber forces to the local wrench
 ``tau_xyz = (tau_x, tau_y, f_z)`` and ``alpha`` (eq. 5/6) maps that wrench to
@@ -162,8 +162,8 @@ def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
     With ``chart="paper"`` this is the paper's generalized inverse (eq. 7): the
     inverse for theta != 0 and ``[[0, -s_phi, 0], [0, c_phi, 0], [0, 0, 1]]`` at
     theta == 0 exactly, so ``alpha @ alpha_inv = diag(0, 1, 1)`` there (eq. 8). It is
-    discontinuous at theta = 0: it drops the finite limit of ``tau_phi / sin(theta)``
-    (design.md section 5). With ``chart="curvature"`` it is the true inverse of
+    discontinuous at theta = 0: it drops the finite limit of ``tau_phi / sin(theta)``.
+    With ``chart="curvature"`` it is the true inverse of
     ``alpha_k``, smooth everywhere except where ``sin(theta) = 0`` with theta != 0.
 
     Both are unbounded (entries of order ``1/sin(theta)``) near theta = pi, 2 pi.
@@ -212,7 +212,7 @@ def steady_state_wrench(robot: Robot, q, *, chart: str = "paper", variant: str =
         ``alpha_k^-1 (K_k k + G_k(k))``, continuous at theta = 0; ``"paper"``: the
         paper's generalized inverse (eq. 7) applied to ``K q + G(q)`` in the paper's
         chart, which drops the finite limit of ``tau_phi / sin(theta)`` at theta = 0
-        exactly and so is discontinuous there (design.md section 5).
+        exactly and so is discontinuous there.
 
     Returns:
       (n, 3) ``(tau_x, tau_y, f_z)`` per segment; unbounded near theta = pi.

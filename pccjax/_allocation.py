@@ -8,7 +8,7 @@ chamber forces of least norm that produce it (eq. 9)::
 
 with the paper's chamber matrix ``M`` (eq. 4, :func:`pccjax.chamber_matrix`).
 
-Four chambers (design.md section 6): ``M`` has the unit null vector
+Four chambers: ``M`` has the unit null vector
 ``n = [1, 1, -1, -1] / 2``; every solution of ``M f = tau`` is ``f0 + z n`` with
 ``f0 = M^+ tau`` and ``f0 . n = 0``, so ``||f||^2 = ||f0||^2 + z^2``. The box is an
 interval ``[z_lo, z_hi]`` of ``z``, the optimum is ``z* = clip(0, z_lo, z_hi)`` and the
@@ -232,7 +232,7 @@ def segment_margin(tau_xyz, delta, lower, upper):
 
 
 # ---------------------------------------------------------------------------
-# Four chambers: closed form (design.md section 6)
+# Four chambers: closed form (eq. 15/16)
 # ---------------------------------------------------------------------------
 
 
@@ -261,7 +261,7 @@ def allocate_segment(tau_xyz, delta, lower, upper):
 
     Solves ``min ||f||^2  s.t.  M f = tau_xyz,  lower <= f <= upper`` exactly, with
     ``M = chamber_matrix(delta)`` (eq. 4), by the closed form ``f = M^+ tau + z* n``,
-    ``z* = clip(0, z_lo, z_hi)`` (design.md section 6).
+    ``z* = clip(0, z_lo, z_hi)`` (module docstring).
 
     If the wrench is not producible, ``f`` is the admissible force closest in wrench
     (least-norm minimizer of ``||M f - tau_xyz||^2`` over the box) and ``feasible``

@@ -21,10 +21,8 @@ from jax.sharding import Mesh, PartitionSpec
 
 # XLA:CPU options of the library's own executables called from the host (the Alg. 1 and
 # Alg. 2 evaluators, certify_box, simulate): the loop emitters instead of the fusion
-# emitters, and no YNNPACK library fusions. For these graphs of small elementwise
-# operations over a batch both
-# compile and run faster (measured, check_inclusion of 2^20 samples on two host
-# devices: compile ~2.4 -> ~1.8 s, run 0.61 -> 0.50 s), with the same verdicts and
+# emitters, and no YNNPACK library fusions. These graphs of small elementwise
+# operations over a batch compile and run faster with them, with the same verdicts and
 # the margins equal to round-off (the emitters order some operations differently;
 # tests/test_feasible.py). Only for executables the library compiles itself and calls
 # from the host, on CPU (JAX refuses options on a nested jit).
@@ -39,7 +37,7 @@ def compiler_options(devices: Sequence[jax.Device] | None = None) -> dict | None
     own top-level jit of a simulation or its gradient on CPU as well:
     ``jax.jit(f, compiler_options=pccjax.compiler_options())`` or
     ``jax.jit(f).lower(*args).compile(compiler_options=pccjax.compiler_options())``
-    (measured with ``benchmarks/bench_sim.py``, which prints both)."""
+    (``benchmarks/bench_sim.py`` times both)."""
     devs = list(devices) if devices is not None else jax.devices()
     return dict(CPU_COMPILER_OPTIONS) if all(d.platform == "cpu" for d in devs) else None
 

@@ -198,9 +198,8 @@ def segments(robot: Robot, q, chart: str, s):
     if t_nodes.shape[1]:
         # with nodes (the dynamics), materialise the local quantities once: each feeds
         # many products downstream, and without the barrier XLA fuses (recomputes) them
-        # into their consumers (measured: forward_dynamics in the paper chart 15.5 us
-        # against 9.9 us, 2000 configurations on one core). Without nodes (gravity only,
-        # the feasibility checks) the barrier measured ~7 % slower, so none.
+        # into their consumers. Without nodes (gravity only, the feasibility checks)
+        # there are few consumers and the barrier costs more than it saves, so none.
         rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
             (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
         )
@@ -231,8 +230,7 @@ def mass_matrix(robot: Robot, segs: Segment, mw):
     ``[v0_j; w_j]^T Z_k`` (a contraction of length 6) with
     ``Z_k = [M v0_k + w_k x h + U_k; h x v0_k + I w_k + X_k]`` (U, X dropped on the
     diagonal): computed per block (n (n + 1) / 2 of them) as multiply-adds, the
-    lower triangle by symmetry. (Measured, paper robot, 2000 configurations on one
-    core: 3.2 us against 5.5 us for the former all-pairs (j, k, 3, a, b) form.)
+    lower triangle by symmetry, with no (j, k, 3, a, b) all-pairs intermediate.
     """
     n = robot.n_segments
     p, u = segs.nodes, segs.node_vel  # (n, m, 3), (n, m, 3, c)

@@ -6,12 +6,12 @@
 followed by *sub-map 1* ``tau_xyz_i = alpha_i^-1(q_i) tau_i`` and *sub-map 2*, the
 optimal allocation ``tau_xyz -> f`` (:func:`pccjax.allocate`).
 
-Charts (design.md sections 3 and 5). :func:`pd_compensation` evaluates eq. 17 in the
-chart it is given. :func:`control_forces` always evaluates the whole chain in the
-curvature chart ``k = (kx, ky, dL)`` per segment, where ``B`` is invertible and
-``alpha_k^-1`` is smooth at the straight pose; the paper's generalized inverse (eq. 7)
-is discontinuous at ``theta = 0`` and is not used. States and references given in the
-paper's chart (``chart="paper"``) are converted first:
+Charts. :func:`pd_compensation` evaluates eq. 17 in the chart it is given.
+:func:`control_forces` always evaluates the whole chain in the curvature chart
+``k = (kx, ky, dL)`` per segment, where ``B`` is invertible and ``alpha_k^-1`` is
+smooth at the straight pose; the paper's generalized inverse (eq. 7) is discontinuous
+at ``theta = 0`` and is not used. States and references given in the paper's chart
+(``chart="paper"``) are converted first:
 
 - state: ``k = to_curvature(q)``, ``kd = (dk/dq) qd`` (a ``jax.jvp`` of
   :func:`pccjax.to_curvature`);
@@ -337,7 +337,7 @@ def control_forces(robot: Robot, gains: Gains, state, reference, *, chart: str =
 
     ``tau`` = :func:`pd_compensation` in the curvature chart, then per segment
     ``tau_xyz_i = alpha_k^-1(k_i) tau_i`` (the smooth inverse of
-    ``alpha_k = (dq/dk)^T alpha``, design.md section 5), then
+    ``alpha_k = (dq/dk)^T alpha``, with ``alpha`` of eq. 5), then
     :func:`pccjax.allocate` (least-norm ``f`` within the robot's force bounds;
     where ``tau_xyz`` is not producible, the admissible force closest in wrench).
     The result is continuous through the straight pose. At a singular alpha

@@ -1,4 +1,4 @@
-"""Dynamics (paper eq. 1) from energies, by autodiff (design.md section 4).
+"""Dynamics (paper eq. 1) of the PCC robot from its energies.
 
     B(q) qdd + C(q, qd) qd + G(q) + K q + D(q) qd = tau
 
@@ -214,11 +214,10 @@ def _cholesky(A):
 
     Right-looking, written entry by entry (every entry of ``L`` is its own scalar
     expression, only the lower triangle is formed). Under ``vmap`` every operation is
-    then elementwise over the batch, which XLA fuses without recomputation; the
-    earlier column-vector form (``A - l l^T`` on the whole matrix, k times) made XLA
-    re-evaluate the chain of updates for every output index: about 8 us per 9 x 9
-    solve in a batch of 50 robots, which was the largest single cost of a simulation
-    step. It differentiates like any other arithmetic.
+    then elementwise over the batch, which XLA fuses without recomputation; in the
+    column-vector form (``A - l l^T`` on the whole matrix, k times) XLA re-evaluates
+    the chain of updates for every output index, which would make the solve the
+    largest cost of a simulation step. It differentiates like any other arithmetic.
     """
     k = A.shape[-1]
     a = [[A[i, l] for l in range(i + 1)] for i in range(k)]  # lower triangle, updated in place
@@ -310,11 +309,10 @@ def chain_accelerations(chart, robot, segs, dsegs, mw, q, qd, tau):
     ``B^-1 (dtau - dID)``, ``dID`` the tangent of ``ID`` at fixed ``qdd`` (the same
     Cholesky factor as the value). ``ID`` is a recursive Newton-Euler sum over the
     nodes, so at first order (every gradient and Jacobian) neither ``B``'s assembly
-    nor the factorisation is differentiated (measured, paper robot, curvature chart,
-    2000 configurations on one core: the gradient 99 -> 53 us per configuration, its
-    compile 25 -> 15 s); second derivatives differentiate this rule, value included,
-    and are exact too. In the paper's
-    chart the rows of ``phi_i`` at ``theta_i = 0`` carry ``qdd_phi_i = 0`` and a zero
+    nor the factorisation is differentiated, which makes gradients cheaper to run and
+    to compile than those of the explicit ``B^-1 (...)``; second derivatives
+    differentiate this rule, value included, and are exact too. In the paper's chart
+    the rows of ``phi_i`` at ``theta_i = 0`` carry ``qdd_phi_i = 0`` and a zero
     tangent (they are dropped from eq. 1, see :func:`forward_dynamics`).
     """
     return _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau)[0]
@@ -332,8 +330,7 @@ def _solve_factored(chart, robot, segs, dsegs, mw, q, qd, tau):
         B = B + jnp.diag(straight.astype(B.dtype))
         rhs = jnp.where(straight, 0.0, rhs)
     # without the barrier XLA fuses B's computation into the solve's many scalar
-    # consumers and recomputes it (measured, 2000 configurations on one core: 13.8 us
-    # against 7.7 us per forward_dynamics)
+    # consumers and recomputes it for each of them
     B, rhs = jax.lax.optimization_barrier((B, rhs))
     factor = _cholesky(B)
     return _cholesky_apply(factor, rhs), factor, straight

@@ -1,8 +1,8 @@
 """PCC kinematics (paper Sec. II-A) in the paper's chart and the curvature chart.
 
 Paper chart, per segment: ``q_i = (phi_i, theta_i, dL_i)``.
-Curvature chart, per segment: ``k_i = (kx, ky, dL) = (theta cos phi, theta sin phi, dL)``
-(design.md section 3). Every function of the shape is an entire function of
+Curvature chart, per segment: ``k_i = (kx, ky, dL) = (theta cos phi, theta sin phi, dL)``.
+Every function of the shape is an entire function of
 ``(kx, ky)``, so all kinematics is implemented once, in the curvature chart, and the
 paper's chart is reached through :func:`to_curvature` (which is smooth).
 

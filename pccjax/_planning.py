@@ -6,8 +6,8 @@ target ``x_ref``, the paper takes the configuration ``q_bar`` as the steady stat
     qdot = J_set^+ e_set + (I - J_set^+ J_set) J^+ (x_ref - h(q))         (eq. 20)
 
 where ``J_set`` (rows of the identity) selects the coordinates that violate the box
-and ``e_set`` is +1 for a coordinate below its lower bound, -1 above its upper one
-(design.md section 9). :func:`constrained_ik` integrates it with a fixed number of
+and ``e_set`` is +1 for a coordinate below its lower bound, -1 above its upper one.
+:func:`constrained_ik` integrates it with a fixed number of
 steps (one ``lax.scan`` with a fixed count, so it is jittable and vmappable):
 
 - ``J^+`` is the damped least-squares inverse ``J^T (J J^T + lambda^2 I)^-1``

@@ -2,10 +2,9 @@
 
 The plant is integrated in the curvature chart ``k = (kx, ky, dL)`` per segment,
 where ``B(k)`` is positive definite everywhere, so trajectories pass through and rest
-at the straight configuration (design.md section 3). It is driven only by chamber
-forces: ``tau = g(k) f`` with ``g`` the curvature-chart actuation matrix
-(:func:`pccjax.actuation_matrix` with ``chart="curvature"``); a controller never
-sets ``tau`` itself.
+at the straight configuration. It is driven only by chamber forces: ``tau = g(k) f``
+with ``g`` the curvature-chart actuation matrix (:func:`pccjax.actuation_matrix` with
+``chart="curvature"``); a controller never sets ``tau`` itself.
 
 Time stepping: fixed-step classical Runge-Kutta 4 with a zero-order hold of the
 chamber forces. At ``t_i = t0 + i dt`` the controller sees the state ``x_i`` and the
@@ -173,10 +172,10 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     stage's own point: stage ``s`` evaluates eq. 1 from it, then the chain at the
     next stage's point (the last stage's is at ``x_i`` again and unused). Same
     equations as ``controller(...)`` followed by :func:`rk4_step` (results agree to
-    round-off). An earlier version ran the controller inside the scan under a
-    ``lax.cond`` on the stage index: in reverse mode that cond cost more than the
-    duplicated chain (measured, 50 robots x 40 steps on one core: gradient 524
-    against 335 us per robot-step, forward 76 against 65).
+    round-off). The chain at ``x_i`` is thus evaluated twice (before the scan, for
+    the controller and the first stage, and again, unused, in the last stage); running
+    the controller inside the scan under a ``lax.cond`` on the stage index would avoid
+    that, but in reverse mode the cond costs more than the duplicated chain.
     """
     k, kd = state
     n = robot.n_segments

@@ -2,16 +2,15 @@
 
 The feasibility checks draw every sample and every trial box from counter-mode
 Threefry. JAX's own ``threefry2x32`` primitive lowers on CPU to a rolled ``while``
-loop over its five 4-round blocks, which XLA's CPU compiler takes about 0.8-1 s to
-compile per call site (measured on this project's 2-core machine, JAX 0.10; level-0
-backend optimisation brings it to 0.1 s); the same rounds unrolled here with constant
-rotations compile in ~0.17 s and run ~6x faster (2M words: 3.8 against 22.8 ms).
+loop over its five 4-round blocks, which XLA's CPU compiler is slow to compile at
+every call site; the same rounds unrolled here with constant rotations compile
+faster and run faster.
 
 Bit-identical to ``jax.extend.random.threefry_2x32`` and, for raw threefry keys
 ``(2,) uint32``, to ``jax.random.fold_in``, ``jax.random.split(key, 2)`` and
 ``jax.random.bits(key, shape, uint32)`` under JAX's default
 ``jax_threefry_partitionable=True`` (tests/test_feasible.py checks all four), so the
-draws of the feasibility checks did not change. They no longer depend on that flag.
+draws of the feasibility checks are JAX's own; they do not depend on that flag.
 """
 
 from __future__ import annotations

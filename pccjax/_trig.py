@@ -1,11 +1,11 @@
 """Fast, differentiable sine and cosine for batched evaluation on CPU.
 
-XLA's CPU ``sin``/``cos`` cost about 14 ns per float64 element here and do not
-speed up across host devices; this Cody-Waite range reduction plus the fdlibm
-kernels (plain multiply-adds that XLA fuses and vectorizes) costs about 2 ns for
-both together on two host devices, to within 1 ulp of ``jnp.sin``/``jnp.cos`` for
-``|x| < 1e5`` (measured by ``tests/test_trig.py``). Beyond about ``2^19 pi`` the
-two-term reduction loses accuracy; the library's angles never come near that.
+XLA's CPU ``sin``/``cos`` are comparatively expensive per element and do not speed
+up across host devices; this Cody-Waite range reduction plus the fdlibm kernels
+(plain multiply-adds that XLA fuses and vectorizes) gives both at once for a fraction
+of the cost, within about one ulp of 1 (absolute) of ``jnp.sin``/``jnp.cos`` for
+``|x| < 1e5``. Beyond about ``2^19 pi`` the two-term reduction loses accuracy; the
+library's angles never come near that.
 """
 
 from __future__ import annotations
