@@ -40,7 +40,6 @@ def is_concrete_data(x: Any) -> bool:
     )
 
 
-_is_concrete = is_concrete_data  # the name _scenario still imports
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -33,7 +33,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._robot import Robot, _is_concrete, paper_robot
+from ._robot import Robot, is_concrete_data, paper_robot
 
 _FIELDS = (
     "obstacles",
@@ -77,7 +77,7 @@ class Scenario:
 
     def __post_init__(self):
         values = {name: getattr(self, name) for name in _FIELDS}
-        if not all(_is_concrete(v) for v in values.values()):
+        if not all(is_concrete_data(v) for v in values.values()):
             return  # traced or abstract values: trust the caller
         a = {name: np.asarray(v, dtype=np.float64) for name, v in values.items()}
         lo = a["q_lower"]
