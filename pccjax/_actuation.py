@@ -155,6 +155,45 @@ def alpha_inv_curvature(k_i, rest_length):
     )
 
 
+def alpha_inv_numerator(x_i, rest_length, chart: str):
+    """``(N, S)`` with ``alpha^-1 = N / S`` for one segment: ``N`` (3, 3) finite at the
+    singular angles theta = pi, 2 pi, where ``S = sin(theta) / theta`` vanishes.
+
+    ``x_i``: (3,) the segment in ``chart`` (``"curvature"``: ``(kx, ky, dL)``;
+    ``"paper"``: ``(phi, theta, dL)``, with the paper's generalized inverse, and
+    ``S = 1``, at theta = 0).
+    """
+    dl = x_i[2]
+    L = rest_length + dl
+    if chart == "curvature":
+        kx, ky = x_i[0], x_i[1]
+        u = kx * kx + ky * ky
+        S, A = sinc_sq(u), sinc3_sq(u)
+        z, o = jnp.zeros_like(kx), jnp.ones_like(kx)
+        N = jnp.stack(
+            [
+                jnp.stack([kx * ky * A, -(1 - ky * ky * A), L * A * ky]),
+                jnp.stack([1 - kx * kx * A, -kx * ky * A, -L * A * kx]),
+                jnp.stack([z, z, o]),
+            ]
+        )
+        return N, S
+    phi, th = x_i[0], x_i[1]
+    zero = th == 0
+    S, A = sinc_sq(th * th), sinc3_sq(th * th)
+    inv_th = 1.0 / jnp.where(zero, 1.0, th)
+    s, c = sincos(phi)
+    z, o = jnp.zeros_like(th), jnp.ones_like(th)
+    N = jnp.stack(
+        [
+            jnp.stack([jnp.where(zero, z, -c * inv_th), -s * jnp.where(zero, o, S), jnp.where(zero, z, s * L * th * A)]),
+            jnp.stack([jnp.where(zero, z, -s * inv_th), c * jnp.where(zero, o, S), jnp.where(zero, z, -c * L * th * A)]),
+            jnp.stack([z, z, o]),
+        ]
+    )
+    return N, jnp.where(zero, o, S)
+
+
 @functools.partial(jax.jit, static_argnames=("chart",))
 def alpha_inv(q_i, rest_length, *, chart: str = "paper"):
     """Inverse of ``alpha_i``: ``tau_xyz = alpha_inv @ tau_i``.

@@ -140,13 +140,19 @@ def admissible_margin(robot: Robot, tau_xyz):
     n = robot.n_segments
     if tau.shape != (n, 3):
         raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {tau.shape}")
-    D = jnp.asarray(robot.delta)
-    F = jnp.asarray(robot.force_bound)
+    return margin_at_bound(robot.actuation, robot.delta, robot.force_bound, tau)
+
+
+def margin_at_bound(actuation: str, delta, force_bound, tau):
+    """:func:`admissible_margin` of wrenches tau (n, 3) for chamber distances
+    ``delta`` (n,) and force bounds ``force_bound`` (n,) [N] (``inf``: unbounded)."""
+    D = jnp.asarray(delta)
+    F = jnp.asarray(force_bound)
     bounded = jnp.isfinite(F)
     F = jnp.where(bounded, F, 0.0)  # double where: finite gradients for F = inf
     tx, ty, tz = tau[:, 0], tau[:, 1], tau[:, 2]
     ax, ay = jnp.abs(tx), jnp.abs(ty)
-    if robot.actuation == "vacuum":
+    if actuation == "vacuum":
         cone = -D * tz - ax - ay
         far = D * (tz + 4 * F) - ax - ay
     else:
@@ -156,6 +162,25 @@ def admissible_margin(robot: Robot, tau_xyz):
     terms = jnp.stack([DF - ax, DF - ay, far])
     terms = jnp.where(bounded[None, :], terms, jnp.inf)
     return jnp.minimum(cone, jnp.min(terms, axis=0))
+
+
+def required_force(actuation: str, delta, tau):
+    """The chamber force each wrench needs: the smallest bound ``F`` [N] at which
+    ``tau`` (n, 3) is producible (``-F <= f <= 0`` for vacuum, ``0 <= f <= F`` for
+    pressure), if it is producible at all (:func:`margin_at_bound` with ``F = inf``,
+    the cone, ``>= 0``).
+
+    From the facets of :func:`admissible_margin`: ``F = max(|tau_x|, |tau_y|,
+    (|tau_x| + |tau_y| -+ Delta f_z) / 4) / Delta`` (``-`` for vacuum). Every
+    allocation of the wrench within the bounds needs at least this much in some
+    chamber, and :func:`allocate` with ``force_bound = F`` uses exactly this much.
+    Positively homogeneous of degree 1 in ``tau``. Returns (n,) [N], >= 0.
+    """
+    D = jnp.asarray(delta)
+    ax, ay = jnp.abs(tau[:, 0]), jnp.abs(tau[:, 1])
+    dz = D * tau[:, 2]
+    axial = 0.25 * (ax + ay - dz) if actuation == "vacuum" else 0.25 * (ax + ay + dz)
+    return jnp.maximum(jnp.maximum(ax, ay), axial) / D
 
 
 def _broadcast_bounds(lower, upper, k, dtype):

@@ -33,7 +33,7 @@ import numpy as np
 from ._batching import batched, host_jit
 from ._box import as_box, box_and_count, positive_int
 from ._margins import check_scenario
-from ._point_search import pgd_search, point_eval
+from ._point_search import eval_points, pgd_search, point_eval
 from ._robot import Robot
 from ._sampling import aligned_points, box_points, draw_block, key_data
 from ._scenario import Scenario, padded_for_evaluation
@@ -77,6 +77,9 @@ class Certificate(NamedTuple):
       n_violating: random samples, corners and faces with a negative margin.
       status: :class:`pccjax.Status`, ``CERTIFIED`` or ``NOT_CERTIFIED`` (``certified``
         as the one status vocabulary).
+      max_force: the largest chamber force [N] any evaluated point needs
+        (:class:`pccjax.Margins` ``max_force``; the gradient search's end points
+        included, its intermediate steps not).
     """
 
     certified: bool
@@ -95,7 +98,24 @@ class Certificate(NamedTuple):
     n_gradient: int
     n_violating: int
     status: Status = Status.NOT_CERTIFIED
+    max_force: float = float("nan")
 
+
+def singular_point(robot: Robot, box, pad: float = 1e-6):
+    """A configuration of the box (its centre, with the theta of the first segment
+    whose interval widened by ``pad`` holds a nonzero multiple of pi set to that
+    multiple, clipped into the box), or None if :func:`singular_inside` is False."""
+    q_lb, q_ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))
+    n = robot.n_segments
+    lo, hi = q_lb.reshape(n, 3)[:, 1], q_ub.reshape(n, 3)[:, 1]
+    for i in range(n):
+        k_lo, k_hi = np.ceil((lo[i] - pad) / np.pi), np.floor((hi[i] + pad) / np.pi)
+        for k in range(int(k_lo), int(k_hi) + 1):
+            if k != 0:
+                q = 0.5 * (q_lb + q_ub)
+                q[3 * i + 1] = np.clip(k * np.pi, lo[i], hi[i])
+                return q
+    return None
 
 
 # --------------------------------------------------------------------------- device kernels
@@ -103,14 +123,14 @@ class Certificate(NamedTuple):
 
 @functools.lru_cache(maxsize=32)
 def _evaluator(chunk_size: int, devices: tuple | None):
-    """Batched ``(robot, scenario, q (B, 3n)) -> (act (B,), clear (B,), reached (B, n_t + 1))``."""
+    """Batched ``(robot, scenario, q (B, 3n)) -> (act (B,), clear (B,), reached (B, n_t + 1), force (B,))``."""
     return batched(point_eval, in_axes=(None, None, 0), chunk_size=chunk_size, devices=devices)
 
 
-def _reduce(act, clear, reached, qs, valid, k: int):
+def _reduce(act, clear, reached, force, qs, valid, k: int):
     """Device-side reduction of one block (``valid`` (B,) masks padding): per family
-    the k worst values and their configurations, the violation count and the
-    per-target reached flags."""
+    the k worst values and their configurations, the violation count, the per-target
+    reached flags and the largest required force."""
     act, clear = jnp.where(valid, act, jnp.inf), jnp.where(valid, clear, jnp.inf)
     out = []
     for v in (act, clear):
@@ -118,7 +138,7 @@ def _reduce(act, clear, reached, qs, valid, k: int):
         neg, idx = jax.lax.top_k(-v, kk)
         out.append((-neg, qs[idx]))
     n_bad = jnp.sum(jnp.minimum(act, clear) < 0)
-    return out, n_bad, jnp.any(reached & valid[:, None], axis=0)
+    return out, n_bad, jnp.any(reached & valid[:, None], axis=0), jnp.max(jnp.where(valid, force, 0.0))
 
 
 @functools.lru_cache(maxsize=32)
@@ -129,8 +149,8 @@ def _block_fn(k: int, chunk_size: int, devices: tuple | None):
 
     @host_jit
     def run(robot, scenario, qs, valid):
-        act, clear, reached = evaluate(robot, scenario, qs)
-        return _reduce(act, clear, reached, qs, valid, k)
+        act, clear, reached, force = evaluate(robot, scenario, qs)
+        return _reduce(act, clear, reached, force, qs, valid, k)
 
     return run
 
@@ -142,12 +162,14 @@ def _block_fn(k: int, chunk_size: int, devices: tuple | None):
 class _Tally(NamedTuple):
     """What the evaluations so far found: per family (0 actuation, 1 clearance) the k
     worst values (ascending) and their configurations, the violation count, and the
-    per-target reached flags (padded targets, then one always-True column)."""
+    per-target reached flags (padded targets, then one always-True column) and the
+    largest required force [N]."""
 
     values: tuple  # ((<=k,), (<=k,)) float64
     points: tuple  # ((<=k, 3n), (<=k, 3n)) float64
     n_violating: int
     reached: np.ndarray
+    max_force: float = 0.0
 
     @classmethod
     def empty(cls, m: int, n_targets: int) -> "_Tally":
@@ -155,7 +177,7 @@ class _Tally(NamedTuple):
         return cls((none, none.copy()), (np.zeros((0, m)), np.zeros((0, m))), 0,
                    np.zeros((n_targets + 1,), dtype=bool))
 
-    def add(self, families, k: int, n_violating=0, reached=None) -> "_Tally":
+    def add(self, families, k: int, n_violating=0, reached=None, force=0.0) -> "_Tally":
         """The tally with the (values, points) of each family merged in (stable: among
         equal values the earlier evaluation stays first)."""
         values, points = [], []
@@ -166,7 +188,8 @@ class _Tally(NamedTuple):
             values.append(allv[order])
             points.append(allq[order])
         reached = self.reached if reached is None else self.reached | np.asarray(reached)
-        return _Tally(tuple(values), tuple(points), self.n_violating + int(n_violating), reached)
+        return _Tally(tuple(values), tuple(points), self.n_violating + int(n_violating), reached,
+                      max(self.max_force, float(force)))
 
     def worst(self, family: int) -> float:
         return float(self.values[family][0]) if self.values[family].size else np.inf
@@ -195,8 +218,8 @@ def _tally_points(setup: _Setup, tally: _Tally, pts) -> _Tally:
         pad = B - chunk.shape[0]
         padded = np.concatenate([chunk, np.repeat(chunk[-1:], pad, axis=0)]) if pad else chunk
         valid = np.arange(B) < chunk.shape[0]
-        fams, nv, rch = setup.run(setup.robot, setup.scenario, jnp.asarray(padded, dtype=dtype), jnp.asarray(valid))
-        tally = tally.add(fams, setup.k, nv, rch)
+        fams, nv, rch, frc = setup.run(setup.robot, setup.scenario, jnp.asarray(padded, dtype=dtype), jnp.asarray(valid))
+        tally = tally.add(fams, setup.k, nv, rch, frc)
     return tally
 
 
@@ -206,8 +229,8 @@ def _tally_samples(setup: _Setup, tally: _Tally, n_blocks: int) -> _Tally:
     for b in range(n_blocks):
         qs = draw_block(setup.key, setup.q_lb, setup.q_ub, jnp.asarray(b * setup.block_size, dtype=jnp.uint32),
                         block=setup.block_size)
-        fams, nv, rch = setup.run(setup.robot, setup.scenario, qs, all_valid)
-        tally = tally.add(fams, setup.k, nv, rch)
+        fams, nv, rch, frc = setup.run(setup.robot, setup.scenario, qs, all_valid)
+        tally = tally.add(fams, setup.k, nv, rch, frc)
     return tally
 
 
@@ -228,7 +251,9 @@ def _gradient_phase(setup: _Setup, tally: _Tally, n_starts: int, pgd_steps: int,
     v, q, _ = pgd_search(setup.robot, setup.scenario, setup.q_lb, setup.q_ub, jnp.asarray(starts, dtype=dtype),
                          jnp.asarray(families, dtype=jnp.int32), eta[0], eta[1], pgd_steps)
     fam = np.asarray(families)
-    return tally.add([(v[fam == f], q[fam == f]) for f in (0, 1)], setup.k), starts.shape[0] * (pgd_steps + 1)
+    force = np.max(eval_points(setup.robot, setup.scenario, np.asarray(q))[3])  # at the search's end points
+    return (tally.add([(v[fam == f], q[fam == f]) for f in (0, 1)], setup.k, force=force),
+            starts.shape[0] * (pgd_steps + 1))
 
 
 def _verdict(setup: _Setup, scenario: Scenario, tally: _Tally, n_samples: int, n_points: int,
@@ -263,6 +288,7 @@ def _verdict(setup: _Setup, scenario: Scenario, tally: _Tally, n_samples: int, n
         n_gradient=n_gradient,
         n_violating=tally.n_violating,
         status=Status.CERTIFIED if certified else Status.NOT_CERTIFIED,
+        max_force=tally.max_force,
     )
 
 

@@ -21,7 +21,7 @@ def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
     the face across which the margin improves fastest (largest ``|dm/dq_i| (ub_i - lb_i)``;
     the lower face if the margin grows with q_i, else the upper one), to ``q_i`` plus
     ``frac`` of the width."""
-    act, clear, _ = eval_points(robot, scenario, q[None, :])
+    act, clear, _, _ = eval_points(robot, scenario, q[None, :])
     fam = 0 if act[0] <= clear[0] else 1  # the smaller family margin's gradient at q
     dtype = robot.dtype
     g = pgd_search(robot, scenario, jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype),

@@ -50,6 +50,8 @@ class BoxResult(NamedTuple):
         cannot beat the optimum are skipped and a candidate is dropped at its first
         infeasible sample, which changes no result).
       index: the trial index of the returned box (-1 when none).
+      max_force: the largest chamber force [N] needed by the returned box's
+        evaluated samples (NaN when none).
     """
 
     q_lb: np.ndarray
@@ -60,6 +62,7 @@ class BoxResult(NamedTuple):
     status: Status
     n_evaluated: int
     index: int
+    max_force: float = float("nan")
 
 
 # --------------------------------------------------------------------------- candidate boxes
@@ -188,6 +191,7 @@ class _State(NamedTuple):
     n_checked: int = 0
     n_accepted: int = 0
     n_evaluated: int = 0
+    max_force: float = float("nan")
 
 
 def _draw_trials(setup: _Setup, t0: int, count: int) -> _Trials:
@@ -200,10 +204,12 @@ def _draw_trials(setup: _Setup, t0: int, count: int) -> _Trials:
 
 def _evaluate_tasks(setup: _Setup, trials: _Trials, tr, js):
     """Verdicts of the sample tasks (trial ``tr[i]``, sample ``js[i]``) in device calls of
-    ``samples_per_call`` (the last padded): feasible (k,), reached (k, n_t), count."""
+    ``samples_per_call`` (the last padded): feasible (k,), reached (k, n_t), required
+    force (k,), count."""
     S, n_t = setup.samples_per_call, setup.scenario.n_targets
     feas = np.empty(tr.size, dtype=bool)
     reach = np.empty((tr.size, n_t), dtype=bool)
+    force = np.empty(tr.size, dtype=np.float64)
     for c0 in range(0, tr.size, S):
         sl = slice(c0, min(c0 + S, tr.size))
         tt, jj = tr[sl], js[sl]
@@ -212,18 +218,21 @@ def _evaluate_tasks(setup: _Setup, trials: _Trials, tr, js):
             tt = np.concatenate([tt, np.repeat(tt[-1:], pad)])
             jj = np.concatenate([jj, np.repeat(jj[-1:], pad)])
         # NumPy inputs go to their shards directly (device arrays would compile resharding copies)
-        f, rch, _ = setup.evaluate(setup.robot, setup.padded, trials.check_key[tt], jj, trials.lb[tt], trials.ub[tt])
+        f, rch, _, frc = setup.evaluate(setup.robot, setup.padded, trials.check_key[tt], jj, trials.lb[tt], trials.ub[tt])
         feas[sl] = np.asarray(f)[: S - pad]
         reach[sl] = np.asarray(rch)[: S - pad, :n_t]
-    return feas, reach, tr.size
+        force[sl] = np.asarray(frc)[: S - pad]
+    return feas, reach, force, tr.size
 
 
 def _screen(setup: _Setup, trials: _Trials, alive):
     """Alg. 2 for the trials with ``alive`` set, by rounds of samples, dropping a trial
-    at its first infeasible round: (included (count,), configurations evaluated)."""
+    at its first infeasible round: (included (count,), the largest required force
+    over each trial's evaluated samples (count,), configurations evaluated)."""
     alive = alive.copy()
     n_t = setup.scenario.n_targets
     reached = np.zeros((alive.size, n_t), dtype=bool)
+    max_force = np.zeros(alive.size)
     n_evaluated = 0
     for a, b in setup.rounds:
         live = np.nonzero(alive)[0]
@@ -233,16 +242,17 @@ def _screen(setup: _Setup, trials: _Trials, alive):
             idx = live[g0:g0 + per_group]
             tr = np.repeat(idx, r)  # sample tasks, trial-major
             js = np.tile(np.arange(a, b, dtype=np.uint32), idx.size)
-            feas, reach, n = _evaluate_tasks(setup, trials, tr, js)
+            feas, reach, force, n = _evaluate_tasks(setup, trials, tr, js)
             n_evaluated += n
+            max_force[idx] = np.maximum(max_force[idx], force.reshape(idx.size, r).max(axis=1))
             alive[idx] = feas.reshape(idx.size, r).all(axis=1)
             reached[idx] |= reach.reshape(idx.size, r, n_t).any(axis=1)
-    return alive & reached.all(axis=1), n_evaluated
+    return alive & reached.all(axis=1), max_force, n_evaluated
 
 
-def _replay(state: _State, trials: _Trials, included) -> _State:
+def _replay(state: _State, trials: _Trials, included, max_force) -> _State:
     """Lines 6-10 of the sequential algorithm, in trial order."""
-    best, lb, ub, index = state.best, state.lb, state.ub, state.index
+    best, lb, ub, index, force = state.best, state.lb, state.ub, state.index, state.max_force
     n_checked, n_accepted = state.n_checked, state.n_accepted
     for i in range(trials.objective.size):
         if trials.objective[i] > best:
@@ -250,7 +260,9 @@ def _replay(state: _State, trials: _Trials, included) -> _State:
             if included[i]:
                 n_accepted += 1
                 best, lb, ub, index = float(trials.objective[i]), trials.lb[i], trials.ub[i], trials.t0 + i
-    return state._replace(best=best, lb=lb, ub=ub, index=index, n_checked=n_checked, n_accepted=n_accepted)
+                force = float(max_force[i])
+    return state._replace(best=best, lb=lb, ub=ub, index=index, n_checked=n_checked, n_accepted=n_accepted,
+                          max_force=force)
 
 
 def _result(state: _State, m: int) -> BoxResult:
@@ -259,7 +271,7 @@ def _result(state: _State, m: int) -> BoxResult:
         return BoxResult(nan, nan.copy(), -np.inf, state.n_checked, state.n_accepted, Status.NO_CANDIDATE,
                          state.n_evaluated, -1)
     return BoxResult(state.lb, state.ub, state.best, state.n_checked, state.n_accepted, Status.FOUND,
-                     state.n_evaluated, state.index)
+                     state.n_evaluated, state.index, state.max_force)
 
 
 # --------------------------------------------------------------------------- driver
@@ -339,8 +351,8 @@ def find_feasible_box(
     for t0 in range(0, n_trials, setup.trials_per_step):
         trials = _draw_trials(setup, t0, min(setup.trials_per_step, n_trials - t0))
         alive = (trials.objective > state.best) & trials.contains  # others are skipped by line 6 or fail for sure
-        included, n_evaluated = _screen(setup, trials, alive)
-        state = _replay(state._replace(n_evaluated=state.n_evaluated + n_evaluated), trials, included)
+        included, max_force, n_evaluated = _screen(setup, trials, alive)
+        state = _replay(state._replace(n_evaluated=state.n_evaluated + n_evaluated), trials, included, max_force)
         bar.update(t0 + trials.objective.size, f"checked {state.n_checked}, best {state.best:.4g}")
     bar.close()
     return _result(state, jnp.shape(scenario.q_lower)[0])

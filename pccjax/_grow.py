@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._box import as_box, positive_int
-from ._certify import certify_box
+from ._certify import certify_box, singular_point
 from ._kinematics import tip_position
 from ._planning import constrained_ik
 from ._cuts import cut_violations
@@ -52,6 +52,8 @@ class GrowResult(NamedTuple):
       n_evaluated: configurations evaluated (the checks used, the budget's unit).
       anchor_lb, anchor_ub: (3n,) the starting box (hull of the anchors).
       n_repairs: shrinks made by the final check (cuts and bisection steps).
+      max_force: the largest chamber force [N] needed by the points of the returned
+        box's final check (NaN without final checks).
     """
 
     q_lb: np.ndarray
@@ -64,6 +66,7 @@ class GrowResult(NamedTuple):
     anchor_lb: np.ndarray
     anchor_ub: np.ndarray
     n_repairs: int
+    max_force: float = float("nan")
 
 
 class Budget(NamedTuple):
@@ -133,6 +136,11 @@ def _test(setup: _Setup, st: _Search, t_lo, t_hi):
     return ok, w, q, rch[: setup.scenario.n_targets], st
 
 
+def _passes(c) -> bool:
+    """A final check passes: every evaluated point feasible and no singular angle inside."""
+    return bool(c.all_feasible and not c.singular_inside)
+
+
 def _final_check(setup: _Setup, st: _Search, b_lb, b_ub):
     """A small :func:`certify_box` of ``[b_lb, b_ub]``: (certificate, state)."""
     c = certify_box(jax.random.fold_in(setup.key, st.draws), setup.robot, setup.scenario, (b_lb, b_ub),
@@ -180,7 +188,7 @@ def _ik_anchors(setup: _Setup, st: _Search, anchors: list, n_ik_starts: int, max
         cands = _ik_candidates(setup.robot, setup.scenario, ik_key, t, anchors, n_ik_starts)
         if not cands.shape[0]:
             continue
-        act, clear, _ = eval_points(setup.robot, setup.padded, cands)
+        act, clear, _, _ = eval_points(setup.robot, setup.padded, cands)
         st = st._replace(budget=st.budget.pay(cands.shape[0]))
         cands = cands[np.minimum(act, clear) >= 0]
         base = np.stack(anchors) if anchors else cands[:1]
@@ -199,16 +207,17 @@ def _anchor_box(setup: _Setup, st: _Search, anchors: list):
     (with final checks) its final check: (passed, a_lb, a_ub, state)."""
     A = np.stack(anchors)
     a_lb, a_ub = np.clip(A.min(axis=0), setup.lo, setup.hi), np.clip(A.max(axis=0), setup.lo, setup.hi)
-    act, clear, rch = eval_points(setup.robot, setup.padded, A)
+    act, clear, rch, _ = eval_points(setup.robot, setup.padded, A)
     st = st._replace(budget=st.budget.pay(A.shape[0]))
     anchors_ok = bool(np.all(np.minimum(act, clear) >= 0))
     reached = rch[:, : setup.scenario.n_targets].any(axis=0)
     ok_box, _, _, rch_box, st = _test(setup, st, a_lb, a_ub)
     ok = anchors_ok and ok_box and np.all(reached | rch_box)
+    c = None
     if ok and setup.n_final:
         c, st = _final_check(setup, st, a_lb, a_ub)
-        ok = c.all_feasible
-    return bool(ok), a_lb, a_ub, st
+        ok = _passes(c)
+    return bool(ok), a_lb, a_ub, c, st
 
 
 # --------------------------------------------------------------------------- growth
@@ -296,15 +305,17 @@ def _grow_rounds(setup: _Setup, st: _Search, faces, n_bisect: int, keep: int) ->
 def _graded_check(setup: _Setup, b_lb, b_ub, st: _Search):
     """:func:`_final_check` in :func:`cut_violations`' form."""
     c, st = _final_check(setup, st, b_lb, b_ub)
-    return c, None if c.all_feasible else c.violating_q, st
+    if _passes(c):
+        return c, None, st
+    return c, c.violating_q if not c.all_feasible else singular_point(setup.robot, (b_lb, b_ub)), st
 
 
-def _repair(setup: _Setup, st: _Search, a_lb, a_ub, max_repairs: int, n_shrink: int):
+def _repair(setup: _Setup, st: _Search, a_lb, a_ub, a_check, max_repairs: int, n_shrink: int):
     """The grown box's final checks: cut violations out (:func:`cut_violations`) while
     more than ``min(n_shrink, 2)`` final checks stay affordable; if that does not clear
-    it, bisect on the segment from the anchor box (passed its final check) to the box
-    (at most ``n_shrink`` steps) for the largest one whose final check passes:
-    (state, repairs made)."""
+    it, bisect on the segment from the anchor box (passed its final check ``a_check``)
+    to the box (at most ``n_shrink`` steps) for the largest one whose final check
+    passes: (state, repairs made, the returned box's final check)."""
     keep = min(n_shrink, 2)  # checks kept for the bisection
     check = functools.partial(_graded_check, setup)
     c, q, st = check(st.lb, st.ub, st)  # the reserve pays for the first check
@@ -312,20 +323,20 @@ def _repair(setup: _Setup, st: _Search, a_lb, a_ub, max_repairs: int, n_shrink: 
                                               max_cuts=max_repairs, carry=st,
                                               can_check=lambda s: s.budget.times(setup.final_cost) > keep)
     st = st._replace(lb=lb, ub=ub)
-    if c.all_feasible:
-        return st, n_repairs
-    good, bad = 0.0, 1.0
+    if _passes(c):
+        return st, n_repairs, c
+    good, bad, good_c = 0.0, 1.0, a_check
     for _ in range(n_shrink):
         if st.budget.times(setup.final_cost) < 1:
             break
         t = 0.5 * (good + bad)
         c, st = _final_check(setup, st, a_lb + t * (lb - a_lb), a_ub + t * (ub - a_ub))
-        if c.all_feasible:
-            good = t
+        if _passes(c):
+            good, good_c = t, c
         else:
             bad = t
         n_repairs += 1
-    return st._replace(lb=a_lb + good * (lb - a_lb), ub=a_ub + good * (ub - a_ub)), n_repairs
+    return st._replace(lb=a_lb + good * (lb - a_lb), ub=a_ub + good * (ub - a_ub)), n_repairs, good_c
 
 
 # --------------------------------------------------------------------------- driver
@@ -500,16 +511,17 @@ def grow_box(
     anchors, st = _ik_anchors(setup, st, anchors, n_ik_starts, max_hull_tests)
     if not anchors:
         return _no_box(st, m)
-    ok, a_lb, a_ub, st = _anchor_box(setup, st, anchors)
+    ok, a_lb, a_ub, a_check, st = _anchor_box(setup, st, anchors)
     if not ok:
         return _no_box(st, m, a_lb, a_ub)
     st = st._replace(lb=a_lb.copy(), ub=a_ub.copy())
     faces = sorted(((i, side) for i in range(m) for side in (0, 1)), key=lambda f: -_room(setup, st, f))
     grow = _grow_greedy if schedule == "greedy" else _grow_rounds
     st = grow(setup, st, faces, n_bisect, setup.final_reserve * setup.final_cost)
-    n_repairs = 0
+    n_repairs, force = 0, float("nan")
     if setup.n_final:
-        st, n_repairs = _repair(setup, st, a_lb, a_ub, max_repairs, n_shrink)
+        st, n_repairs, c = _repair(setup, st, a_lb, a_ub, a_check, max_repairs, n_shrink)
+        force = c.max_force
     d = st.ub - st.lb
     return GrowResult(st.lb, st.ub, float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,
-                      a_lb, a_ub, n_repairs)
+                      a_lb, a_ub, n_repairs, force)

@@ -16,7 +16,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._actuation import default_singular_tol
 from ._batching import batched, host_jit
 from ._box import as_box, box_and_count
 from ._margin_kernel import fast_margins
@@ -38,6 +37,8 @@ class Inclusion(NamedTuple):
       contains: bool, every target configuration lies in the box (closed).
       within_limits: bool, the box lies inside the scenario's limits.
       worst_margin: scalar, the smallest :func:`min_margin` over the samples.
+      max_force: scalar, the largest chamber force [N] any sample needs
+        (:class:`pccjax.Margins` ``max_force``).
     """
 
     included: jax.Array
@@ -46,14 +47,15 @@ class Inclusion(NamedTuple):
     contains: jax.Array
     within_limits: jax.Array
     worst_margin: jax.Array
+    max_force: jax.Array
 
 
 def sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
-    """(feasible bool, reached (n_t,) bool, min margin) of sample j of a box."""
+    """(feasible bool, reached (n_t,) bool, min margin, max force) of sample j of a box."""
     q = check_sample(check_key, j, q_lb, q_ub)
-    m = fast_margins(robot, scenario, q, variant, default_singular_tol(q.dtype))
+    m = fast_margins(robot, scenario, q, variant)
     worst = min_margin(m)
-    return worst >= 0, targets_reached(m), worst
+    return worst >= 0, targets_reached(m), worst, jnp.max(m.max_force)
 
 
 def box_checks(scenario, q_lb, q_ub):
@@ -68,22 +70,22 @@ def box_checks(scenario, q_lb, q_ub):
 def sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_box: bool = False):
     """Batched (over samples, sharded over devices) verdict function:
     (robot, scenario, keys (S, 2), j (S,), lb (S, 3n), ub (S, 3n)) -> per-sample
-    (feasible (S,), reached (S, n_t), worst (S,)). With ``one_box`` the key and the box
+    (feasible (S,), reached (S, n_t), worst (S,), max force (S,)). With ``one_box`` the key and the box
     are shared by all samples (not batched): memory is O(S) bytes, not O(S n).
     Called from the host it compiles with :func:`pccjax.compiler_options`
     (:func:`pccjax._batching.host_jit`)."""
     def one(robot, scenario, check_key, j, q_lb, q_ub):
-        feasible, reached, worst = sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
+        feasible, reached, worst, force = sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
         # one extra always-True column: lax.map(batch_size=...) fails on zero-size outputs
-        return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst
+        return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst, force
 
     axes = (None, None, None, 0, None, None) if one_box else (None, None, 0, 0, 0, 0)
     run = batched(one, in_axes=axes, chunk_size=chunk_size, devices=devices)
 
     @host_jit
     def evaluate(*args):
-        feasible, reached, worst = run(*args)
-        return feasible, reached[:, :-1], worst
+        feasible, reached, worst, force = run(*args)
+        return feasible, reached[:, :-1], worst, force
 
     return evaluate
 
@@ -149,8 +151,8 @@ def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
     @functools.partial(host_jit, static_argnames=("n_check",))
     def check(robot, scenario, padded, key, q_lb, q_ub, n_check):
         j = jnp.arange(n_check, dtype=jnp.uint32)
-        feasible, reached, worst = evaluate(robot, padded, key, j, q_lb, q_ub)
-        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst)
+        feasible, reached, worst, force = evaluate(robot, padded, key, j, q_lb, q_ub)
+        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force)
 
     return check
 
@@ -164,10 +166,10 @@ def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
     return scenario, padded_for_evaluation(scenario), q_lb, q_ub
 
 
-def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst):
+def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force):
     reached = reached[:, : scenario.n_targets]
     contains, within = box_checks(scenario, q_lb, q_ub)
     all_feasible = jnp.all(feasible)
     reached_any = jnp.any(reached, axis=0)
     included = all_feasible & jnp.all(reached_any) & contains & within
-    return Inclusion(included, all_feasible, reached_any, contains, within, jnp.min(worst))
+    return Inclusion(included, all_feasible, reached_any, contains, within, jnp.min(worst), jnp.max(force))

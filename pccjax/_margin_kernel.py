@@ -24,11 +24,9 @@ import jax
 import jax.numpy as jnp
 
 from . import _chain
-from ._actuation import SINGULAR_MARGIN
-from ._allocation import admissible_margin
 from ._dynamics import stiffness_diag
 from ._kinematics import to_curvature
-from ._margins import Margins, actuation_margin, assemble, singular
+from ._margins import Margins, actuation_margin, assemble, banded_actuation
 from ._robot import Robot
 from ._scenario import Scenario
 from ._special import sca
@@ -52,7 +50,7 @@ def _local_parts(k_i, length):
     return (rho, t, a), (S, A)
 
 
-def fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: float) -> Margins:
+def fast_margins(robot: Robot, scenario: Scenario, q, variant: str) -> Margins:
     """:func:`config_margins` for one configuration, fused (the Alg. 2 kernel)."""
     n = robot.n_segments
     dtype = q.dtype
@@ -74,8 +72,10 @@ def fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol
     t_mid = Lh[:, None] * jnp.stack([-0.5 * k[:, 0] * Cm, -0.5 * k[:, 1] * Cm, Sm], axis=-1)
     # forward chain: frames, check points, gravity in each base frame
     Rw, ow = eye, jnp.zeros(3, dtype=dtype)
-    pts, gs = [], []
+    pts, gs, Rs, os = [], [], [], []
     for j in range(n):
+        Rs.append(Rw)
+        os.append(ow)
         gs.append(Rw.T @ robot.gravity)
         pts.append(ow + Rw @ t_mid[j])
         ow = ow + Rw @ t[j]
@@ -97,21 +97,22 @@ def fast_margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol
     if variant == "curvature":
         x = k.reshape(-1)
         tau = (Gk + stiffness_diag(robot, "curvature") * x).reshape(n, 3)
-        is_singular = singular(qs[:, 1], singular_tol)
-        S_safe = jnp.where(is_singular, 1.0, S)
         kx, ky = k[:, 0], k[:, 1]
         L = L0 + k[:, 2]
-        r = 1.0 / S_safe
         tx, ty, tz = tau[:, 0], tau[:, 1], tau[:, 2]
-        wx = (kx * ky * A * tx - (1 - ky * ky * A) * ty + L * A * ky * tz) * r
-        wy = ((1 - kx * kx * A) * tx - kx * ky * A * ty - L * A * kx * tz) * r
-        wz = tz * r
-        margin = admissible_margin(robot, jnp.stack([wx, wy, wz], axis=-1))
-        actuation = jnp.where(is_singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+        # alpha_k^-1 tau = w_num / S (alpha_inv_numerator)
+        nx = kx * ky * A * tx - (1 - ky * ky * A) * ty + L * A * ky * tz
+        ny = (1 - kx * kx * A) * tx - kx * ky * A * ty - L * A * kx * tz
+        w_num = jnp.stack([nx, ny, tz], axis=-1)
+
+        def wrench(band):
+            r = 1.0 / jnp.where(band, 1.0, S)
+            return jnp.stack([nx * r, ny * r, tz * r], axis=-1)
+
+        actuation, force = banded_actuation(robot, w_num, S, scenario.singular_force, wrench)
     else:
         E = jax.vmap(_chain.dk_dq)(qs)
         Gq = jnp.einsum("nab,na->nb", E, Gk.reshape(n, 3)).reshape(-1)
         tau = Gq + stiffness_diag(robot, "paper") * q
-        actuation = actuation_margin(robot, q, q, tau, "paper", singular_tol)
-    return assemble(scenario, q, actuation, pts)
-
+        actuation, force = actuation_margin(robot, q, q, tau, "paper", scenario.singular_force)
+    return assemble(robot, scenario, q, k, actuation, force, pts, (jnp.stack(Rs), jnp.stack(os)))

@@ -12,12 +12,23 @@ constraint holds. :func:`is_feasible` / :func:`min_margin` reduce the actuation,
 clearance and limit margins (not the target ones: a target is reached by *some*
 configuration of a box) over trailing axes, so they also take batched margins.
 
-Singular configurations: alpha is singular where ``sin(theta_i) = 0`` with
-``theta_i != 0`` (theta = pi, 2 pi). A segment with ``|sin(theta_i) / theta_i| <=
-singular_tol`` and ``theta_i > 1`` (default ``sqrt(eps)`` of the dtype) has actuation
-margin :data:`SINGULAR_MARGIN` (= -1 N m, finite): the configuration is infeasible,
-never NaN; its wrench is evaluated at a substitute angle so that no inf or NaN enters
-values or gradients, and the margins of the other segments are exact.
+Body clearance (``scenario.clearance == "body"``, design.md section 12): instead of
+the check points, ``clearance`` is (n_obs + n_sph, n), per obstacle and segment the
+certified bound ``min_j sd(p_j) - ds / 2 - r`` of the tube of radius ``r =
+robot.radius`` around the arc, from ``body_points`` backbone points ``p_j`` evenly
+spaced by ``ds = L / (body_points - 1)`` (:func:`body_clearance`). A bound >= 0
+proves the whole segment clear; the bound is exact to ``ds / 2``.
+
+Forces and the singular band: ``max_force`` (n,) is the chamber force [N] each
+segment's steady state needs (:func:`pccjax.required_force`: the smallest bound under
+which its wrench is producible). Near theta = pi, 2 pi it grows like ``1 / |sin
+theta|``. Feasibility uses the robot's ``force_bound`` where finite and the
+scenario's ``singular_force`` (safety value, default 1e4 N) where it is unbounded:
+the *band* of a segment is where its need exceeds that bound. Outside the band the
+actuation margin is :func:`pccjax.admissible_margin` at that bound; inside it is
+evaluated on the wrench scaled back to the band's edge, so it is continuous across
+the edge, negative inside, ``-Delta F`` at theta = pi, 2 pi exactly, and no inf or NaN
+enters values or gradients.
 
 Two kernels compute the same margins: :func:`margins` here, differentiable and built
 on the model's kinematics (the gradient searches use it), and the fused sample kernel
@@ -34,13 +45,13 @@ import jax
 import jax.numpy as jnp
 
 from . import _chain
-from ._actuation import SINGULAR_MARGIN, alpha_inv_curvature, alpha_inv_paper, default_singular_tol
-from ._allocation import admissible_margin
+from ._actuation import alpha_inv_curvature, alpha_inv_numerator, alpha_inv_paper
+from ._allocation import margin_at_bound, required_force
 from ._dynamics import stiffness_diag
 from ._kinematics import segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation, unpadded
-from ._trig import sincos
+from ._special import sca
 
 VARIANTS = ("curvature", "paper")
 
@@ -50,19 +61,25 @@ class Margins(NamedTuple):
 
     Attributes:
       actuation: (n,) admissible margin of the steady-state wrench (eq. 18) per
-        segment [N m]; :data:`SINGULAR_MARGIN` at a singular alpha.
-      clearance: (n_obs + n_sph, 2n) signed distance [m] of each check point
-        ``[mid_1, end_1, mid_2, ...]`` outside each obstacle (boxes first, then
-        spheres): positive outside, negative inside (exact Euclidean signed distance).
+        segment [N m], at the robot's force bound (the scenario's ``singular_force``
+        where unbounded); negative in the singular band.
+      clearance: ``"points"`` mode: (n_obs + n_sph, 2n) signed distance [m] of each
+        check point ``[mid_1, end_1, mid_2, ...]`` outside each obstacle (boxes
+        first, then spheres): positive outside, negative inside (exact Euclidean
+        signed distance). ``"body"`` mode: (n_obs + n_sph, n), the certified lower
+        bound on the clearance of each segment's tube (:func:`body_clearance`).
       target: (n_t,) signed depth [m] of the tip inside each target box: positive
         inside, negative outside (minus the signed distance).
       limits: (3n,) ``min(q - q_lower, q_upper - q)`` [rad or m].
+      max_force: (n,) the chamber force [N] each segment's steady state needs
+        (:func:`pccjax.required_force`); ``inf`` only where ``sin(theta)`` is exactly 0.
     """
 
     actuation: jax.Array
     clearance: jax.Array
     target: jax.Array
     limits: jax.Array
+    max_force: jax.Array
 
 
 def check_scenario(robot: Robot, scenario: Scenario):
@@ -114,35 +131,77 @@ def clearance(scenario: Scenario, pts):
     return jnp.concatenate([boxes, spheres], axis=0)
 
 
-def singular(theta, singular_tol: float):
-    """(n,) bool: ``|sin(theta) / theta| <= singular_tol`` away from theta = 0."""
-    s, _ = sincos(theta)
-    return (jnp.abs(s) <= singular_tol * jnp.abs(theta)) & (theta * theta > 1.0)
+def effective_bound(robot: Robot, singular_force: float):
+    """(n,) the force bound [N] feasibility uses: ``force_bound`` where finite, the
+    scenario's safety value ``singular_force`` where unbounded."""
+    fb = jnp.asarray(robot.force_bound)
+    return jnp.where(jnp.isfinite(fb), fb, jnp.asarray(singular_force, fb.dtype))
 
 
-def actuation_margin(robot: Robot, q, x, tau, variant: str, singular_tol: float):
-    """Admissible margins (n,) of ``alpha^-1 tau`` per segment, x in the variant's chart."""
+def _cone(actuation: str, delta, v):
+    tz = v[:, 2] if actuation == "pressure" else -v[:, 2]
+    return delta * tz - jnp.abs(v[:, 0]) - jnp.abs(v[:, 1])
+
+
+def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
+    """Actuation margins (n,) [N m] and required forces (n,) [N] of the wrenches
+    ``w = w_num / S`` (``w_num`` (n, 3) finite, ``S`` (n,) = sin(theta)/theta).
+
+    ``wrench(band)`` returns the (n, 3) wrenches, evaluated at a stand-in where the
+    bool (n,) ``band`` is set (there ``S`` may vanish). The band test uses the
+    homogeneity of :func:`pccjax.required_force` and never divides by ``S``:
+    ``required_force(sign(S) w_num) >= F |S|``.
+    """
+    D = jnp.asarray(robot.delta)
+    F = effective_bound(robot, singular_force)
+    v = jnp.where(S < 0, -1.0, 1.0)[:, None] * w_num  # = |S| w
+    aS = jnp.abs(S)
+    Fv = required_force(robot.actuation, D, v)  # = |S| required_force(w)
+    band = Fv >= F * aS
+    w = wrench(band)
+    outside = margin_at_bound(robot.actuation, D, F, w)
+    # inside: the margin at c w, c = F |S| / Fv, whose need is exactly F, minus D F (1 - c)
+    pos = Fv > 0
+    Fv_safe = jnp.where(pos, Fv, 1.0)
+    c = jnp.where(pos, F * aS / Fv_safe, 0.0)
+    inside = jnp.where(pos, jnp.minimum(F * _cone(robot.actuation, D, v) / Fv_safe, 0.0), 0.0) - D * F * (1.0 - c)
+    has_S = aS > 0
+    force_in = jnp.where(has_S, Fv / jnp.where(has_S, aS, 1.0), jnp.inf)
+    force_out = required_force(robot.actuation, D, w)
+    return jnp.where(band, inside, outside), jnp.where(band, force_in, force_out)
+
+
+def actuation_margin(robot: Robot, q, x, tau, variant: str, singular_force: float):
+    """Actuation margins (n,) and required forces (n,) of ``alpha^-1 tau`` per segment,
+    x and tau in the variant's chart."""
     n = robot.n_segments
     qs = q.reshape(n, 3)
     th = qs[:, 1]
-    is_singular = singular(th, singular_tol)
     xs = x.reshape(n, 3)
+    taus = tau.reshape(n, 3)
+    L0 = robot.rest_length
+    chart = "curvature" if variant == "curvature" else "paper"
+    N, S = jax.vmap(lambda xi, length: alpha_inv_numerator(xi, length, chart))(xs, L0)
+    w_num = jnp.einsum("nab,nb->na", N, taus)
     if variant == "curvature":
         safe = jnp.stack([jnp.full_like(th, 0.5 * math.pi), jnp.zeros_like(th), xs[:, 2]], axis=-1)
         inv = alpha_inv_curvature
     else:
         safe = jnp.stack([qs[:, 0], jnp.full_like(th, 0.5 * math.pi), qs[:, 2]], axis=-1)
         inv = alpha_inv_paper
-    xs_safe = jnp.where(is_singular[:, None], safe, xs)
-    wrench = jax.vmap(lambda xi, length, ti: inv(xi, length) @ ti)(xs_safe, robot.rest_length, tau.reshape(n, 3))
-    margin = admissible_margin(robot, wrench)
-    return jnp.where(is_singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+
+    def wrench(band):
+        xs_safe = jnp.where(band[:, None], safe, xs)
+        return jax.vmap(lambda xi, length, ti: inv(xi, length) @ ti)(xs_safe, L0, taus)
+
+    return banded_actuation(robot, w_num, S, singular_force, wrench)
 
 
 def _potential_and_points(robot: Robot, k):
-    """Gravitational energy U (exact arc centroids) and the check points (2n, 3).
+    """Gravitational energy U (exact arc centroids), and as aux the check points
+    (2n, 3) and the base frames of the segments (rotations (n, 3, 3), origins (n, 3)).
 
-    k: (n, 3) curvature coordinates. One pass over the chain of frames serves both.
+    k: (n, 3) curvature coordinates. One pass over the chain of frames serves all.
     """
     n = robot.n_segments
     L0 = robot.rest_length
@@ -151,27 +210,91 @@ def _potential_and_points(robot: Robot, k):
     cen = jax.vmap(_chain.arc_centroid)(k, L0)
     Rw, ow = jnp.eye(3, dtype=k.dtype), jnp.zeros(3, dtype=k.dtype)
     U = jnp.zeros((), dtype=k.dtype)
-    pts = []
+    pts, Rs, os = [], [], []
     for i in range(n):
+        Rs.append(Rw)
+        os.append(ow)
         U = U - robot.mass[i] * jnp.dot(robot.gravity, ow + Rw @ cen[i])
         pts.append(ow + Rw @ t_mid[i])
         ow = ow + Rw @ t_end[i]
         pts.append(ow)
         if i + 1 < n:
             Rw = Rw @ R[i]
-    return U, jnp.stack(pts)
+    return U, (jnp.stack(pts), (jnp.stack(Rs), jnp.stack(os)))
 
 
-def margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: float) -> Margins:
+def arc_points(k, rest_length, count: int):
+    """Backbone points (n, count, 3) at arc fractions ``j / (count - 1)`` of each
+    segment, in its base frame, and their spacing ``ds = L / (count - 1)`` (n,) [m].
+
+    k: (n, 3) curvature coordinates. With ``a = theta / (count - 1)`` the point j is
+    ``L [-kx, -ky, 0] (1 - cos j a) / theta^2 + L [0, 0, 1] sin(j a) / theta``; the
+    Chebyshev recurrences in ``cos a`` give ``(1 - cos j a) / a^2`` and ``sin(j a) / a``
+    from one ``sin a / a`` and ``(1 - cos a) / a^2``: no transcendental per point,
+    finite and smooth at theta = 0.
+    """
+    m = count - 1
+    kx, ky = k[:, 0], k[:, 1]
+    L = rest_length + k[:, 2]
+    S1, C1, _ = sca((kx * kx + ky * ky) / (m * m))[0]  # sin a / a, (1 - cos a) / a^2
+    d = (kx * kx + ky * ky) / (m * m) * C1  # 1 - cos a
+    V = [jnp.zeros_like(kx), jnp.ones_like(kx)]  # (1 - cos j a) / (1 - cos a)
+    U = [jnp.zeros_like(kx), jnp.ones_like(kx)]  # sin(j a) / sin(a)
+    for _ in range(2, count):
+        V.append(2 * V[-1] - V[-2] + 2 - 2 * d * V[-1])
+        U.append(2 * U[-1] - U[-2] - 2 * d * U[-1])
+    V, U = jnp.stack(V, axis=-1), jnp.stack(U, axis=-1)  # (n, count)
+    bend = (L * C1 / (m * m))[:, None] * V  # (1 - cos j a) L / theta^2
+    axial = (L * S1 / m)[:, None] * U  # L sin(j a) / theta
+    pts = jnp.stack([-kx[:, None] * bend, -ky[:, None] * bend, axial], axis=-1)
+    return pts, L / m
+
+
+def body_clearance(robot: Robot, scenario: Scenario, k, bases):
+    """Certified clearance (n_obs + n_sph, n) [m] of every segment's tube (design.md
+    section 12): ``min_j sd(p_j) - ds / 2 - radius`` over ``scenario.body_points``
+    backbone points ``p_j`` (:func:`arc_points`), for boxes then spheres.
+
+    Every point of the arc is within ``ds / 2`` of some ``p_j`` and the signed distance
+    to a convex set is 1-Lipschitz, so the tube is clear of an obstacle where the bound
+    is >= 0. ``k``: (n, 3) curvature coordinates; ``bases``: the segments' base
+    rotations (n, 3, 3) and origins (n, 3) in the world frame.
+    """
+    local, ds = arc_points(k, robot.rest_length, scenario.body_points)
+    R, o = bases
+    pts = o[:, None, :] + jnp.einsum("nab,njb->nja", R, local)  # (n, count, 3)
+    shrink = 0.5 * ds + robot.radius  # (n,)
+
+    def box_min(box):
+        # min over the points of the signed distance with one square root per segment:
+        # inside points give min(max_axis d, 0) < 0, outside ones a squared distance
+        empty = jnp.any(box[0] > box[1])
+        safe = jnp.where(empty, jnp.zeros_like(box), box)
+        dd = jnp.maximum(safe[0] - pts, pts - safe[1])  # (n, count, 3)
+        out_sq = jnp.min(jnp.sum(jnp.maximum(dd, 0.0) ** 2, axis=-1), axis=-1)
+        inside = jnp.min(jnp.minimum(jnp.max(dd, axis=-1), 0.0), axis=-1)
+        pos = out_sq > 0
+        sd = jnp.where(inside < 0, inside, jnp.where(pos, jnp.sqrt(jnp.where(pos, out_sq, 1.0)), 0.0))
+        return jnp.where(empty, jnp.asarray(jnp.inf, sd.dtype), sd)
+
+    boxes = jax.vmap(box_min)(scenario.obstacles)  # (n_obs, n)
+    diff = pts[None] - scenario.sphere_centers[:, None, None, :]  # (n_sph, n, count, 3)
+    sq = jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1)
+    pos = sq > 0
+    spheres = jnp.where(pos, jnp.sqrt(jnp.where(pos, sq, 1.0)), 0.0) - scenario.sphere_radii[:, None]
+    return jnp.concatenate([boxes, spheres], axis=0) - shrink[None, :]
+
+
+def margins(robot: Robot, scenario: Scenario, q, variant: str) -> Margins:
     """Unchecked :func:`config_margins` for one configuration (no padding, no checks).
 
-    The gravity force ``G = dU/dk`` (reverse mode) and the check points come from one
-    pass over the chain of frames, in the curvature chart; the paper's variant maps
-    ``G`` to its chart with ``(dk/dq)^T``.
+    The gravity force ``G = dU/dk`` (reverse mode), the check points and the segment
+    frames come from one pass over the chain of frames, in the curvature chart; the
+    paper's variant maps ``G`` to its chart with ``(dk/dq)^T``.
     """
     n = robot.n_segments
     k = to_curvature(q)
-    (G, pts) = jax.grad(lambda x: _potential_and_points(robot, x.reshape(n, 3)), has_aux=True)(k)
+    (G, (pts, bases)) = jax.grad(lambda x: _potential_and_points(robot, x.reshape(n, 3)), has_aux=True)(k)
     if variant == "curvature":
         x = k
     else:
@@ -179,17 +302,25 @@ def margins(robot: Robot, scenario: Scenario, q, variant: str, singular_tol: flo
         E = jax.vmap(_chain.dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq per segment
         G = jnp.einsum("nab,na->nb", E, G.reshape(n, 3)).reshape(-1)
     tau = G + stiffness_diag(robot, variant) * x
-    return assemble(scenario, q, actuation_margin(robot, q, x, tau, variant, singular_tol), pts)
+    actuation, force = actuation_margin(robot, q, x, tau, variant, scenario.singular_force)
+    return assemble(robot, scenario, q, k.reshape(n, 3), actuation, force, pts, bases)
 
 
-def assemble(scenario: Scenario, q, actuation, pts) -> Margins:
-    """:class:`Margins` from the actuation margins (n,) and the check points (2n, 3)
-    ``[mid_1, end_1, mid_2, ...]`` of configuration ``q`` (3n,)."""
+def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, bases) -> Margins:
+    """:class:`Margins` of configuration ``q`` (3n,) (``k`` (n, 3) its curvature
+    coordinates) from the actuation margins and required forces (n,), the check
+    points (2n, 3) ``[mid_1, end_1, mid_2, ...]`` and the segments' base frames
+    (rotations (n, 3, 3), origins (n, 3)); the clearance follows ``scenario.clearance``."""
+    if scenario.clearance == "body":
+        clear = body_clearance(robot, scenario, k, bases)
+    else:
+        clear = clearance(scenario, pts)
     return Margins(
         actuation=actuation,
-        clearance=clearance(scenario, pts),
+        clearance=clear,
         target=-jax.vmap(lambda b: box_signed_distance(pts[-1], b))(scenario.targets),
         limits=jnp.minimum(q - scenario.q_lower, scenario.q_upper - q),
+        max_force=max_force,
     )
 
 
@@ -199,7 +330,6 @@ def config_margins(
     q,
     *,
     variant: str = "curvature",
-    singular_tol: float | None = None,
 ) -> Margins:
     """Margins of every constraint of problem (19) at one configuration.
 
@@ -210,12 +340,14 @@ def config_margins(
       variant: steady-state wrench (:func:`pccjax.steady_state_wrench`):
         ``"curvature"`` (default, continuous at theta = 0) or ``"paper"`` (the paper's
         generalized inverse, eq. 7, discontinuous at theta = 0).
-      singular_tol: segments with ``|sin(theta)/theta| <= singular_tol`` (theta > 1) are singular
-        (actuation margin :data:`SINGULAR_MARGIN`); default ``sqrt(eps)`` of q's dtype
-        (static).
+
+    The scenario's ``clearance`` mode decides what the clearance covers (check points
+    or the whole body) and its ``singular_force`` bounds the forces of unbounded
+    chambers (module docstring).
 
     Returns:
-      :class:`Margins`; finite everywhere (values and gradients).
+      :class:`Margins`; finite everywhere (values and gradients), except
+      ``max_force`` where ``sin(theta)`` is exactly 0.
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
@@ -224,14 +356,13 @@ def config_margins(
     n = robot.n_segments
     if q.shape != (3 * n,):
         raise ValueError(f"q: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
-    tol = default_singular_tol(q.dtype) if singular_tol is None else float(singular_tol)
-    m = _margins_jit(robot, padded_for_evaluation(scenario), q, variant=variant, singular_tol=tol)
+    m = _margins_jit(robot, padded_for_evaluation(scenario), q, variant=variant)
     clearance, target = unpadded(scenario, m.clearance, m.target)
     return m._replace(clearance=clearance, target=target)
 
 
 # scenarios padded to bucketed counts share one executable (padded_for_evaluation)
-_margins_jit = jax.jit(margins, static_argnames=("variant", "singular_tol"))
+_margins_jit = jax.jit(margins, static_argnames=("variant",))
 
 
 def min_last(x, k):

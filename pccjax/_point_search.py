@@ -23,7 +23,8 @@ from ._robot import Robot
 from ._scenario import Scenario, bucket_size
 
 def point_eval(robot: Robot, scenario: Scenario, q):
-    """(actuation min, clearance min, reached (n_t + 1,)) of one configuration.
+    """(actuation min, clearance min, reached (n_t + 1,), required force max [N]) of one
+    configuration.
 
     The extra always-True reached column keeps the output non-empty without targets
     (``lax.map`` with a batch size fails on zero-size outputs).
@@ -32,11 +33,11 @@ def point_eval(robot: Robot, scenario: Scenario, q):
     act = jnp.min(m.actuation)
     clear = jnp.min(m.clearance, initial=jnp.inf)
     reached = jnp.concatenate([m.target >= 0, jnp.ones((1,), bool)])
-    return act, clear, reached
+    return act, clear, reached, jnp.max(m.max_force)
 
 
 def _family_min(robot, scenario, q, family: int):
-    act, clear, _ = point_eval(robot, scenario, q)
+    act, clear, _, _ = point_eval(robot, scenario, q)
     return act if family == 0 else clear
 
 
@@ -45,7 +46,7 @@ _points_jit = jax.jit(jax.vmap(point_eval, in_axes=(None, None, 0)))
 
 def eval_points(robot, scenario, qs):
     """:func:`point_eval` of a few configurations (k, 3n), the rows padded to a
-    power of two >= 16 (one executable for any k up to 16): host (act, clear, reached)."""
+    power of two >= 16 (one executable for any k up to 16): host (act, clear, reached, force)."""
     k = qs.shape[0]
     pad = max(16, bucket_size(k)) - k
     x = jnp.asarray(qs, dtype=robot.dtype)
@@ -122,7 +123,7 @@ def slab_samples(robot, scenario, key, lo, hi, *, n: int):
     if n_aligned:
         tail = jax.vmap(lambda q: aligned_sample(q, lo, hi))(qs[n - n_aligned:])
         qs = jnp.concatenate([qs[: n - n_aligned], tail])
-    act, clear, reached = jax.vmap(lambda q: point_eval(robot, scenario, q))(qs)
+    act, clear, reached, _ = jax.vmap(lambda q: point_eval(robot, scenario, q))(qs)
     worst = jnp.minimum(act, clear)
     i = jnp.argmin(worst)
     starts = jnp.stack([qs[jnp.argmin(act)], qs[jnp.argmin(clear)]])

@@ -26,6 +26,7 @@ _PER_SEGMENT = (
     "axial_damping",
     "delta",
     "force_bound",
+    "radius",
 )
 _DATA_FIELDS = _PER_SEGMENT + ("gravity", "q_lower", "q_upper")
 _STATIC_FIELDS = ("actuation", "quad_order")
@@ -56,6 +57,9 @@ class Robot:
       delta: (n,) distance Delta of the chambers from the segment axis [m], > 0.
       force_bound: (n,) bound on each chamber force magnitude |f| [N], > 0;
         ``inf`` means unbounded (the paper's case).
+      radius: (n,) radius of the body tube around each segment's arc [m], >= 0;
+        0 is the paper's centreline (only used by the ``"body"`` clearance mode of a
+        :class:`pccjax.Scenario`).
       gravity: (3,) gravity acceleration in the base frame [m / s^2].
       q_lower, q_upper: (3n,) configuration limits I_q, ordered
         ``[phi_1, theta_1, dL_1, phi_2, ...]`` [rad, rad, m].
@@ -78,6 +82,7 @@ class Robot:
     axial_damping: jax.Array
     delta: jax.Array
     force_bound: jax.Array
+    radius: jax.Array
     gravity: jax.Array
     q_lower: jax.Array
     q_upper: jax.Array
@@ -119,7 +124,7 @@ class Robot:
         for name in ("rest_length", "delta", "force_bound"):
             if (arrays[name] <= 0).any():
                 raise ValueError(f"{name}: must be > 0, got {arrays[name]}")
-        for name in ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping"):
+        for name in ("mass", "radius", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping"):
             if (arrays[name] < 0).any():
                 raise ValueError(f"{name}: must be >= 0, got {arrays[name]}")
         lo, hi = arrays["q_lower"], arrays["q_upper"]
@@ -184,6 +189,7 @@ def make_robot(
     axial_damping: float | Any = 0.0,
     delta: float | Any = 0.2,
     force_bound: float | Any = math.inf,
+    radius: float | Any = 0.0,
     gravity: Any = (0.0, 0.0, -9.81),
     segment_lower: Any = (0.0, 0.0, -0.5),
     segment_upper: Any = (2 * math.pi, 2 * math.pi, 0.0),
@@ -230,6 +236,7 @@ def make_robot(
         axial_damping=per_segment("axial_damping", axial_damping),
         delta=per_segment("delta", delta),
         force_bound=per_segment("force_bound", force_bound),
+        radius=per_segment("radius", radius),
         gravity=np.asarray(gravity, dtype=np.float64),
         q_lower=tiled("segment_lower", segment_lower, q_lower),
         q_upper=tiled("segment_upper", segment_upper, q_upper),

@@ -44,6 +44,20 @@ _FIELDS = (
     "q_lower",
     "q_upper",
 )
+_STATIC = ("clearance", "body_points", "singular_force")
+
+CLEARANCE_MODES = ("points", "body")
+"""Clearance modes of a :class:`Scenario`: ``"points"`` keeps the paper's check points
+``h_c`` (middle and end of every segment) out of the obstacles; ``"body"`` keeps the
+whole body, a tube of radius ``robot.radius`` around every arc, out of them (the
+certified bound of :func:`pccjax.body_clearance`)."""
+
+SINGULAR_FORCE = 1.0e4
+"""Default safety force [N] of the singular band: with an unbounded chamber force
+(``force_bound = inf``), a configuration whose steady state needs more than this in
+some chamber (near theta = pi, 2 pi the need grows like 1 / |sin theta|) is
+infeasible. 10 kN is atmospheric pressure on 0.1 m^2, beyond any chamber of the
+paper's robot (which needs about 7 N for its Fig. 6 box)."""
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -60,6 +74,13 @@ class Scenario:
         accepted box must contain.
       q_lower, q_upper: (3n,) the configuration limits I_q, ordered
         ``[phi_1, theta_1, dL_1, ...]`` [rad, rad, m].
+      clearance: ``"points"`` (default, the paper's check points) or ``"body"``
+        (the whole tube of radius ``robot.radius`` around every arc, certified with
+        ``body_points`` backbone points per segment); static.
+      body_points: backbone points per segment in ``"body"`` mode, >= 2 (default
+        16); the bound is exact to half their spacing; static.
+      singular_force: safety force [N] > 0 of the singular band for segments with
+        an unbounded chamber force (default :data:`SINGULAR_FORCE`); static.
 
     The constructor converts array-likes to JAX arrays of the default float dtype and
     validates concrete values (shapes, NaN, min > max, negative radii, lower > upper,
@@ -74,8 +95,14 @@ class Scenario:
     target_configurations: jax.Array
     q_lower: jax.Array
     q_upper: jax.Array
+    clearance: str = "points"
+    body_points: int = 16
+    singular_force: float = SINGULAR_FORCE
 
     def __post_init__(self):
+        _check_static(self.clearance, self.body_points, self.singular_force)
+        object.__setattr__(self, "body_points", int(self.body_points))  # hashable, static
+        object.__setattr__(self, "singular_force", float(self.singular_force))
         values = {name: getattr(self, name) for name in _FIELDS}
         if not all(is_concrete_data(v) for v in values.values()):
             return  # traced or abstract values: trust the caller
@@ -165,6 +192,16 @@ class Scenario:
         return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), self)
 
 
+def _check_static(clearance, body_points, singular_force):
+    if clearance not in CLEARANCE_MODES:
+        raise ValueError(f"clearance: must be one of {CLEARANCE_MODES}, got {clearance!r}")
+    if isinstance(body_points, bool) or not isinstance(body_points, (int, np.integer)) or body_points < 2:
+        raise ValueError(f"body_points: must be an int >= 2, got {body_points!r}")
+    if (isinstance(singular_force, bool) or not isinstance(singular_force, (int, float, np.integer, np.floating))
+            or not (math.isfinite(singular_force) and singular_force > 0)):
+        raise ValueError(f"singular_force: must be a finite number > 0 [N], got {singular_force!r}")
+
+
 def bucket_size(n: int) -> int:
     """Padded count of obstacles, spheres or targets: the next power of two >= max(n, 1)."""
     return 1 if n <= 1 else 1 << (n - 1).bit_length()
@@ -226,16 +263,18 @@ def unpadded(scenario: Scenario, clearance, target):
 
 
 def _flatten_with_keys(s: Scenario):
-    return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), ()
+    return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), tuple(getattr(s, k) for k in _STATIC)
 
 
 def _flatten(s: Scenario):
-    return tuple(getattr(s, k) for k in _FIELDS), ()
+    return tuple(getattr(s, k) for k in _FIELDS), tuple(getattr(s, k) for k in _STATIC)
 
 
 def _unflatten(aux, children) -> Scenario:
     s = object.__new__(Scenario)  # no validation: leaves may be tracers, gradients, None
     for k, v in zip(_FIELDS, children):
+        object.__setattr__(s, k, v)
+    for k, v in zip(_STATIC, aux):
         object.__setattr__(s, k, v)
     return s
 
@@ -280,6 +319,9 @@ def make_scenario(
     target_configurations: Any = None,
     lower: Any = None,
     upper: Any = None,
+    clearance: str = "points",
+    body_points: int = 16,
+    singular_force: float = SINGULAR_FORCE,
 ) -> Scenario:
     """Builds a :class:`Scenario` for ``robot``.
 
@@ -293,6 +335,9 @@ def make_scenario(
         contain.
       lower, upper: the limits I_q: ``None`` (the robot's ``q_lower``/``q_upper``),
         3 per-segment values ``[phi, theta, dL]`` tiled to every segment, or (3n,).
+      clearance, body_points, singular_force: the clearance mode, backbone points
+        per segment of the ``"body"`` mode and the singular band's safety force [N]
+        (see :class:`Scenario`).
 
     Returns:
       The validated scenario; ``ValueError`` on bad input.
@@ -330,6 +375,9 @@ def make_scenario(
         target_configurations=qt,
         q_lower=lo,
         q_upper=hi,
+        clearance=clearance,
+        body_points=body_points,
+        singular_force=singular_force,
     )
 
 
@@ -337,8 +385,10 @@ def make_scenario(
 # TOML files
 # ---------------------------------------------------------------------------------------
 
-_TOP_KEYS = {"name", "description", "robot", "limits", "obstacles", "spheres", "targets", "target_configurations"}
-_ROBOT_KEYS = {"preset", "mass_scale", "length_scale"}
+_TOP_KEYS = {"name", "description", "robot", "check", "limits", "obstacles", "spheres", "targets",
+             "target_configurations"}
+_ROBOT_KEYS = {"preset", "mass_scale", "length_scale", "radius", "force_bound"}
+_CHECK_KEYS = {"clearance", "body_points", "singular_force"}
 _PRESETS = {"paper": paper_robot}
 
 
@@ -405,6 +455,12 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
         name = "..."                 # optional, ignored
         [robot]                      # default: the paper's robot
         preset = "paper"             # with optional mass_scale, length_scale
+        radius = 0.2                 # body tube radius [m], scalar or per segment (default 0)
+        force_bound = 30.0           # chamber force bound [N], scalar or per segment (default inf)
+        [check]                      # how feasibility is judged
+        clearance = "body"           # "points" (default, the paper's h_c) or "body"
+        body_points = 16             # backbone points per segment in "body" mode (>= 2)
+        singular_force = 1e4         # singular band's safety force [N] for unbounded chambers
         [limits]                     # default: the robot's limits
         lower = [0.0, 0.0, -0.5]     # per segment [phi, theta, dL], tiled, or 3n values
         upper = [6.283185307179586, 6.283185307179586, 0.0]
@@ -444,6 +500,7 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
     targets = [r.box(f"targets[{i}]", e) for i, e in enumerate(r.array_of_tables("targets", doc.get("targets", [])))]
     spheres = _toml_spheres(r, doc)
     configs = _toml_configurations(r, doc, n)
+    check = _toml_check(r, doc)
     try:
         scenario = make_scenario(
             robot,
@@ -453,6 +510,7 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
             target_configurations=np.stack(configs) if configs else None,
             lower=lower,
             upper=upper,
+            **check,
         )
     except ValueError as e:  # cross-field checks (lower > upper, q outside limits)
         raise ValueError(f"{path}: {e}") from None
@@ -472,13 +530,43 @@ def _read_toml(path: str) -> dict:
 
 
 def _toml_robot(r: "_Reader", doc: dict) -> Robot:
-    """The ``[robot]`` table: a preset with optional scales."""
+    """The ``[robot]`` table: a preset with optional scales, body radius and force bound."""
     robot_t = r.table("robot", doc.get("robot", {}), _ROBOT_KEYS)
     preset = robot_t.get("preset", "paper")
     if preset not in _PRESETS:
         r.fail("robot.preset", f"unknown preset {preset!r}; known: {sorted(_PRESETS)}")
-    scales = {k: r.number(f"robot.{k}", robot_t[k], positive=True) for k in ("mass_scale", "length_scale") if k in robot_t}
-    return _PRESETS[preset](**scales)
+    kwargs = {k: r.number(f"robot.{k}", robot_t[k], positive=True) for k in ("mass_scale", "length_scale") if k in robot_t}
+    for k in ("radius", "force_bound"):
+        if k in robot_t:
+            v = robot_t[k]
+            x = r.vector(f"robot.{k}", v, (3,)) if isinstance(v, list) else np.asarray(r.number(f"robot.{k}", v))
+            if k == "radius" and not (np.isfinite(x).all() and (x >= 0).all()):
+                r.fail(f"robot.{k}", f"must be finite and >= 0 [m], got {v}")
+            if k == "force_bound" and not (x > 0).all():
+                r.fail(f"robot.{k}", f"must be > 0 [N] (inf for unbounded), got {v}")
+            kwargs[k] = x
+    try:
+        return _PRESETS[preset](**kwargs)
+    except ValueError as e:
+        r.fail("robot", str(e))
+
+
+def _toml_check(r: "_Reader", doc: dict) -> dict:
+    """The ``[check]`` table: clearance mode, body points and singular force."""
+    t = r.table("check", doc.get("check", {}), _CHECK_KEYS)
+    out = {}
+    if "clearance" in t:
+        if t["clearance"] not in CLEARANCE_MODES:
+            r.fail("check.clearance", f"must be one of {list(CLEARANCE_MODES)}, got {t['clearance']!r}")
+        out["clearance"] = t["clearance"]
+    if "body_points" in t:
+        v = t["body_points"]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 2:
+            r.fail("check.body_points", f"must be an integer >= 2, got {v!r}")
+        out["body_points"] = v
+    if "singular_force" in t:
+        out["singular_force"] = r.number("check.singular_force", t["singular_force"], positive=True)
+    return out
 
 
 def _toml_spheres(r: "_Reader", doc: dict) -> list:

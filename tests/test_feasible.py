@@ -16,7 +16,6 @@ import pytest
 
 import numpy_feasible as nf
 import pccjax as p
-from pccjax._actuation import SINGULAR_MARGIN
 from pccjax._margin_kernel import fast_margins as _fast_margins
 from pccjax._margins import (
     Margins,
@@ -65,7 +64,7 @@ _PAD = 64  # one batch shape for every call: one compile per variant
 @functools.partial(jax.jit, static_argnames=("variant",))
 def _batch_fast(q, variant):
     # the fused kernel of the batched checks (Alg. 2), same quantities
-    return jax.vmap(lambda x: _fast_margins(ROBOT, SCENARIO, x, variant, 1.4901161193847656e-08))(q)
+    return jax.vmap(lambda x: _fast_margins(ROBOT, SCENARIO, x, variant))(q)
 
 
 def _batch_margins(q, variant="curvature", scenario=SCENARIO):
@@ -85,10 +84,15 @@ def _grad_all(scenario, q):
 
 
 def _assert_margins_close(got: Margins, want: dict, tol=1e-9):
+    """Every field equal to tol; where the reference is NaN (an exact singularity, not
+    computable by direct division) the actuation margin must be negative."""
     for name in Margins._fields:
         g, w = np.asarray(getattr(got, name)), want[name]
         assert g.shape == w.shape, name
-        np.testing.assert_allclose(g, w, rtol=tol, atol=tol, err_msg=name)
+        known = ~np.isnan(w)
+        np.testing.assert_allclose(g[known], w[known], rtol=tol, atol=tol, err_msg=name)
+        if name == "actuation":
+            assert (g[~known] < 0).all()
 
 
 @pytest.mark.parametrize("variant", ["curvature", "paper"])
@@ -103,7 +107,8 @@ def test_margins_match_numpy_reference_on_random_configurations(variant):
     _assert_margins_close(got, want)
     _assert_margins_close(_batch_fast(jnp.asarray(q), variant), want)
     np.testing.assert_array_equal(is_feasible(got), nf.is_feasible(want))
-    assert got.actuation[0, 0] == SINGULAR_MARGIN and got.actuation[2, 2] == SINGULAR_MARGIN
+    # at pi and 2 pi exactly: the singular band's value -Delta F (1 - c) + min(c cone, 0)
+    assert got.actuation[0, 0] < -0.99 * 0.2 * 1e4 and got.actuation[2, 2] < -0.99 * 0.2 * 1e4
 
 
 @pytest.mark.parametrize("variant", ["curvature", "paper"])
@@ -181,7 +186,7 @@ def test_singular_alpha_is_infeasible_finite_with_finite_gradients(theta):
     m = Margins(*(x[0] for x in _batch_margins(q)))
     for leaf in m:
         assert np.isfinite(np.asarray(leaf)).all()
-    assert m.actuation[1] == SINGULAR_MARGIN
+    assert m.actuation[1] < 0 and m.max_force[1] > 1e4  # in the singular band
     assert not bool(is_feasible(m))
     assert np.isfinite(np.asarray(_grad_all(SCENARIO, q))).all()
 
@@ -461,8 +466,6 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     from pccjax._margins import _margins_jit, box_signed_distance, margins as _margins
     from pccjax._scenario import padded_for_evaluation
 
-    TOL = float(np.sqrt(np.finfo(np.float64).eps))  # config_margins' default singular_tol
-
     # an empty box is at +inf with a zero gradient (how padded obstacles are inert)
     empty = jnp.array([[jnp.inf] * 3, [-jnp.inf] * 3])
     p = jnp.array([0.3, -0.2, 0.5])
@@ -475,12 +478,12 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     assert padded_for_evaluation(padded).n_obstacles == padded.n_obstacles == 4  # idempotent
     qs = jnp.asarray(np.random.default_rng(7).uniform(ONE.q_lower, ONE.q_upper, (8, 3)))
     padded_m = jax.vmap(lambda x: config_margins(ONE, sc3, x))(qs)
-    raw = jax.jit(jax.vmap(lambda x: _margins(ONE, sc3, x, "curvature", TOL)))(qs)  # unpadded
+    raw = jax.jit(jax.vmap(lambda x: _margins(ONE, sc3, x, "curvature")))(qs)  # unpadded
     assert padded_m.clearance.shape == (8, 6, 2) and padded_m.target.shape == (8, 1)
     for a, b in zip(padded_m, raw):
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-15)
     g_pad = jax.vmap(jax.grad(lambda x: min_margin(config_margins(ONE, sc3, x))))(qs)
-    g_raw = jax.jit(jax.vmap(jax.grad(lambda x: min_margin(_margins(ONE, sc3, x, "curvature", TOL)))))(qs)
+    g_raw = jax.jit(jax.vmap(jax.grad(lambda x: min_margin(_margins(ONE, sc3, x, "curvature")))))(qs)
     assert np.isfinite(np.asarray(g_pad)).all()
     np.testing.assert_allclose(g_pad, g_raw, rtol=1e-12, atol=1e-14)
     config_margins(ONE, sc3, qs[0])

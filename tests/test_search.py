@@ -283,8 +283,7 @@ def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     w, q, starts, _ = _slab_samples(ONE, scen, key, lo, hi, n=16)
     assert np.isfinite(float(w)) and float(w) >= 0 and np.all(np.isfinite(np.asarray(starts)))
     # theta's upper bound at pi: the aligned samples sit on the singular alpha, reported
-    # infeasible with SINGULAR_MARGIN; the slab's worst margin is finite and negative
-    from pccjax._actuation import SINGULAR_MARGIN
+    # infeasible in the singular band; the slab's worst margin is finite and negative
     from pccjax._point_search import point_eval as _point_eval
     from pccjax._sampling import aligned_sample as _aligned_sample
 
@@ -293,8 +292,8 @@ def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     assert np.isfinite(float(w)) and float(w) < 0
     aligned = _aligned_sample(0.5 * (lo + hi), lo, hi)
     assert float(aligned[1]) == np.pi
-    act, clear, _ = _point_eval(ONE, scen, aligned)
-    assert float(act) == SINGULAR_MARGIN and np.isfinite(float(clear))
+    act, clear, _, _ = _point_eval(ONE, scen, aligned)
+    assert np.isfinite(float(act)) and float(act) < 0 and np.isfinite(float(clear))
 
 
 def test_certify_without_corners_and_a_small_budget_growth():
