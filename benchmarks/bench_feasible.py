@@ -8,6 +8,13 @@ is already set; the library itself never sets it):
 - Alg. 2 (:func:`check_inclusion`): checks per second over ``--checks`` samples of one
   box (every sample evaluated: RNG, kinematics, gravity, actuation margin, obstacles),
   float64 in this process and float32 in a subprocess (x64 off);
+- Alg. 2 with the whole-body clearance (``Scenario.clearance = "body"``, design.md
+  section 12, ``--body-points`` backbone points per segment) beside the paper's check
+  points, float64: the same ``--checks`` samples of the same box, the same scenario (four
+  obstacle boxes and a sphere near the robot, a tube of radius 0.1 m), the two modes
+  timed alternately (best of ``--repeats``), wall time and process CPU time per check
+  (the CPU time is less sensitive to other load on a shared machine), and the ratio
+  body / points;
 - Alg. 1 (:func:`find_feasible_box`) at the paper's size (10^3 trials x 10^3 checks) on
   the scenarios in ``experiments/scenarios``, both modes: compile time (first call minus
   a second call) and wall time after compile, with the configurations actually
@@ -27,6 +34,7 @@ re-measured). One timed run per figure after compilation; the machine may be sha
 
     python benchmarks/bench_feasible.py           # about 2-3 minutes on 2 cores
     python benchmarks/bench_feasible.py --quick   # smaller sizes, no subprocesses
+    python benchmarks/bench_feasible.py --quick --clearance-only   # body vs points only, ~1 minute
 """
 
 from __future__ import annotations
@@ -57,12 +65,51 @@ sys.path.insert(0, os.path.join(ROOT, "tests"))
 
 import numpy_feasible as nf  # noqa: E402
 
-from pccjax import check_inclusion, find_feasible_box  # noqa: E402
+from pccjax import check_inclusion, find_feasible_box, make_scenario, paper_robot  # noqa: E402
 from pccjax._scenario import load_scenario  # noqa: E402
 
 PAPER_FIGURE = 'MATLAB 2018b, standard laptop: "from few seconds to ten minutes depending on the scenario"'
 # a box where most samples are feasible, so Alg. 2 has to evaluate everything anyway
 BOX = (np.array([0.0, 0.0, -0.45] * 3), np.array([6.28, 0.4, -0.2] * 3))
+
+
+# the body-vs-points comparison: four boxes (no padded inert entries: the kernel's
+# obstacle count is padded to a power of two) and a sphere around the reach of BOX's
+# configurations (nearly straight, tip at 1.6-2.4 m), and one large target box; about 4%
+# of BOX's samples put a check point in an obstacle, about 11% the body tube
+CLEARANCE_OBSTACLES = [
+    ([0.5, -0.2, 0.0], [0.9, 0.2, 2.0]),
+    ([-0.9, 0.6, 0.3], [-0.5, 1.0, 1.2]),
+    ([-0.3, -1.2, 1.0], [0.3, -0.8, 1.6]),
+    ([-1.5, -1.5, 3.2], [1.5, 1.5, 3.4]),
+]
+CLEARANCE_SPHERES = [([-0.8, -0.6, 1.5], 0.3)]
+CLEARANCE_TARGETS = [([-2.0, -2.0, 0.0], [2.0, 2.0, 3.0])]
+TUBE_RADIUS = 0.1
+
+
+def clearance_modes(n: int, body_points: int, repeats: int) -> dict:
+    """Alg. 2 throughput with the check points and with the whole-body clearance: the
+    same n samples of BOX on the same scenario, both modes compiled first, then timed
+    alternately; best wall and process CPU time of ``repeats`` calls each."""
+    robot = paper_robot(radius=TUBE_RADIUS)
+    points = make_scenario(robot, obstacles=CLEARANCE_OBSTACLES, spheres=CLEARANCE_SPHERES,
+                           targets=CLEARANCE_TARGETS, clearance="points")
+    scenarios = {"points": points, "body": points.replace(clearance="body", body_points=body_points)}
+    key = jax.random.PRNGKey(0)
+    calls = {mode: (lambda s=s: check_inclusion(key, robot, s, BOX, n_check=n)) for mode, s in scenarios.items()}
+    out = {}
+    for mode, f in calls.items():
+        r, first = timed(f)
+        out[mode] = dict(first=first, wall=float("inf"), cpu=float("inf"), result=r)
+    for _ in range(repeats):
+        for mode, f in calls.items():
+            c = time.process_time()
+            _, wall = timed(f)
+            out[mode]["wall"] = min(out[mode]["wall"], wall)
+            out[mode]["cpu"] = min(out[mode]["cpu"], time.process_time() - c)
+    out["dtype"] = str(robot.dtype)
+    return out
 
 
 def verdict(ok: bool) -> str:
@@ -141,14 +188,23 @@ def main(argv=None):
     ap.add_argument("--numpy-batch", type=int, default=4000, help="batch of the vectorized NumPy reference")
     ap.add_argument("--loop", type=int, default=1000, help="samples of the per-sample NumPy loop")
     ap.add_argument("--quick", action="store_true", help="smaller sizes, no subprocesses")
+    ap.add_argument("--body-points", type=int, default=16,
+                    help="backbone points per segment of the body-clearance comparison")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="timed calls per mode (best taken) in the body-clearance comparison")
+    ap.add_argument("--clearance-only", action="store_true",
+                    help="only the body-vs-points clearance comparison (with --checks or --quick for the size)")
     args = ap.parse_args(argv)
     if args.quick:
         args.checks, args.numpy_batch, args.loop = 1 << 16, 1000, 200
 
-    print(f"pccjax bench_feasible | {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"load average {os.getloadavg()[0]:.2f} | jax {jax.__version__}, devices {len(jax.devices())} "
-          f"({jax.devices()[0].platform})")
+    print(f"pccjax bench_feasible | {platform.platform()}, {platform.processor() or platform.machine()}, "
+          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} | jax {jax.__version__}, "
+          f"devices {len(jax.devices())} ({jax.devices()[0].platform}), x64 {jax.config.jax_enable_x64}")
     results = {}
+    if args.clearance_only:
+        report_clearance(args, results)
+        return results
 
     # ---------------------------------------------------------------- Alg. 2, float64
     robot, sc = load_scenario(os.path.join(ROOT, "experiments/scenarios/wall_target.toml"))
@@ -161,6 +217,9 @@ def main(argv=None):
     results["alg2_f64"] = alg2
     print(f"\nAlg. 2 (check_inclusion), {n} checks of one box, float64: {second:.3f} s after compile "
           f"-> {alg2 / 1e6:.3f} M checks/s (compile + first run {first:.2f} s)")
+
+    # ---------------------------------------------------------------- Alg. 2, body vs points
+    report_clearance(args, results)
 
     # ---------------------------------------------------------------- Alg. 2, float32
     if not args.quick:
@@ -230,6 +289,10 @@ def main(argv=None):
     print(f"  >= 2x the vectorized NumPy reference: Alg. 2 {alg2 / numpy_vec:.1f}x -> {verdict(alg2 >= 2 * numpy_vec)}")
     print(f"  >= 500x the per-sample loop: Alg. 2 {alg2 / numpy_loop:.0f}x -> {verdict(alg2 >= 500 * numpy_loop)}; "
           f"Alg. 1 nominal {1e6 / worst_wall / numpy_loop:.0f}x -> {verdict(1e6 / worst_wall >= 500 * numpy_loop)}")
+    ratio = results["body_over_points_wall"]
+    print(f"  body clearance (issue 16, {args.body_points} points per segment) well under 2x the check points: "
+          f"wall x{ratio:.2f}, CPU x{results['body_over_points_cpu']:.2f} -> < 2x {verdict(ratio < 2.0)}, "
+          f"<= 1.5x {verdict(ratio <= 1.5)}")
     worst_compile = max(max(compiles), first - second)
     print(f"  compile <= 3 s: worst {worst_compile:.2f} s (Alg. 2 {first - second:.2f} s) -> {verdict(worst_compile <= 3.0)}")
     if mem:
@@ -237,6 +300,28 @@ def main(argv=None):
         print(f"  peak memory flat in n_trials (within 20%): {verdict(flat)}; < 1 GB at 10^7 checks: "
               f"Alg. 1 {mem[100000]:.0f} MB, Alg. 2 {mem['alg2_1e7']:.0f} MB -> "
               f"{verdict(max(mem[100000], mem['alg2_1e7']) < 1024)}")
+
+
+def report_clearance(args, results: dict) -> None:
+    n = args.checks
+    out = clearance_modes(n, args.body_points, max(1, args.repeats))
+    pts, body = out["points"], out["body"]
+    print(f"\nAlg. 2, clearance modes ({out['dtype']}; {n} checks of one box, every sample evaluated; "
+          f"{len(CLEARANCE_OBSTACLES)} obstacle boxes + {len(CLEARANCE_SPHERES)} sphere, tube radius {TUBE_RADIUS} m; "
+          f"modes alternated, best of {max(1, args.repeats)}):")
+    for mode, label in (("points", "points (paper's h_c, 2 per segment)"),
+                        ("body", f"body ({args.body_points} backbone points per segment)")):
+        m = out[mode]
+        r = m["result"]
+        print(f"  {label:40s}: {n / m['wall'] / 1e6:.3f} M checks/s ({m['wall'] * 1e9 / n:.0f} ns wall, "
+              f"{m['cpu'] * 1e9 / n:.0f} ns CPU per check; compile + first run {m['first']:.2f} s); "
+              f"feasible {bool(r.all_feasible)}, worst margin {float(r.worst_margin):.4g}")
+    results["alg2_points_f64"] = n / pts["wall"]
+    results["alg2_body_f64"] = n / body["wall"]
+    results["body_over_points_wall"] = body["wall"] / pts["wall"]
+    results["body_over_points_cpu"] = body["cpu"] / pts["cpu"]
+    print(f"  body / points: x{results['body_over_points_wall']:.2f} wall time, "
+          f"x{results['body_over_points_cpu']:.2f} CPU time per check")
 
 
 if __name__ == "__main__":
