@@ -29,6 +29,7 @@ from ._allocation import allocate_layout as allocate_layout
 from ._allocation import allocate_segment as allocate_segment
 from ._allocation import chamber_matrix_from_layout as chamber_matrix_from_layout
 from ._allocation import force_bounds as force_bounds
+from ._allocation import required_force as required_force
 from ._allocation import segment_margin as segment_margin
 from ._batching import batched as batched
 from ._batching import compiler_options as compiler_options
@@ -60,8 +61,11 @@ from ._simulation import trajectory_reference as trajectory_reference
 from ._scenario import Scenario as Scenario
 from ._scenario import load_scenario as load_scenario
 from ._scenario import make_scenario as make_scenario
+from ._scenario import CLEARANCE_MODES as CLEARANCE_MODES
+from ._scenario import SINGULAR_FORCE as SINGULAR_FORCE
 from ._actuation import SINGULAR_MARGIN as SINGULAR_MARGIN
 from ._margins import Margins as Margins
+from ._margins import body_clearance as body_clearance
 from ._margins import box_signed_distance as box_signed_distance
 from ._margins import config_margins as config_margins
 from ._margins import is_feasible as is_feasible

@@ -164,18 +164,34 @@ def margin_at_bound(actuation: str, delta, force_bound, tau):
     return jnp.minimum(cone, jnp.min(terms, axis=0))
 
 
-def required_force(actuation: str, delta, tau):
-    """The chamber force each wrench needs: the smallest bound ``F`` [N] at which
-    ``tau`` (n, 3) is producible (``-F <= f <= 0`` for vacuum, ``0 <= f <= F`` for
-    pressure), if it is producible at all (:func:`margin_at_bound` with ``F = inf``,
-    the cone, ``>= 0``).
+def required_force(robot: Robot, tau_xyz):
+    """The chamber force each local wrench needs: the smallest bound ``F`` [N] at
+    which it is producible (``-F <= f <= 0`` for vacuum, ``0 <= f <= F`` for
+    pressure), if it is producible at all (the cone of :func:`admissible_margin`
+    with ``force_bound = inf``).
 
     From the facets of :func:`admissible_margin`: ``F = max(|tau_x|, |tau_y|,
     (|tau_x| + |tau_y| -+ Delta f_z) / 4) / Delta`` (``-`` for vacuum). Every
-    allocation of the wrench within the bounds needs at least this much in some
-    chamber, and :func:`allocate` with ``force_bound = F`` uses exactly this much.
-    Positively homogeneous of degree 1 in ``tau``. Returns (n,) [N], >= 0.
+    allocation of the wrench within the bounds needs at least ``F`` in some chamber,
+    and :func:`allocate` with ``force_bound = F`` uses exactly ``F`` (the least-norm
+    allocation without a bound may use more). Positively homogeneous of degree 1.
+
+    Args:
+      robot: the robot (its ``delta`` and ``actuation``).
+      tau_xyz: (n, 3) local wrenches per segment.
+
+    Returns:
+      (n,) [N], >= 0.
     """
+    tau = jnp.asarray(tau_xyz)
+    n = robot.n_segments
+    if tau.shape != (n, 3):
+        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {tau.shape}")
+    return force_needed(robot.actuation, robot.delta, tau)
+
+
+def force_needed(actuation: str, delta, tau):
+    """:func:`required_force` of wrenches tau (n, 3) for chamber distances delta (n,)."""
     D = jnp.asarray(delta)
     ax, ay = jnp.abs(tau[:, 0]), jnp.abs(tau[:, 1])
     dz = D * tau[:, 2]

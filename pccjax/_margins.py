@@ -46,7 +46,7 @@ import jax.numpy as jnp
 
 from . import _chain
 from ._actuation import alpha_inv_curvature, alpha_inv_numerator, alpha_inv_paper
-from ._allocation import margin_at_bound, required_force
+from ._allocation import force_needed, margin_at_bound
 from ._dynamics import stiffness_diag
 from ._kinematics import segment_rt, to_curvature
 from ._robot import Robot
@@ -156,7 +156,7 @@ def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
     F = effective_bound(robot, singular_force)
     v = jnp.where(S < 0, -1.0, 1.0)[:, None] * w_num  # = |S| w
     aS = jnp.abs(S)
-    Fv = required_force(robot.actuation, D, v)  # = |S| required_force(w)
+    Fv = force_needed(robot.actuation, D, v)  # = |S| required_force(w)
     band = Fv >= F * aS
     w = wrench(band)
     outside = margin_at_bound(robot.actuation, D, F, w)
@@ -167,7 +167,7 @@ def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
     inside = jnp.where(pos, jnp.minimum(F * _cone(robot.actuation, D, v) / Fv_safe, 0.0), 0.0) - D * F * (1.0 - c)
     has_S = aS > 0
     force_in = jnp.where(has_S, Fv / jnp.where(has_S, aS, 1.0), jnp.inf)
-    force_out = required_force(robot.actuation, D, w)
+    force_out = force_needed(robot.actuation, D, w)
     return jnp.where(band, inside, outside), jnp.where(band, force_in, force_out)
 
 
@@ -238,12 +238,24 @@ def arc_points(k, rest_length, count: int):
     L = rest_length + k[:, 2]
     S1, C1, _ = sca((kx * kx + ky * ky) / (m * m))[0]  # sin a / a, (1 - cos a) / a^2
     d = (kx * kx + ky * ky) / (m * m) * C1  # 1 - cos a
-    V = [jnp.zeros_like(kx), jnp.ones_like(kx)]  # (1 - cos j a) / (1 - cos a)
-    U = [jnp.zeros_like(kx), jnp.ones_like(kx)]  # sin(j a) / sin(a)
-    for _ in range(2, count):
-        V.append(2 * V[-1] - V[-2] + 2 - 2 * d * V[-1])
-        U.append(2 * U[-1] - U[-2] - 2 * d * U[-1])
-    V, U = jnp.stack(V, axis=-1), jnp.stack(U, axis=-1)  # (n, count)
+    zero, one = jnp.zeros_like(kx), jnp.ones_like(kx)
+
+    def step(carry, _):
+        (v0, v1), (u0, u1) = carry  # V = (1 - cos j a) / (1 - cos a), U = sin(j a) / sin(a)
+        v2, u2 = 2 * v1 - v0 + 2 - 2 * d * v1, 2 * u1 - u0 - 2 * d * u1
+        return ((v1, v2), (u1, u2)), (v2, u2)
+
+    if count <= 32:  # unrolled: one fusion in the batched checks
+        V, U, carry = [zero, one], [zero, one], ((zero, one), (zero, one))
+        for _ in range(2, count):
+            carry, (v, u) = step(carry, None)
+            V.append(v)
+            U.append(u)
+        V, U = jnp.stack(V, axis=-1), jnp.stack(U, axis=-1)  # (n, count)
+    else:  # dense checks: a loop, so that compile time does not grow with count
+        _, (Vs, Us) = jax.lax.scan(step, ((zero, one), (zero, one)), None, length=count - 2)
+        V = jnp.concatenate([jnp.stack([zero, one], axis=-1), Vs.T], axis=-1)
+        U = jnp.concatenate([jnp.stack([zero, one], axis=-1), Us.T], axis=-1)
     bend = (L * C1 / (m * m))[:, None] * V  # (1 - cos j a) L / theta^2
     axial = (L * S1 / m)[:, None] * U  # L sin(j a) / theta
     pts = jnp.stack([-kx[:, None] * bend, -ky[:, None] * bend, axial], axis=-1)
@@ -270,7 +282,7 @@ def body_clearance(robot: Robot, scenario: Scenario, k, bases):
         # inside points give min(max_axis d, 0) < 0, outside ones a squared distance
         empty = jnp.any(box[0] > box[1])
         safe = jnp.where(empty, jnp.zeros_like(box), box)
-        dd = jnp.maximum(safe[0] - pts, pts - safe[1])  # (n, count, 3)
+        dd = jnp.maximum(safe[0][None, None, :] - pts, pts - safe[1][None, None, :])  # (n, count, 3)
         out_sq = jnp.min(jnp.sum(jnp.maximum(dd, 0.0) ** 2, axis=-1), axis=-1)
         inside = jnp.min(jnp.minimum(jnp.max(dd, axis=-1), 0.0), axis=-1)
         pos = out_sq > 0

@@ -44,7 +44,8 @@ _FIELDS = (
     "q_lower",
     "q_upper",
 )
-_STATIC = ("clearance", "body_points", "singular_force")
+_LEAVES = _FIELDS + ("singular_force",)  # the pytree's arrays
+_STATIC = ("clearance", "body_points")
 
 CLEARANCE_MODES = ("points", "body")
 """Clearance modes of a :class:`Scenario`: ``"points"`` keeps the paper's check points
@@ -79,8 +80,9 @@ class Scenario:
         ``body_points`` backbone points per segment); static.
       body_points: backbone points per segment in ``"body"`` mode, >= 2 (default
         16); the bound is exact to half their spacing; static.
-      singular_force: safety force [N] > 0 of the singular band for segments with
-        an unbounded chamber force (default :data:`SINGULAR_FORCE`); static.
+      singular_force: () safety force [N] > 0 of the singular band for segments with
+        an unbounded chamber force (default :data:`SINGULAR_FORCE`); an array leaf,
+        so changing it does not recompile.
 
     The constructor converts array-likes to JAX arrays of the default float dtype and
     validates concrete values (shapes, NaN, min > max, negative radii, lower > upper,
@@ -97,12 +99,16 @@ class Scenario:
     q_upper: jax.Array
     clearance: str = "points"
     body_points: int = 16
-    singular_force: float = SINGULAR_FORCE
+    singular_force: jax.Array = SINGULAR_FORCE
 
     def __post_init__(self):
-        _check_static(self.clearance, self.body_points, self.singular_force)
+        _check_static(self.clearance, self.body_points)
         object.__setattr__(self, "body_points", int(self.body_points))  # hashable, static
-        object.__setattr__(self, "singular_force", float(self.singular_force))
+        if is_concrete_data(self.singular_force):
+            F = np.asarray(self.singular_force, dtype=np.float64)
+            if F.shape != () or not (np.isfinite(F) and F > 0):
+                raise ValueError(f"singular_force: must be a finite number > 0 [N], got {self.singular_force!r}")
+            object.__setattr__(self, "singular_force", jnp.asarray(F, dtype=jnp.zeros(()).dtype))
         values = {name: getattr(self, name) for name in _FIELDS}
         if not all(is_concrete_data(v) for v in values.values()):
             return  # traced or abstract values: trust the caller
@@ -192,14 +198,11 @@ class Scenario:
         return jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), self)
 
 
-def _check_static(clearance, body_points, singular_force):
+def _check_static(clearance, body_points):
     if clearance not in CLEARANCE_MODES:
         raise ValueError(f"clearance: must be one of {CLEARANCE_MODES}, got {clearance!r}")
     if isinstance(body_points, bool) or not isinstance(body_points, (int, np.integer)) or body_points < 2:
         raise ValueError(f"body_points: must be an int >= 2, got {body_points!r}")
-    if (isinstance(singular_force, bool) or not isinstance(singular_force, (int, float, np.integer, np.floating))
-            or not (math.isfinite(singular_force) and singular_force > 0)):
-        raise ValueError(f"singular_force: must be a finite number > 0 [N], got {singular_force!r}")
 
 
 def bucket_size(n: int) -> int:
@@ -248,7 +251,7 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
         targets=pad(scenario.targets, max(MIN_TARGETS, bucket_size(scenario.n_targets)), always),
         target_configurations=xp.zeros((0,) + tuple(np.shape(scenario.target_configurations))[1:], dtype),
     )
-    leaves = [fields.get(name, getattr(scenario, name)) for name in _FIELDS]
+    leaves = [fields.get(name, getattr(scenario, name)) for name in _LEAVES]
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(scenario), leaves)
 
 
@@ -263,16 +266,16 @@ def unpadded(scenario: Scenario, clearance, target):
 
 
 def _flatten_with_keys(s: Scenario):
-    return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _FIELDS), tuple(getattr(s, k) for k in _STATIC)
+    return tuple((jax.tree_util.GetAttrKey(k), getattr(s, k)) for k in _LEAVES), tuple(getattr(s, k) for k in _STATIC)
 
 
 def _flatten(s: Scenario):
-    return tuple(getattr(s, k) for k in _FIELDS), tuple(getattr(s, k) for k in _STATIC)
+    return tuple(getattr(s, k) for k in _LEAVES), tuple(getattr(s, k) for k in _STATIC)
 
 
 def _unflatten(aux, children) -> Scenario:
     s = object.__new__(Scenario)  # no validation: leaves may be tracers, gradients, None
-    for k, v in zip(_FIELDS, children):
+    for k, v in zip(_LEAVES, children):
         object.__setattr__(s, k, v)
     for k, v in zip(_STATIC, aux):
         object.__setattr__(s, k, v)
