@@ -225,7 +225,14 @@ def _potential_and_points(robot: Robot, k):
 
 def arc_points(k, rest_length, count: int):
     """Backbone points (n, count, 3) at arc fractions ``j / (count - 1)`` of each
-    segment, in its base frame, and their spacing ``ds = L / (count - 1)`` (n,) [m].
+    segment, in its base frame, and their spacing ``ds = L / (count - 1)`` (n,) [m]
+    (:func:`_arc_coordinates`)."""
+    xyz, ds = _arc_coordinates(k, rest_length, count)
+    return jnp.stack(xyz, axis=-1), ds
+
+
+def _arc_coordinates(k, rest_length, count: int):
+    """The x, y, z coordinates (each (n, count)) of :func:`arc_points`, and ds (n,).
 
     k: (n, 3) curvature coordinates. With ``a = theta / (count - 1)`` the point j is
     ``L [-kx, -ky, 0] (1 - cos j a) / theta^2 + L [0, 0, 1] sin(j a) / theta``; the
@@ -241,25 +248,17 @@ def arc_points(k, rest_length, count: int):
     zero, one = jnp.zeros_like(kx), jnp.ones_like(kx)
 
     def step(carry, _):
-        (v0, v1), (u0, u1) = carry  # V = (1 - cos j a) / (1 - cos a), U = sin(j a) / sin(a)
+        v0, v1, u0, u1 = carry  # V = (1 - cos j a) / (1 - cos a), U = sin(j a) / sin(a)
         v2, u2 = 2 * v1 - v0 + 2 - 2 * d * v1, 2 * u1 - u0 - 2 * d * u1
-        return ((v1, v2), (u1, u2)), (v2, u2)
+        return (v1, v2, u1, u2), (v2, u2)
 
-    if count <= 32:  # unrolled: one fusion in the batched checks
-        V, U, carry = [zero, one], [zero, one], ((zero, one), (zero, one))
-        for _ in range(2, count):
-            carry, (v, u) = step(carry, None)
-            V.append(v)
-            U.append(u)
-        V, U = jnp.stack(V, axis=-1), jnp.stack(U, axis=-1)  # (n, count)
-    else:  # dense checks: a loop, so that compile time does not grow with count
-        _, (Vs, Us) = jax.lax.scan(step, ((zero, one), (zero, one)), None, length=count - 2)
-        V = jnp.concatenate([jnp.stack([zero, one], axis=-1), Vs.T], axis=-1)
-        U = jnp.concatenate([jnp.stack([zero, one], axis=-1), Us.T], axis=-1)
+    # a loop, not unrolled: XLA would recompute the chain in every point's consumer
+    _, (Vs, Us) = jax.lax.scan(step, (zero, one, zero, one), None, length=count - 2)
+    V = jnp.concatenate([jnp.stack([zero, one], axis=-1), Vs.T], axis=-1)  # (n, count)
+    U = jnp.concatenate([jnp.stack([zero, one], axis=-1), Us.T], axis=-1)
     bend = (L * C1 / (m * m))[:, None] * V  # (1 - cos j a) L / theta^2
     axial = (L * S1 / m)[:, None] * U  # L sin(j a) / theta
-    pts = jnp.stack([-kx[:, None] * bend, -ky[:, None] * bend, axial], axis=-1)
-    return pts, L / m
+    return (-kx[:, None] * bend, -ky[:, None] * bend, axial), L / m
 
 
 def body_clearance(robot: Robot, scenario: Scenario, k, bases):
@@ -272,9 +271,13 @@ def body_clearance(robot: Robot, scenario: Scenario, k, bases):
     is >= 0. ``k``: (n, 3) curvature coordinates; ``bases``: the segments' base
     rotations (n, 3, 3) and origins (n, 3) in the world frame.
     """
-    local, ds = arc_points(k, robot.rest_length, scenario.body_points)
+    (lx, ly, lz), ds = _arc_coordinates(k, robot.rest_length, scenario.body_points)
     R, o = bases
-    pts = o[:, None, :] + jnp.einsum("nab,njb->nja", R, local)  # (n, count, 3)
+    # world points by multiply-adds per coordinate (a batched 3x3 matmul does not fuse),
+    # computed once behind a barrier instead of inside each distance reduction
+    xyz = tuple(o[:, a, None] + R[:, a, 0, None] * lx + R[:, a, 1, None] * ly + R[:, a, 2, None] * lz
+                for a in range(3))
+    pts = jnp.stack(jax.lax.optimization_barrier(xyz), axis=-1)  # (n, count, 3)
     shrink = 0.5 * ds + robot.radius  # (n,)
 
     def box_min(box):
