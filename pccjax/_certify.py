@@ -2,8 +2,9 @@
 
 Alg. 2 is probabilistic, so an accepted box can still contain infeasible
 configurations. :func:`certify_box` evaluates the "for all" constraints of problem
-(19) — the actuation constraint (eq. 18) and the obstacle clearance of the check
-points — on
+(19) — the actuation constraint (eq. 18, at the robot's force bound or the
+scenario's singular band) and the obstacle clearance of the check points (or of the
+whole body, in the scenario's ``"body"`` clearance mode) — on
 
 1. every corner (``2^(3n)``; 512 for three segments), every face centre (``2 * 3n``),
    the centre of the box and the ``2 * 16`` points of :func:`aligned_points` (all

@@ -6,7 +6,8 @@ the box at a time to the largest extent it can test, testing only the new slab (
 other coordinates spanning the current box). The slabs accepted so far tile the box,
 so every part of it was sampled when it was added. Final checks of the whole box (a
 small :func:`pccjax.certify_box`, inside the budget: the anchor box's before the
-growth, the grown box's after it) cut off any violation they find
+growth, the grown box's after it; a box holding theta = pi or 2 pi fails) cut off
+any violation they find
 (:func:`cut_violations`), or shrink the box back towards the anchor box.
 
 The driver passes one explicit state (:class:`_Search`: the box, the counters, the
@@ -455,7 +456,9 @@ def grow_box(
 
     Final checks (``n_final > 0``): a :func:`pccjax.certify_box` of the box with
     ``n_final`` samples, its corners, face centres and aligned points, and
-    ``final_starts`` gradient searches per family of ``final_pgd_steps`` steps. The
+    ``final_starts`` gradient searches per family of ``final_pgd_steps`` steps; it
+    passes when every evaluated point is feasible and no theta interval holds a
+    singular angle (pi, 2 pi: :func:`pccjax.singular_inside`). The
     anchor box gets one before the growth (failing it gives ``ANCHOR_INFEASIBLE``); the
     growth stops while the budget still pays for ``final_reserve`` more. Then the grown
     box is checked and repaired (:func:`cut_violations`, at most ``max_repairs`` cuts,
