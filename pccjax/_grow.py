@@ -32,7 +32,7 @@ from ._planning import constrained_ik
 from ._cuts import cut_violations
 from ._point_search import eval_points, slab_test
 from ._robot import Robot
-from ._sampling import ALIGNED_PHI, key_data
+from ._sampling import draw_block, ALIGNED_PHI, key_data
 from ._scenario import Scenario, padded_for_evaluation
 from ._status import Status
 
@@ -55,6 +55,9 @@ class GrowResult(NamedTuple):
       n_repairs: shrinks made by the final check (cuts and bisection steps).
       max_force: the largest chamber force [N] needed by the points of the returned
         box's final check (NaN without final checks).
+      anchor: (3n,) the configuration the search chose as its anchor when it was given
+        none (no anchor, target configuration or target box): the feasible sample
+        of the limits with the largest margin; None otherwise.
     """
 
     q_lb: np.ndarray
@@ -68,6 +71,7 @@ class GrowResult(NamedTuple):
     anchor_ub: np.ndarray
     n_repairs: int
     max_force: float = float("nan")
+    anchor: np.ndarray | None = None
 
 
 class Budget(NamedTuple):
@@ -109,6 +113,7 @@ class _Setup(NamedTuple):
     final_corners: bool
     final_cost: int  # most configurations one final check evaluates
     final_reserve: int
+    budget: int  # n_check_budget (the default priced by _setup)
 
 
 class _Search(NamedTuple):
@@ -364,10 +369,36 @@ def _given_anchors(setup: _Setup, anchor, m: int) -> list:
     return anchors + list(np.asarray(setup.scenario.target_configurations, dtype=np.float64))
 
 
-def _no_box(st: _Search, m: int, a_lb=None, a_ub=None) -> GrowResult:
+GROWTH_TESTS = 100  # slab tests the default budget pays for beyond the anchors and the final checks
+ANCHOR_SAMPLES = 1024  # uniform samples of the limits searched for an anchor when none is given
+
+
+def _sampled_anchor(setup: _Setup, st: _Search):
+    """The feasible one of :data:`ANCHOR_SAMPLES` uniform samples of the limits with the
+    largest scale-free margin, every sample counted: (anchor (3n,) or None, state).
+
+    The margin is the smaller of the actuation margin relative to ``Delta`` times the
+    force it needs (at most 4; the raw margin in N m grows without bound towards
+    theta = pi and would pick a near-singular pose) and the clearance relative to the
+    robot's length."""
+    key = jax.random.fold_in(setup.key, 2**31 - 2)
+    dtype = setup.robot.dtype
+    qs = np.asarray(draw_block(key, jnp.asarray(setup.lo, dtype=dtype), jnp.asarray(setup.hi, dtype=dtype),
+                               jnp.asarray(0, dtype=jnp.uint32), block=ANCHOR_SAMPLES), dtype=np.float64)
+    act, clear, _, force = eval_points(setup.robot, setup.padded, qs)
+    st = st._replace(budget=st.budget.pay(ANCHOR_SAMPLES))
+    feasible = np.minimum(act, clear) >= 0
+    if not np.any(feasible):
+        return None, st
+    D, length = float(np.max(setup.robot.delta)), float(np.sum(setup.robot.rest_length))
+    score = np.minimum(act / (D * force + 1e-300), clear / length)
+    return qs[int(np.argmax(np.where(feasible, score, -np.inf)))], st
+
+
+def _no_box(st: _Search, m: int, a_lb=None, a_ub=None, anchor=None) -> GrowResult:
     nan = np.full((m,), np.nan)
     return GrowResult(nan, nan.copy(), -np.inf, st.n_tests, st.n_pass, Status.ANCHOR_INFEASIBLE, st.budget.spent,
-                      nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0)
+                      nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0, anchor=anchor)
 
 
 def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_slab, n_pgd, n_final, final_reserve,
@@ -378,7 +409,6 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_s
       ValueError: a bad option, or a budget that cannot pay for the anchor box and
         ``1 + final_reserve`` final checks.
     """
-    n_check_budget = positive_int("n_check_budget", n_check_budget)
     n_slab = positive_int("n_slab", n_slab)
     n_pgd = positive_int("n_pgd", n_pgd, 0)
     n_final = positive_int("n_final", n_final, 0)
@@ -392,7 +422,12 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_s
     # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
     anchor_cost = (n_t * (n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
                    + scenario.n_target_configurations + n_t + test_cost)
+    if anchor is None and not n_t and not scenario.n_target_configurations:
+        anchor_cost += ANCHOR_SAMPLES + 1
     need = anchor_cost + (1 + final_reserve) * final_cost
+    if n_check_budget is None:  # the default: what the checks need and room for GROWTH_TESTS slab tests
+        n_check_budget = need + GROWTH_TESTS * test_cost
+    n_check_budget = positive_int("n_check_budget", n_check_budget)
     if n_check_budget < need:
         raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
                          f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
@@ -409,7 +444,7 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_s
         padded=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)),
         key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_cost=test_cost, n_final=n_final,
         final_starts=final_starts, final_pgd_steps=final_pgd_steps, final_corners=final_corners,
-        final_cost=final_cost, final_reserve=final_reserve,
+        final_cost=final_cost, final_reserve=final_reserve, budget=n_check_budget,
     )
     return setup
 
@@ -420,7 +455,7 @@ def grow_box(
     scenario: Scenario,
     anchor=None,
     *,
-    n_check_budget: int = 20000,
+    n_check_budget: int | None = None,
     n_slab: int = 64,
     n_pgd: int = 24,
     n_bisect: int = 6,
@@ -441,7 +476,10 @@ def grow_box(
     target configurations and, for each target box, an IK solution reaching its centre
     (:func:`pccjax.constrained_ik` from ``n_ik_starts`` starts, the IK itself not
     counted as checks), feasible and with the smallest hull with the other anchors
-    that passes a test. The anchor box must pass a test of ``n_slab`` samples.
+    that passes a test. With none of these, the anchor is the feasible one of
+    :data:`ANCHOR_SAMPLES` uniform samples of the limits with the largest scale-free
+    margin (counted; reported as ``GrowResult.anchor``). The anchor box must pass a
+    test of ``n_slab`` samples.
     Then the faces grow (``schedule``). ``"rounds"`` (default): in rounds over the
     faces (in order of decreasing room to the limits), each face tries a step of its
     own size, first half its room; a passed step is kept, a failed one halves that
@@ -474,7 +512,9 @@ def grow_box(
       robot, scenario: the robot and the scenario.
       anchor: optional (3n,) feasible configuration the box must contain.
       n_check_budget: configurations the search may evaluate, final checks included
-        (must pay for ``1 + final_reserve`` final checks).
+        (must pay for the anchors and ``1 + final_reserve`` final checks; a
+        ``ValueError`` says how much that is). Default (None): exactly that plus
+        :data:`GROWTH_TESTS` slab tests.
       n_slab: samples per slab test (static shape).
       n_pgd: gradient steps per family after each slab test's samples.
       n_bisect: bisection steps per face (``"greedy"``); the smallest step is
@@ -508,15 +548,19 @@ def grow_box(
     n_ik_starts = positive_int("n_ik_starts", n_ik_starts)
     m, n_t = 3 * robot.n_segments, scenario.n_targets
     anchors = _given_anchors(setup, anchor, m)
+    st = _Search(None, None, Budget(setup.budget))
+    found = None
     if not anchors and not n_t:
-        raise ValueError("grow_box: needs an anchor, a target configuration or a target box")
-    st = _Search(None, None, Budget(int(n_check_budget)))
+        found, st = _sampled_anchor(setup, st)
+        if found is None:
+            return _no_box(st, m)
+        anchors = [found]
     anchors, st = _ik_anchors(setup, st, anchors, n_ik_starts, max_hull_tests)
     if not anchors:
         return _no_box(st, m)
     ok, a_lb, a_ub, a_check, st = _anchor_box(setup, st, anchors)
     if not ok:
-        return _no_box(st, m, a_lb, a_ub)
+        return _no_box(st, m, a_lb, a_ub, found)
     st = st._replace(lb=a_lb.copy(), ub=a_ub.copy())
     faces = sorted(((i, side) for i in range(m) for side in (0, 1)), key=lambda f: -_room(setup, st, f))
     grow = _grow_greedy if schedule == "greedy" else _grow_rounds
@@ -527,4 +571,4 @@ def grow_box(
         force = c.max_force
     d = st.ub - st.lb
     return GrowResult(st.lb, st.ub, float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,
-                      a_lb, a_ub, n_repairs, force)
+                      a_lb, a_ub, n_repairs, force, found)
