@@ -65,7 +65,6 @@ from ._scenario import CLEARANCE_MODES as CLEARANCE_MODES
 from ._scenario import SINGULAR_FORCE as SINGULAR_FORCE
 from ._actuation import SINGULAR_MARGIN as SINGULAR_MARGIN
 from ._margins import Margins as Margins
-from ._margins import body_clearance as body_clearance
 from ._margins import box_signed_distance as box_signed_distance
 from ._margins import config_margins as config_margins
 from ._margins import is_feasible as is_feasible

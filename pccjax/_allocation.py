@@ -61,7 +61,8 @@ _KAPPA = 256.0  # tolerances are _KAPPA * eps * (a scale of the problem)
 
 
 def _float_dtype(*xs):
-    dt = jnp.result_type(*xs)
+    # sequences (a tuple of angles) as arrays: result_type reads a tuple as a dtype spec
+    dt = jnp.result_type(*(np.asarray(x) if isinstance(x, (list, tuple)) else x for x in xs))
     if not jnp.issubdtype(dt, jnp.floating):
         dt = jnp.zeros(()).dtype
     return dt

@@ -51,7 +51,7 @@ CLEARANCE_MODES = ("points", "body")
 """Clearance modes of a :class:`Scenario`: ``"points"`` keeps the paper's check points
 ``h_c`` (middle and end of every segment) out of the obstacles; ``"body"`` keeps the
 whole body, a tube of radius ``robot.radius`` around every arc, out of them (the
-certified bound of :func:`pccjax.body_clearance`)."""
+certified bound of :func:`pccjax._margins.body_clearance`)."""
 
 SINGULAR_FORCE = 1.0e4
 """Default safety force [N] of the singular band: with an unbounded chamber force
