@@ -1,39 +1,57 @@
-"""Feasible-box benchmark: Algorithm 2 throughput, Algorithm 1 at the paper's size,
-compile time, peak memory, against NumPy references (issue 4 item 8).
+"""Feasible-box benchmark: Algorithm 2 throughput against a NumPy check written for
+speed, Algorithm 1 at the paper's size, compile time, peak memory (issue 4 item 8,
+issue 17 item 1).
 
-Measured (float64 unless stated; the batch is sharded over two host devices,
-``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below unless ``XLA_FLAGS``
-is already set; the library itself never sets it):
+Every throughput counts only configurations actually evaluated, and every ratio
+compares the same configurations and the same outputs (design.md section 14).
+Float64 unless stated. Measured:
 
-- Alg. 2 (:func:`check_inclusion`): checks per second over ``--checks`` samples of one
-  box (every sample evaluated: RNG, kinematics, gravity, actuation margin, obstacles),
-  float64 in this process and float32 in a subprocess (x64 off);
+- Alg. 2 (:func:`check_inclusion`): configurations per second over ``--checks``
+  samples of one box (every sample evaluated: RNG, kinematics, gravity, actuation
+  margin with the singular band, obstacles, targets, limits), best of ``--repeats``
+  calls after compilation, as two figures: **JAX, one device** (a plain process with no
+  ``XLA_FLAGS``: what a user gets by default; run in a subprocess) and **JAX, all
+  cores** (this process, the batch sharded over host devices:
+  ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below before jax is
+  imported unless ``XLA_FLAGS`` is already set; the library itself never sets it);
+  float32 in a subprocess (all cores);
+- **NumPy fast** (``benchmarks/numpy_fast.py``): the same check written for speed
+  (vectorized over the batch in chunks, analytic gravity from the exact arc centroids,
+  closed-form singular band), evaluated on the *same* samples (drawn with the library's
+  sampler before timing) with the same outputs (per-sample verdict, targets reached,
+  worst margin, largest required force), and asserted equal to the JAX result (the
+  Inclusion fields; the margins of the first samples against
+  ``pccjax.config_margins`` to 1e-9). The JAX figure includes drawing the samples,
+  the NumPy one does not (this favours NumPy). Also as a per-sample loop (one call
+  per sample, as the paper's algorithm is written), over ``--loop`` samples;
+- **NumPy validation model** (``tests/numpy_feasible.py``, the test suite's independent
+  model: complex-step gravity over 24 nodes per segment, written for accuracy, not
+  speed) on the first ``--numpy-batch`` of the same samples, vectorized and as a
+  per-sample loop; a labelled figure, not the baseline of the headline ratios;
 - Alg. 2 with the whole-body clearance (``Scenario.clearance = "body"``, design.md
   section 12, ``--body-points`` backbone points per segment) beside the paper's check
-  points, float64: the same ``--checks`` samples of the same box, the same scenario (four
+  points: the same ``--checks`` samples of the same box, the same scenario (four
   obstacle boxes and a sphere near the robot, a tube of radius 0.1 m), the two modes
-  timed alternately (best of ``--repeats``), wall time and process CPU time per check
-  (the CPU time is less sensitive to other load on a shared machine), and the ratio
-  body / points;
-- Alg. 1 (:func:`find_feasible_box`) at the paper's size (10^3 trials x 10^3 checks) on
-  the scenarios in ``experiments/scenarios``, both modes: compile time (first call minus
-  a second call) and wall time after compile, with the configurations actually
-  evaluated (trials that cannot beat the optimum are skipped, a trial is dropped at its
-  first infeasible sample; neither changes the result);
+  timed alternately (best of ``--repeats``), wall time and process CPU time per check,
+  and the ratio body / points (all cores);
+- Alg. 1 (:func:`find_feasible_box`) at the paper's size (10^3 trials x 10^3 checks)
+  on the scenarios in ``experiments/scenarios``, both modes: wall time after compile
+  and compile time (first call minus a second call), with the configurations it
+  actually evaluated (``BoxResult.n_evaluated``: trials that cannot beat the optimum
+  are skipped and a trial stops at its first infeasible sample) and those per second
+  of wall time; the nominal 10^6 checks are not a throughput;
 - peak memory: ``VmHWM`` (peak resident set) of a fresh subprocess per size, Alg. 1 at
-  10^3 / 10^4 / 10^5 trials x 100 checks (10^7 checks nominal at the largest) and
-  Alg. 2 at 10^7 checks;
-- the vectorized NumPy reference of the same check (``tests/numpy_feasible.py``:
-  complex-step gravity, float64) on a batch in this process, and a per-sample loop of
-  it, timed on ``--loop`` samples and extrapolated to the paper's 10^6 checks.
+  10^3 / 10^4 / 10^5 trials x 100 checks and Alg. 2 at 10^7 checks.
 
 The paper (Sec. VII): MATLAB 2018b on a laptop, "from few seconds to ten minutes
 depending on the scenario" for Alg. 1 with N_trials = N_check = 10^3 (quoted, not
-re-measured). One timed run per figure after compilation; the machine may be shared
-(load average printed), so rerun for stable numbers. Run from the repository root:
+re-measured). The machine may be shared (load average printed): only ratios measured
+in the same run compare. Figures go to ``benchmarks/results/bench_feasible.json``
+(``bench_feasible.quick.json`` with ``--quick``; ``--json PATH`` elsewhere). Run from
+the repository root:
 
-    python benchmarks/bench_feasible.py           # about 2-3 minutes on 2 cores
-    python benchmarks/bench_feasible.py --quick   # smaller sizes, no subprocesses
+    python benchmarks/bench_feasible.py           # several minutes on 2 cores
+    python benchmarks/bench_feasible.py --quick   # smaller sizes, no memory or float32 subprocesses
     python benchmarks/bench_feasible.py --quick --clearance-only   # body vs points only, ~1 minute
 """
 
@@ -46,7 +64,6 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 import argparse  # noqa: E402
 import glob  # noqa: E402
 import json  # noqa: E402
-import platform  # noqa: E402
 import subprocess  # noqa: E402
 import sys  # noqa: E402
 import textwrap  # noqa: E402
@@ -60,17 +77,22 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-sys.path.insert(0, ROOT)
-sys.path.insert(0, os.path.join(ROOT, "tests"))
+sys.path[:0] = [ROOT, os.path.join(ROOT, "tests"), os.path.join(ROOT, "benchmarks")]
 
+import numpy_fast as nfast  # noqa: E402
 import numpy_feasible as nf  # noqa: E402
+from _report import Report, machine, machine_line  # noqa: E402
 
-from pccjax import check_inclusion, find_feasible_box, make_scenario, paper_robot  # noqa: E402
+from pccjax import (Box, check_inclusion, config_margins, find_feasible_box, is_feasible, make_scenario,  # noqa: E402
+                    paper_robot)
+from pccjax._sampling import check_sample, key_data  # noqa: E402
 from pccjax._scenario import load_scenario  # noqa: E402
 
 PAPER_FIGURE = 'MATLAB 2018b, standard laptop: "from few seconds to ten minutes depending on the scenario"'
 # a box where most samples are feasible, so Alg. 2 has to evaluate everything anyway
 BOX = (np.array([0.0, 0.0, -0.45] * 3), np.array([6.28, 0.4, -0.2] * 3))
+SCENARIO_FILE = "experiments/scenarios/wall_target.toml"
+AGREE_TOL = 1e-9
 
 
 # the body-vs-points comparison: four boxes (no padded inert entries: the kernel's
@@ -123,6 +145,11 @@ def timed(fn):
     return out, time.perf_counter() - t
 
 
+def best_of(fn, repeats: int) -> float:
+    """Smallest wall time of ``repeats`` calls (the first call is made by the caller)."""
+    return min(timed(fn)[1] for _ in range(max(1, repeats)))
+
+
 def ref_kwargs(robot, sc):
     return dict(
         rest_length=np.asarray(robot.rest_length), mass=np.asarray(robot.mass),
@@ -131,11 +158,16 @@ def ref_kwargs(robot, sc):
         obstacles=[(b[0], b[1]) for b in np.asarray(sc.obstacles)],
         spheres=[(c, r) for c, r in zip(np.asarray(sc.sphere_centers), np.asarray(sc.sphere_radii))],
         targets=[(b[0], b[1]) for b in np.asarray(sc.targets)],
+        singular_force=float(sc.singular_force),
     )
 
 
-def run_subprocess(code: str, x64: bool = True) -> dict:
+def run_subprocess(code: str, x64: bool = True, plain: bool = False) -> dict:
+    """Runs ``code`` in a fresh Python; ``plain``: without ``XLA_FLAGS`` (one host device,
+    the default a user gets)."""
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    if plain:
+        env.pop("XLA_FLAGS", None)
     if not x64:
         env["JAX_ENABLE_X64"] = "0"
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True,
@@ -159,15 +191,18 @@ import os, json, time
 import jax, numpy as np
 jax.config.update("jax_enable_x64", {x64})
 from pccjax._scenario import load_scenario
-from pccjax import check_inclusion
-robot, sc = load_scenario("experiments/scenarios/wall_target.toml")
-lb, ub = np.array({lb}), np.array({ub})
+from pccjax import Box, check_inclusion
+robot, sc = load_scenario({path!r})
+box = Box(np.array({lb}), np.array({ub}))
 n = {n}
 key = jax.random.PRNGKey(0)
-t = time.perf_counter(); r = check_inclusion(key, robot, sc, lb, ub, n); jax.block_until_ready(r); first = time.perf_counter() - t
-t = time.perf_counter(); r = check_inclusion(key, robot, sc, lb, ub, n); jax.block_until_ready(r); second = time.perf_counter() - t
-print(json.dumps(dict(first=first, second=second, worst=float(r.worst_margin), dtype=str(robot.dtype),
-      maxrss_mb=peak_mb())))
+def call():
+    t = time.perf_counter(); r = check_inclusion(key, robot, sc, box, n_check=n); jax.block_until_ready(r)
+    return r, time.perf_counter() - t
+r, first = call()
+best = min(call()[1] for _ in range({repeats}))
+print(json.dumps(dict(first=first, best=best, worst=float(r.worst_margin), all_feasible=bool(r.all_feasible),
+      dtype=str(robot.dtype), devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""), maxrss_mb=peak_mb())))
 """
 
 ALG1_MEM_CODE = PEAK + """
@@ -182,75 +217,172 @@ print(json.dumps(dict(status=r.status, n_evaluated=r.n_evaluated, maxrss_mb=peak
 """
 
 
+def rate_line(label: str, n: int, seconds: float, extra: str = "") -> str:
+    return f"  {label:58s} {n / seconds:11,.0f} configurations/s ({seconds * 1e6 / n:9.3f} us each){extra}"
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--checks", type=int, default=1 << 20, help="samples for the Alg. 2 throughput")
-    ap.add_argument("--numpy-batch", type=int, default=4000, help="batch of the vectorized NumPy reference")
-    ap.add_argument("--loop", type=int, default=1000, help="samples of the per-sample NumPy loop")
-    ap.add_argument("--quick", action="store_true", help="smaller sizes, no subprocesses")
+    ap.add_argument("--checks", type=int, default=1 << 20, help="samples of the Alg. 2 throughput")
+    ap.add_argument("--numpy-batch", type=int, default=4000,
+                    help="samples (the first of the same ones) of the vectorized NumPy validation model")
+    ap.add_argument("--loop", type=int, default=1000, help="samples of the per-sample NumPy loops")
+    ap.add_argument("--agree", type=int, default=2000,
+                    help="samples whose margins are compared one by one with pccjax.config_margins")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes, no memory or float32 subprocesses")
     ap.add_argument("--body-points", type=int, default=16,
                     help="backbone points per segment of the body-clearance comparison")
     ap.add_argument("--repeats", type=int, default=3,
-                    help="timed calls per mode (best taken) in the body-clearance comparison")
+                    help="timed calls (best taken) of every throughput figure")
     ap.add_argument("--clearance-only", action="store_true",
                     help="only the body-vs-points clearance comparison (with --checks or --quick for the size)")
+    ap.add_argument("--json", default=None, help="where to write the figures (default benchmarks/results/)")
     args = ap.parse_args(argv)
     if args.quick:
-        args.checks, args.numpy_batch, args.loop = 1 << 16, 1000, 200
+        args.checks, args.numpy_batch, args.loop, args.agree = 1 << 16, 1000, 200, 1000
 
-    print(f"pccjax bench_feasible | {platform.platform()}, {platform.processor() or platform.machine()}, "
-          f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.2f} | jax {jax.__version__}, "
-          f"devices {len(jax.devices())} ({jax.devices()[0].platform}), x64 {jax.config.jax_enable_x64}")
-    results = {}
+    info = machine(jax)
+    print(f"pccjax bench_feasible | {machine_line(info)}")
+    print("dtype float64 (x64 on) unless stated; throughput = configurations actually evaluated per second")
+    name = "bench_feasible_clearance" if args.clearance_only else "bench_feasible"
+    rep = Report(name, args.quick, info, "float64")
     if args.clearance_only:
-        report_clearance(args, results)
-        return results
+        report_clearance(args, rep)
+        print(f"\nfigures written to {rep.write(args.json)}")
+        return rep.data
 
-    # ---------------------------------------------------------------- Alg. 2, float64
-    robot, sc = load_scenario(os.path.join(ROOT, "experiments/scenarios/wall_target.toml"))
+    # ---------------------------------------------------------------- Alg. 2, JAX
+    path = os.path.join(ROOT, SCENARIO_FILE)
+    robot, sc = load_scenario(path)
     key = jax.random.PRNGKey(0)
     lb, ub = BOX
+    box = Box(lb, ub)
     n = args.checks
-    r, first = timed(lambda: check_inclusion(key, robot, sc, lb, ub, n))
-    r, second = timed(lambda: check_inclusion(key, robot, sc, lb, ub, n))
-    alg2 = n / second
-    results["alg2_f64"] = alg2
-    print(f"\nAlg. 2 (check_inclusion), {n} checks of one box, float64: {second:.3f} s after compile "
-          f"-> {alg2 / 1e6:.3f} M checks/s (compile + first run {first:.2f} s)")
+    call = lambda: check_inclusion(key, robot, sc, box, n_check=n)
+    r, first = timed(call)
+    t_all = best_of(call, args.repeats)
+    ndev = len(jax.devices())
+    out = run_subprocess(ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n,
+                                          repeats=max(1, args.repeats)), plain=True)
+    t_one = out["best"]
+    print(f"\nAlg. 2 (check_inclusion), {n} samples of one box ({SCENARIO_FILE}: "
+          f"{sc.n_obstacles} obstacle box(es), {sc.n_targets} target(s)), every sample evaluated, best of {max(1, args.repeats)}:")
+    print(rate_line(f"JAX, one device (plain process, {out['devices']} device)", n, t_one,
+                    f"; compile + first run {out['first']:.2f} s"))
+    print(rate_line(f"JAX, all cores ({ndev} host devices, XLA_FLAGS)", n, t_all,
+                    f"; compile + first run {first:.2f} s"))
+    rep.figure("alg2_jax_one_device", n / t_one, "configurations/s",
+               f"check_inclusion, {n} samples of one box, float64, plain process (no XLA_FLAGS, "
+               f"{out['devices']} device), best of {args.repeats}")
+    rep.figure("alg2_jax_all_cores", n / t_all, "configurations/s",
+               f"check_inclusion, {n} samples of one box, float64, {ndev} host devices "
+               f"(XLA_FLAGS={os.environ.get('XLA_FLAGS', '')}), best of {args.repeats}")
+    rep.figure("alg2_compile_s", first - t_all, "s", "Alg. 2 compile time (first call minus best call), all cores")
+    same_worst = abs(out["worst"] - float(r.worst_margin)) <= AGREE_TOL * max(1.0, abs(out["worst"]))
+    rep.check("alg2_one_device_equals_all_cores", bool(same_worst and out["all_feasible"] == bool(r.all_feasible)))
+
+    # ---------------------------------------------------------------- the same samples in NumPy
+    draw = jax.jit(jax.vmap(lambda j: check_sample(key_data(key), j, jnp.asarray(lb), jnp.asarray(ub))))
+    samples = np.asarray(draw(jnp.arange(n, dtype=jnp.uint32)))
+    mdl = nfast.feasible_model(robot, sc)
+    np_call = lambda: nfast.inclusion(samples, mdl, lb, ub, np.asarray(sc.target_configurations))
+    fast = np_call()
+    t_fast = best_of(np_call, args.repeats)
+    # the same outputs: the Inclusion fields, and margin by margin on the first samples
+    agree = {k: bool(getattr(r, k)) == fast[k] for k in ("included", "all_feasible", "contains", "within_limits")}
+    agree["reached"] = bool(np.array_equal(np.asarray(r.reached), fast["reached"]))
+    agree["worst_margin"] = abs(float(r.worst_margin) - fast["worst_margin"]) <= AGREE_TOL * max(1.0, abs(fast["worst_margin"]))
+    agree["max_force"] = abs(float(r.max_force) - fast["max_force"]) <= AGREE_TOL * max(1.0, fast["max_force"])
+    k = min(args.agree, n)
+    lib = jax.jit(jax.vmap(lambda x: config_margins(robot, sc, x)))(jnp.asarray(samples[:k]))
+    fm = nfast.margins(samples[:k], mdl)
+    err = max(float(np.max(np.abs(np.asarray(getattr(lib, f)) - fm[f]) / np.maximum(1.0, np.abs(np.asarray(getattr(lib, f))))))
+              for f in fm if fm[f].size)
+    same_verdicts = bool(np.array_equal(nfast.verdicts(samples[:k], mdl)[0], np.asarray(is_feasible(lib))))
+    agree[f"config_margins_first_{k}"] = bool(err <= AGREE_TOL and same_verdicts)
+    rep.check("numpy_fast_equals_jax", agree)
+    rep.check("numpy_fast_margin_error_first_samples", err)
+    print(f"  NumPy fast on the same {n} samples, the same outputs: Inclusion fields equal "
+          f"({', '.join(f'{a} {verdict(b)}' for a, b in agree.items() if not b) or 'all equal'}); "
+          f"margins of the first {k} against config_margins: largest relative difference {err:.1e}, "
+          f"verdicts {'equal' if same_verdicts else 'DIFFER'}")
+    if not all(agree.values()):
+        raise AssertionError(f"the NumPy fast baseline disagrees with the JAX check: {agree}")
+    print(rate_line("NumPy fast, vectorized (benchmarks/numpy_fast.py)", n, t_fast,
+                    f"; all feasible {fast['all_feasible']}, worst margin {fast['worst_margin']:.4g}"))
+    rep.figure("numpy_fast_vectorized", n / t_fast, "configurations/s",
+               f"benchmarks/numpy_fast.py on the same {n} samples (drawn before timing), chunks of "
+               f"{nfast.CHUNK}, best of {args.repeats}")
+    t = time.perf_counter()
+    for i in range(args.loop):
+        nfast.verdicts(samples[i:i + 1], mdl)
+    t_fast_loop = time.perf_counter() - t
+    print(rate_line(f"NumPy fast, per-sample loop (first {args.loop} samples)", args.loop, t_fast_loop))
+    rep.figure("numpy_fast_loop", args.loop / t_fast_loop, "configurations/s",
+               f"benchmarks/numpy_fast.py called once per sample on the first {args.loop} samples")
+
+    # ---------------------------------------------------------------- the validation model
+    kw = ref_kwargs(robot, sc)
+    nb = min(args.numpy_batch, n)
+    t = time.perf_counter()
+    val = nf.is_feasible(nf.margins(samples[:nb], **kw))
+    t_val = time.perf_counter() - t
+    t = time.perf_counter()
+    for i in range(args.loop):
+        nf.is_feasible(nf.margins(samples[i:i + 1], **kw))
+    t_val_loop = time.perf_counter() - t
+    val_agree = int(np.sum(val == nfast.verdicts(samples[:nb], mdl)[0]))
+    print("  NumPy validation model (tests/numpy_feasible.py: complex-step gravity over 24 nodes per segment, "
+          "written for accuracy, not speed):")
+    print(rate_line(f"  vectorized, first {nb} of the same samples", nb, t_val,
+                    f"; verdicts equal to NumPy fast on {val_agree}/{nb}"))
+    print(rate_line(f"  per-sample loop, first {args.loop} samples", args.loop, t_val_loop))
+    rep.figure("numpy_validation_vectorized", nb / t_val, "configurations/s",
+               f"tests/numpy_feasible.py (validation model, complex-step gravity) on the first {nb} samples")
+    rep.figure("numpy_validation_loop", args.loop / t_val_loop, "configurations/s",
+               f"tests/numpy_feasible.py called once per sample on the first {args.loop} samples")
+    rep.check("numpy_validation_verdicts_equal", f"{val_agree}/{nb}")
+
+    same = f"the same {n} samples of one box, the same outputs (verdicts, targets reached, worst margin, largest force)"
+    print("\nRatios (throughput / throughput, measured in this run):")
+    for key_, num, base, what, label in (
+        ("jax_one_device_over_numpy_fast", "alg2_jax_one_device", "numpy_fast_vectorized",
+         same + "; JAX also draws the samples", "JAX one device / NumPy fast vectorized"),
+        ("jax_all_cores_over_numpy_fast", "alg2_jax_all_cores", "numpy_fast_vectorized",
+         same + "; JAX also draws the samples", "JAX all cores / NumPy fast vectorized"),
+        ("jax_all_cores_over_one_device", "alg2_jax_all_cores", "alg2_jax_one_device", same,
+         "JAX all cores / JAX one device"),
+        ("jax_one_device_over_numpy_fast_loop", "alg2_jax_one_device", "numpy_fast_loop",
+         f"per configuration; the loop runs the first {args.loop} of the samples",
+         "JAX one device / NumPy fast per-sample loop"),
+        ("numpy_fast_over_validation", "numpy_fast_vectorized", "numpy_validation_vectorized",
+         f"per configuration; the validation model runs the first {nb} of the samples",
+         "NumPy fast / NumPy validation model (both vectorized)"),
+        ("jax_one_device_over_validation", "alg2_jax_one_device", "numpy_validation_vectorized",
+         f"per configuration; the validation model runs the first {nb} of the samples",
+         "JAX one device / NumPy validation model (vectorized; not a speed baseline)"),
+    ):
+        print(f"  {label:76s} x{rep.ratio(key_, num, base, what):.2f}")
 
     # ---------------------------------------------------------------- Alg. 2, body vs points
-    report_clearance(args, results)
+    report_clearance(args, rep)
 
     # ---------------------------------------------------------------- Alg. 2, float32
     if not args.quick:
-        out = run_subprocess(ALG2_CODE.format(x64=False, lb=lb.tolist(), ub=ub.tolist(), n=n), x64=False)
-        results["alg2_f32"] = n / out["second"]
-        print(f"Alg. 2, float32 ({out['dtype']}, subprocess): {out['second']:.3f} s -> "
-              f"{n / out['second'] / 1e6:.3f} M checks/s (compile + first run {out['first']:.2f} s)")
-
-    # ---------------------------------------------------------------- NumPy references
-    kw = ref_kwargs(robot, sc)
-    rng = np.random.default_rng(0)
-    qb = lb + (ub - lb) * rng.uniform(size=(args.numpy_batch, 9))
-    t = time.perf_counter()
-    nf.is_feasible(nf.margins(qb, **kw))
-    numpy_vec = args.numpy_batch / (time.perf_counter() - t)
-    t = time.perf_counter()
-    for i in range(args.loop):
-        nf.is_feasible(nf.margins(qb[i:i + 1], **kw))
-    numpy_loop = args.loop / (time.perf_counter() - t)
-    print("NumPy reference = the project's validation model (complex-step gravity over 24 nodes per segment), "
-          "not a tuned NumPy check; design.md section 11 quotes ~2,000 checks/s for a plain per-sample NumPy loop")
-    print(f"NumPy reference (tests/numpy_feasible.py), vectorized over {args.numpy_batch}: "
-          f"{numpy_vec:,.0f} checks/s; per-sample loop over {args.loop} samples: {numpy_loop:,.0f} checks/s "
-          f"(10^6 checks extrapolated: {1e6 / numpy_loop:,.0f} s)")
+        out32 = run_subprocess(ALG2_CODE.format(x64=False, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n,
+                                                repeats=max(1, args.repeats)), x64=False)
+        rep.figure("alg2_jax_all_cores_f32", n / out32["best"], "configurations/s",
+                   f"check_inclusion, float32 ({out32['dtype']}), subprocess with {out32['devices']} host devices")
+        print(f"\nAlg. 2, float32 ({out32['dtype']}, subprocess, all cores: {out32['devices']} devices):")
+        print(rate_line("JAX, all cores, float32", n, out32["best"], f"; compile + first run {out32['first']:.2f} s"))
 
     # ---------------------------------------------------------------- Alg. 1 at paper size
-    print("\nAlg. 1 (find_feasible_box), 10^3 trials x 10^3 checks, float64:")
+    print(f"\nAlg. 1 (find_feasible_box), 10^3 trials x 10^3 checks, float64, all cores ({ndev} devices); "
+          "throughput = configurations evaluated (BoxResult.n_evaluated) / wall time:")
     print(f"  paper's figure, quoted: {PAPER_FIGURE}")
-    alg1_walls, compiles = [], []
-    for path in sorted(glob.glob(os.path.join(ROOT, "experiments/scenarios/*.toml"))):
-        rob, scen = load_scenario(path)
+    rows, compiles = [], []
+    for scen_path in sorted(glob.glob(os.path.join(ROOT, "experiments/scenarios/*.toml"))):
+        rob, scen = load_scenario(scen_path)
         for mode in ("paper", "anchored"):
             if mode == "anchored" and scen.n_target_configurations == 0:
                 continue
@@ -258,13 +390,18 @@ def main(argv=None):
                                           mode=mode, progress=False)
             res, t1 = timed(f)
             res, t2 = timed(f)
-            alg1_walls.append(t2)
             compiles.append(t1 - t2)
-            print(f"  {os.path.basename(path):20s} {mode:8s}: {t2:.3f} s after compile (compile ~{t1 - t2:.2f} s), "
+            ev = int(res.n_evaluated)
+            row = dict(scenario=os.path.basename(scen_path), mode=mode, wall_s=t2, compile_s=t1 - t2,
+                       status=str(res.status), objective=float(res.objective), n_checked=int(res.n_checked),
+                       n_accepted=int(res.n_accepted), n_evaluated=ev, evaluated_per_s=ev / t2 if ev else None)
+            rows.append(row)
+            rate = f"{ev / t2 / 1e6:.3f} M evaluated/s" if ev else "no configuration evaluated"
+            print(f"  {row['scenario']:20s} {mode:8s}: {t2:.3f} s after compile (compile ~{t1 - t2:.2f} s), "
                   f"{res.status}, objective {res.objective:.4g}, {res.n_checked} boxes checked, "
-                  f"{res.n_accepted} accepted, {res.n_evaluated:,} configurations evaluated "
-                  f"-> {1e6 / t2 / 1e6:.2f} M nominal checks/s")
-    worst_wall = max(alg1_walls)
+                  f"{res.n_accepted} accepted, {ev:,} configurations evaluated -> {rate}")
+    rep.table("alg1_paper_size", rows)
+    worst_wall = max(r_["wall_s"] for r_ in rows)
     print("  (every scenario file reuses the compiled evaluator of the first one with the same shapes)")
 
     # ---------------------------------------------------------------- memory
@@ -272,56 +409,73 @@ def main(argv=None):
     if not args.quick:
         print("\nPeak memory (VmHWM of a fresh process, includes the Python/JAX runtime and XLA compilation):")
         for n_trials in (1000, 10000, 100000):
-            out = run_subprocess(ALG1_MEM_CODE.format(n_trials=n_trials, n_check=100))
-            mem[n_trials] = out["maxrss_mb"]
-            print(f"  Alg. 1 anchored, {n_trials:>6} trials x 100 checks: {out['maxrss_mb']:.0f} MB "
-                  f"({out['n_evaluated']:,} evaluated)")
-        out = run_subprocess(ALG2_CODE.format(x64=True, lb=lb.tolist(), ub=ub.tolist(), n=10**7))
-        mem["alg2_1e7"] = out["maxrss_mb"]
-        print(f"  Alg. 2, 10^7 checks of one box: {out['maxrss_mb']:.0f} MB, "
-              f"{10**7 / out['second'] / 1e6:.3f} M checks/s")
+            o = run_subprocess(ALG1_MEM_CODE.format(n_trials=n_trials, n_check=100))
+            mem[n_trials] = o["maxrss_mb"]
+            rep.figure(f"peak_mb_alg1_{n_trials}x100", o["maxrss_mb"], "MB",
+                       f"VmHWM, Alg. 1 anchored, {n_trials} trials x 100 checks ({o['n_evaluated']} evaluated)")
+            print(f"  Alg. 1 anchored, {n_trials:>6} trials x 100 checks: {o['maxrss_mb']:.0f} MB "
+                  f"({o['n_evaluated']:,} evaluated)")
+        o = run_subprocess(ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=10**7, repeats=1))
+        mem["alg2_1e7"] = o["maxrss_mb"]
+        rep.figure("peak_mb_alg2_1e7", o["maxrss_mb"], "MB", "VmHWM, Alg. 2, 10^7 samples of one box")
+        print(f"  Alg. 2, 10^7 samples of one box: {o['maxrss_mb']:.0f} MB, "
+              f"{10**7 / o['best'] / 1e6:.3f} M configurations/s (all cores)")
 
     # ---------------------------------------------------------------- targets
+    fig = {k_: v["value"] for k_, v in rep.data["figures"].items()}
+    targets = {}
     print("\nTargets (issue 4 item 8; float64, this machine):")
-    print(f"  Alg. 1 at paper size <= 0.7 s after compile: worst {worst_wall:.3f} s -> {verdict(worst_wall <= 0.7)}")
-    print(f"  >= 1.4 M checks/s: Alg. 1 nominal {1e6 / worst_wall / 1e6:.2f} M/s -> {verdict(1e6 / worst_wall >= 1.4e6)}; "
-          f"Alg. 2 with every sample evaluated {alg2 / 1e6:.3f} M/s -> {verdict(alg2 >= 1.4e6)}")
-    print(f"  >= 2x the vectorized NumPy reference: Alg. 2 {alg2 / numpy_vec:.1f}x -> {verdict(alg2 >= 2 * numpy_vec)}")
-    print(f"  >= 500x the per-sample loop: Alg. 2 {alg2 / numpy_loop:.0f}x -> {verdict(alg2 >= 500 * numpy_loop)}; "
-          f"Alg. 1 nominal {1e6 / worst_wall / numpy_loop:.0f}x -> {verdict(1e6 / worst_wall >= 500 * numpy_loop)}")
-    ratio = results["body_over_points_wall"]
-    print(f"  body clearance (issue 16, {args.body_points} points per segment) well under 2x the check points: "
-          f"wall x{ratio:.2f}, CPU x{results['body_over_points_cpu']:.2f} -> < 2x {verdict(ratio < 2.0)}, "
+    targets["alg1_paper_size_wall_le_0.7s"] = worst_wall <= 0.7
+    print(f"  Alg. 1 at paper size <= 0.7 s wall after compile: worst {worst_wall:.3f} s -> {verdict(worst_wall <= 0.7)}")
+    for lab, key_ in (("one device", "alg2_jax_one_device"), ("all cores", "alg2_jax_all_cores")):
+        ok = fig[key_] >= 1.4e6
+        targets[f"alg2_{key_[9:]}_ge_1.4M"] = ok
+        ok2 = fig[key_] >= 2 * fig["numpy_fast_vectorized"]
+        targets[f"alg2_{key_[9:]}_ge_2x_numpy_fast"] = ok2
+        print(f"  Alg. 2, JAX {lab}: >= 1.4 M configurations/s: {fig[key_] / 1e6:.3f} M/s -> {verdict(ok)}; "
+              f">= 2x NumPy fast: x{fig[key_] / fig['numpy_fast_vectorized']:.2f} -> {verdict(ok2)}")
+    ratio = rep.data["ratios"]["body_over_points_wall"]["value"]
+    targets["body_lt_2x_points"] = ratio < 2.0
+    print(f"  body clearance ({args.body_points} points per segment) under 2x the check points: "
+          f"wall x{ratio:.2f}, CPU x{rep.data['ratios']['body_over_points_cpu']['value']:.2f} -> < 2x {verdict(ratio < 2.0)}, "
           f"<= 1.5x {verdict(ratio <= 1.5)}")
-    worst_compile = max(max(compiles), first - second)
-    print(f"  compile <= 3 s: worst {worst_compile:.2f} s (Alg. 2 {first - second:.2f} s) -> {verdict(worst_compile <= 3.0)}")
+    worst_compile = max(max(compiles), first - t_all)
+    targets["compile_le_3s"] = worst_compile <= 3.0
+    print(f"  compile <= 3 s: worst {worst_compile:.2f} s (Alg. 2 {first - t_all:.2f} s) -> {verdict(worst_compile <= 3.0)}")
     if mem:
-        flat = max(mem[k] for k in (1000, 10000, 100000)) <= 1.2 * min(mem[k] for k in (1000, 10000, 100000))
+        flat = max(mem[k_] for k_ in (1000, 10000, 100000)) <= 1.2 * min(mem[k_] for k_ in (1000, 10000, 100000))
+        small = max(mem[100000], mem["alg2_1e7"]) < 1024
+        targets["memory_flat_in_trials"], targets["memory_lt_1GB_at_1e7"] = flat, small
         print(f"  peak memory flat in n_trials (within 20%): {verdict(flat)}; < 1 GB at 10^7 checks: "
-              f"Alg. 1 {mem[100000]:.0f} MB, Alg. 2 {mem['alg2_1e7']:.0f} MB -> "
-              f"{verdict(max(mem[100000], mem['alg2_1e7']) < 1024)}")
+              f"Alg. 1 {mem[100000]:.0f} MB, Alg. 2 {mem['alg2_1e7']:.0f} MB -> {verdict(small)}")
+    rep.check("targets", targets)
+    print(f"\nfigures written to {rep.write(args.json)}")
+    return rep.data
 
 
-def report_clearance(args, results: dict) -> None:
+def report_clearance(args, rep: Report) -> None:
     n = args.checks
     out = clearance_modes(n, args.body_points, max(1, args.repeats))
-    pts, body = out["points"], out["body"]
-    print(f"\nAlg. 2, clearance modes ({out['dtype']}; {n} checks of one box, every sample evaluated; "
-          f"{len(CLEARANCE_OBSTACLES)} obstacle boxes + {len(CLEARANCE_SPHERES)} sphere, tube radius {TUBE_RADIUS} m; "
-          f"modes alternated, best of {max(1, args.repeats)}):")
+    ndev = len(jax.devices())
+    print(f"\nAlg. 2, clearance modes ({out['dtype']}, all cores: {ndev} devices; {n} samples of one box, every "
+          f"sample evaluated; {len(CLEARANCE_OBSTACLES)} obstacle boxes + {len(CLEARANCE_SPHERES)} sphere, tube radius "
+          f"{TUBE_RADIUS} m; modes alternated, best of {max(1, args.repeats)}):")
     for mode, label in (("points", "points (paper's h_c, 2 per segment)"),
                         ("body", f"body ({args.body_points} backbone points per segment)")):
         m = out[mode]
         r = m["result"]
-        print(f"  {label:40s}: {n / m['wall'] / 1e6:.3f} M checks/s ({m['wall'] * 1e9 / n:.0f} ns wall, "
+        print(f"  {label:40s}: {n / m['wall'] / 1e6:.3f} M configurations/s ({m['wall'] * 1e9 / n:.0f} ns wall, "
               f"{m['cpu'] * 1e9 / n:.0f} ns CPU per check; compile + first run {m['first']:.2f} s); "
               f"feasible {bool(r.all_feasible)}, worst margin {float(r.worst_margin):.4g}")
-    results["alg2_points_f64"] = n / pts["wall"]
-    results["alg2_body_f64"] = n / body["wall"]
-    results["body_over_points_wall"] = body["wall"] / pts["wall"]
-    results["body_over_points_cpu"] = body["cpu"] / pts["cpu"]
-    print(f"  body / points: x{results['body_over_points_wall']:.2f} wall time, "
-          f"x{results['body_over_points_cpu']:.2f} CPU time per check")
+        rep.figure(f"alg2_{mode}_mode_all_cores", n / m["wall"], "configurations/s",
+                   f"check_inclusion, clearance={mode!r}, {n} samples, {ndev} devices, best of {args.repeats}")
+        rep.figure(f"alg2_{mode}_mode_cpu_s_per_config", m["cpu"] / n, "s", f"process CPU time per sample, {mode} mode")
+    same = f"the same {n} samples of one box and the same scenario, modes alternated"
+    wall = rep.ratio("body_over_points_wall", "alg2_points_mode_all_cores", "alg2_body_mode_all_cores",
+                     same + "; wall time per check, body / points")
+    cpu = rep.ratio("body_over_points_cpu", "alg2_body_mode_cpu_s_per_config", "alg2_points_mode_cpu_s_per_config",
+                    same + "; process CPU time per check, body / points")
+    print(f"  body / points: x{wall:.2f} wall time, x{cpu:.2f} CPU time per check")
 
 
 if __name__ == "__main__":
