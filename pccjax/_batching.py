@@ -10,7 +10,9 @@ in cache. Results are identical to ``jax.vmap(fn)`` (same per-sample arithmetic)
 
 from __future__ import annotations
 
+import concurrent.futures
 import functools
+import os
 from typing import Callable, Sequence
 
 import jax
@@ -40,6 +42,43 @@ def compiler_options(devices: Sequence[jax.Device] | None = None) -> dict | None
     (``benchmarks/bench_sim.py`` times both)."""
     devs = list(devices) if devices is not None else jax.devices()
     return dict(CPU_COMPILER_OPTIONS) if all(d.platform == "cpu" for d in devs) else None
+
+
+def host_threads(devices: Sequence[jax.Device] | None = None) -> int:
+    """Host threads the library's batched evaluators split a batch over.
+
+    XLA on CPU runs one computation largely on one core, and JAX releases the GIL
+    while it runs: with one CPU device (a plain process), evaluating parts of a batch
+    from several Python threads uses the other cores. ``PCCJAX_THREADS`` sets the
+    count (1 turns it off); default ``os.cpu_count()`` (at most 16) with one CPU device,
+    1 with several devices (they are sharded over instead) or on an accelerator.
+    """
+    env = os.environ.get("PCCJAX_THREADS")
+    if env is not None:
+        try:
+            t = int(env)
+        except ValueError:
+            raise ValueError(f"PCCJAX_THREADS: expected a positive integer, got {env!r}") from None
+        if t < 1:
+            raise ValueError(f"PCCJAX_THREADS: expected a positive integer, got {env!r}")
+        return t
+    devs = list(devices) if devices is not None else jax.devices()
+    if len(devs) != 1 or devs[0].platform != "cpu":
+        return 1
+    return max(1, min(os.cpu_count() or 1, 16))
+
+
+_POOL: dict = {}
+
+
+def thread_map(fn: Callable, items: Sequence, threads: int) -> list:
+    """``[fn(x) for x in items]``, from up to ``threads`` host threads (in order)."""
+    if threads <= 1 or len(items) <= 1:
+        return [fn(x) for x in items]
+    pool = _POOL.get(threads)
+    if pool is None:
+        pool = _POOL[threads] = concurrent.futures.ThreadPoolExecutor(threads, thread_name_prefix="pccjax")
+    return list(pool.map(fn, items))
 
 
 def host_jit(fun: Callable, **jit_kwargs) -> Callable:

@@ -31,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._batching import batched, host_jit
+from ._batching import batched, host_jit, host_threads, thread_map
 from ._box import as_box, box_and_count, positive_int
 from ._margins import check_scenario
 from ._point_search import eval_points, pgd_search, point_eval
@@ -209,6 +209,7 @@ class _Setup(NamedTuple):
     k: int  # worst points kept per family
     block_size: int
     run: object  # _block_fn
+    threads: int  # host threads for the sample blocks
 
 
 def _tally_points(setup: _Setup, tally: _Tally, pts) -> _Tally:
@@ -225,13 +226,20 @@ def _tally_points(setup: _Setup, tally: _Tally, pts) -> _Tally:
 
 
 def _tally_samples(setup: _Setup, tally: _Tally, n_blocks: int) -> _Tally:
-    """Evaluates ``n_blocks`` blocks of fresh uniform samples of the box."""
+    """Evaluates ``n_blocks`` blocks of fresh uniform samples of the box (with one CPU
+    device, :func:`pccjax._batching.host_threads` blocks at a time from host threads;
+    merged in block order, so the tally does not depend on the thread count)."""
     all_valid = jnp.ones((setup.block_size,), bool)
-    for b in range(n_blocks):
+
+    def block(b):
         qs = draw_block(setup.key, setup.q_lb, setup.q_ub, jnp.asarray(b * setup.block_size, dtype=jnp.uint32),
                         block=setup.block_size)
-        fams, nv, rch, frc = setup.run(setup.robot, setup.scenario, qs, all_valid)
-        tally = tally.add(fams, setup.k, nv, rch, frc)
+        return jax.block_until_ready(setup.run(setup.robot, setup.scenario, qs, all_valid))
+
+    threads = min(setup.threads, n_blocks)
+    for b0 in range(0, n_blocks, max(threads, 1)):
+        for fams, nv, rch, frc in thread_map(block, list(range(b0, min(b0 + threads, n_blocks))), threads):
+            tally = tally.add(fams, setup.k, nv, rch, frc)
     return tally
 
 
@@ -354,6 +362,7 @@ def certify_box(
         key=key_data(key), lb=lb, ub=ub, q_lb=jnp.asarray(lb, dtype=dtype), q_ub=jnp.asarray(ub, dtype=dtype), k=k,
         block_size=block_size,
         run=_block_fn(max(k, 16), chunk_size, None if devices is None else tuple(devices)),  # one executable for n_starts <= 16
+        threads=host_threads(None if devices is None else tuple(devices)),
     )
     m = lb.size
     pts = box_points(lb, ub)

@@ -16,7 +16,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._batching import batched, host_jit
+from ._batching import batched, host_jit, host_threads, thread_map
 from ._box import as_box, box_and_count
 from ._margin_kernel import fast_margins
 from ._margins import VARIANTS, check_scenario, min_margin, targets_reached
@@ -110,7 +110,10 @@ def check_inclusion(
     point in *any* obstacle rejects), every target box is reached by some sample (one
     flag per target, all starting False), the box contains every target configuration
     and lies inside the limits. All samples are evaluated (batched with ``vmap`` in
-    chunks, sharded over ``devices``); the verdict equals the printed loop's early exit.
+    chunks, sharded over ``devices``; with one CPU device, from
+    :func:`pccjax._batching.host_threads` host threads, each on a contiguous part of
+    the samples, for ``n_check >= 8192``); the verdict equals the printed loop's early
+    exit, and the result does not depend on the thread count.
 
     Args:
       key: a PRNG key.
@@ -136,8 +139,48 @@ def check_inclusion(
     check_scenario(robot, scenario)
     q_lb, q_ub = as_box(box, robot, name)
     scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
-    check = _inclusion_checker(variant, int(chunk_size), None if devices is None else tuple(devices))
-    return check(robot, scenario, padded, key_data(key), q_lb, q_ub, n_check=int(n_check))
+    devs = None if devices is None else tuple(devices)
+    threads = host_threads(devs) if n_check >= THREADED_MIN else 1
+    if threads == 1:
+        check = _inclusion_checker(variant, int(chunk_size), devs)
+        return check(robot, scenario, padded, key_data(key), q_lb, q_ub, n_check=int(n_check))
+    part = _inclusion_part(variant, int(chunk_size), devs)
+    size = -(-int(n_check) // threads)
+    k = key_data(key)
+    parts = thread_map(lambda j0: part(robot, scenario, padded, k, q_lb, q_ub, jnp.uint32(j0), jnp.uint32(n_check),
+                                       size=size), [t * size for t in range(threads)], threads)
+    return _combine(*(jnp.stack(x) for x in zip(*parts)))
+
+
+THREADED_MIN = 8192  # fewer samples: one call (the threads would cost more than they save)
+
+
+@functools.lru_cache(maxsize=64)
+def _inclusion_part(variant: str, chunk_size: int, devices: tuple | None):
+    """Alg. 2 on samples ``j0 .. j0 + size - 1`` (those ``< n_check``) as one
+    executable per ``size``: the part's Inclusion (its contains/within are the box's)."""
+    evaluate = sample_evaluator(variant, chunk_size, devices, True)
+
+    @functools.partial(host_jit, static_argnames=("size",))
+    def part(robot, scenario, padded, key, q_lb, q_ub, j0, n_check, size):
+        j = j0 + jnp.arange(size, dtype=jnp.uint32)
+        valid = j < n_check
+        feasible, reached, worst, force = evaluate(robot, padded, key, jnp.minimum(j, n_check - 1), q_lb, q_ub)
+        feasible = feasible | ~valid
+        reached = reached & valid[:, None]
+        worst = jnp.where(valid, worst, jnp.inf)
+        force = jnp.where(valid, force, 0.0)
+        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force)
+
+    return part
+
+
+@jax.jit
+def _combine(included, all_feasible, reached, contains, within, worst, force):
+    """One Inclusion from the parts' (stacked on a leading axis)."""
+    all_f, reached_any = jnp.all(all_feasible), jnp.any(reached, axis=0)
+    return Inclusion(all_f & jnp.all(reached_any) & contains[0] & within[0], all_f, reached_any, contains[0],
+                     within[0], jnp.min(worst), jnp.max(force))
 
 
 @functools.lru_cache(maxsize=64)
