@@ -10,6 +10,7 @@ cores), ``"small"`` (seconds to a minute: what the default test run uses).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import sys
@@ -37,6 +38,112 @@ def grow_options(size: str) -> dict:
     sample count (certify_box's block size)."""
     size = check_size(size)
     return {**GROW[size], "n_check_budget": GROW_BUDGET[size], "n_final": CERTIFY_BLOCK[size]}
+
+
+@functools.lru_cache(maxsize=None)
+def sample_margins():
+    """Jitted ``(robot, scenario, q (B, 3n)) -> (min margin (B,), max force (B,))``:
+    :func:`pccjax.min_margin` of :func:`pccjax.config_margins` and the largest chamber
+    force [N] any segment needs (``Margins.max_force``), per sample. The robot and the
+    scenario are arguments, so robots of one structure (every mass, length or force
+    bound) share one executable per sample count and clearance mode."""
+    import jax
+    import jax.numpy as jnp
+
+    from pccjax import config_margins, min_margin
+
+    def one(r, s, x):
+        m = config_margins(r, s, x)
+        return min_margin(m), jnp.max(m.max_force)
+
+    return jax.jit(jax.vmap(one, in_axes=(None, None, 0)))
+
+
+# sizes at which Figs. 7 and 9 add their "body" clearance runs by default: they compile
+# the body-mode variants of every search kernel (~35 s on two cores, the runs
+# themselves take about a second), too much for the default test tier, which runs the
+# small size; the slow tier runs them at the small size (``run(..., body=True)``)
+BODY_SIZES = ("full",)
+
+
+def body_runs(size: str, body: bool | None) -> bool:
+    """Whether an experiment adds its body clearance runs: ``body``, or by default
+    whether ``size`` is in :data:`BODY_SIZES`."""
+    return check_size(size) in BODY_SIZES if body is None else bool(body)
+
+
+def body_robot(robot):
+    """The robot of the ``"body"`` clearance runs (Figs. 7, 9): its body radius set to
+    its chamber offset Delta (0.2 m for the paper's robot), the chambers' distance from
+    the axis and so a natural lower bound on the body's radius."""
+    return robot.replace(radius=robot.delta)
+
+
+DENSE_POINTS = 200  # backbone points per segment of the dense clearance check
+DENSE_SAMPLES = {"small": 2_000, "full": 20_000}  # uniform samples of the box it checks
+DENSE_BLOCK = 1024  # configurations per call (one compiled shape)
+
+
+@functools.lru_cache(maxsize=None)
+def _dense_min(num: int):
+    """Jitted ``(robot, obstacles (n_o, 2, 3), centres (n_s, 3), radii (n_s,), q (B, 3n))
+    -> (B,)``: the smallest signed distance [m] of ``num`` backbone points per segment
+    (:func:`pccjax.backbone`, evenly spaced in arc length, base to tip of each segment)
+    to every box and sphere obstacle (inf without obstacles)."""
+    import jax
+    import jax.numpy as jnp
+
+    import pccjax as p
+    from pccjax import box_signed_distance
+
+    def one(robot, boxes, centres, radii, q):
+        pts = p.backbone(robot, q, num)  # (n num, 3)
+        d_box = jax.vmap(lambda b: box_signed_distance(pts, b))(boxes)  # (n_o, n num)
+        d_sph = jnp.linalg.norm(pts[None] - centres[:, None, :], axis=-1) - radii[:, None]
+        return jnp.minimum(jnp.min(d_box, initial=jnp.inf), jnp.min(d_sph, initial=jnp.inf))
+
+    return jax.jit(jax.vmap(one, in_axes=(None, None, None, None, 0)))
+
+
+def dense_clearance(key, robot, scenario, box, size: str, *, radius: float, num: int = DENSE_POINTS,
+                    extra=None) -> dict:
+    """What the check points can miss: the dense-backbone clearance of a box.
+
+    Over ``DENSE_SAMPLES[size]`` uniform samples of ``box`` (a ``(q_lb, q_ub)`` pair),
+    its corners, face centres, centre and aligned points (:func:`pccjax.box_points`,
+    :func:`pccjax.aligned_points`) and the configurations ``extra`` (k, 3n) if given (e.g.
+    a certification's violating configuration): the smallest signed distance of ``num`` backbone points
+    per segment to the scenario's obstacles (``min_centreline_m``: the paper's line
+    body), and minus ``radius`` (``min_body_m``: a tube of that radius; negative means
+    that the box lets the body into an obstacle, at ``worst_q``), and the fraction of
+    the evaluated configurations whose tube is inside an obstacle. Between points the
+    backbone can come closer by at most half their spacing (L / (num - 1) / 2, about
+    2.5 mm for 1 m segments at 200 points). ``None`` values without obstacles."""
+    import jax
+    import jax.numpy as jnp
+
+    from pccjax import aligned_points, box_points
+
+    lb, ub = (np.asarray(b, dtype=np.float64) for b in box)
+    n = DENSE_SAMPLES[check_size(size)]
+    u = np.asarray(jax.random.uniform(key, (n, lb.size), dtype=jnp.float64))
+    extra = np.zeros((0, lb.size)) if extra is None else np.asarray(extra, dtype=np.float64).reshape(-1, lb.size)
+    qs = np.concatenate([box_points((lb, ub)), aligned_points((lb, ub)), extra, lb + u * (ub - lb)])
+    out = {"points_per_segment": num, "radius_m": float(radius), "n_configurations": int(qs.shape[0]),
+           "n_samples": n}
+    if scenario.obstacles.shape[0] + scenario.sphere_radii.shape[0] == 0:
+        return {**out, "min_centreline_m": None, "min_body_m": None, "fraction_colliding": 0.0,
+                "worst_q": None}
+    fn = _dense_min(num)
+    pad = -qs.shape[0] % DENSE_BLOCK
+    qp = np.concatenate([qs, np.repeat(qs[:1], pad, axis=0)])
+    args = (robot, jnp.asarray(scenario.obstacles), jnp.asarray(scenario.sphere_centers),
+            jnp.asarray(scenario.sphere_radii))
+    d = np.concatenate([np.asarray(fn(*args, jnp.asarray(qp[i:i + DENSE_BLOCK])))
+                        for i in range(0, qp.shape[0], DENSE_BLOCK)])[: qs.shape[0]]
+    j = int(np.argmin(d))
+    return {**out, "min_centreline_m": float(d[j]), "min_body_m": float(d[j] - radius),
+            "fraction_colliding": float(np.mean(d - radius < 0)), "worst_q": qs[j].tolist()}
 
 
 def setup_precision(float32: bool = False) -> str:

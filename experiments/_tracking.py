@@ -105,21 +105,25 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
 
 
 @functools.lru_cache(maxsize=None)
-def task_box(name: str, size: str, seed: int):
-    """(robot, scenario, I_ref) of a task, found once per process for both profiles."""
+def task_box(name: str, size: str, seed: int, clearance: str = "points"):
+    """(robot, scenario, I_ref) of a task, found once per process for both profiles.
+    ``clearance="body"``: the scenario in the body clearance mode and the robot with
+    :func:`_common.body_robot`'s radius, on the same key."""
     import jax
 
     from pccjax._scenario import load_scenario
 
     _common.check_size(size)
     robot, scenario = load_scenario(SCENARIOS / f"{name}.toml")
+    if clearance == "body":
+        robot, scenario = _common.body_robot(robot), scenario.replace(clearance="body")
     return robot, scenario, find_box(robot, scenario, jax.random.PRNGKey(seed), size)
 
 
 @functools.lru_cache(maxsize=None)
-def task(name: str, size: str, seed: int, profile: str):
+def task(name: str, size: str, seed: int, profile: str, clearance: str = "points"):
     """Runs a task once per process (fig8/fig9 and fig10 share it)."""
-    robot, scenario, res = task_box(name, size, seed)
+    robot, scenario, res = task_box(name, size, seed, clearance)
     if res.status != "found":
         return {"status": res.status, "box": None}
     box = (np.asarray(res.q_lb), np.asarray(res.q_ub))

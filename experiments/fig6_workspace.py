@@ -11,11 +11,18 @@ configuration); the face-by-face growth (:func:`pccjax.grow_box`) gets a
 tenth of that budget at the full size, final checks included (``_common.GROW_BUDGET``).
 The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
 uniform samples of the box (10^4 at the small size).
+
+Forces (design.md section 13): every box reports ``max_force_N``, the largest chamber
+force its evaluated points need (the paper's vacuum is unbounded), and each case
+``at_force_bound``: the same robot with every chamber force bounded by ``CLAIM_BOUND``
+(30 N), its feasible fraction and certified box from ``experiments/force_budget.py``'s
+procedure (same samples, keys and budgets as that experiment). The paper's claim that
+the x10-mass robot reaches a much smaller workspace is judged both unbounded and at
+that bound.
 """
 
 from __future__ import annotations
 
-import functools
 import sys
 from pathlib import Path
 
@@ -23,9 +30,14 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import _common  # noqa: E402
+import force_budget  # noqa: E402
 
 NAME = "fig6_workspace"
 VOXEL = 0.05
+# the finite chamber force bound [N] at which the x10-mass claim is judged too (the
+# paper's vacuum is unbounded; design.md section 13): the boxes and fractions of
+# experiments/force_budget.py at this bound (same samples, keys and budgets)
+CLAIM_BOUND = 30.0
 BUDGETS = {"small": dict(n_trials=100, n_check=100, n_workspace=10_000),
            "full": dict(n_trials=1000, n_check=1000, n_workspace=100_000)}
 CASES = (
@@ -44,18 +56,9 @@ def _box_dict(res):
         "objective": float(res.objective) if found else None,
         "n_checked": int(res.n_checked),
         "n_accepted": int(res.n_accepted),
+        # the largest chamber force [N] the box's evaluated points need (None: no box)
+        "max_force_N": float(res.max_force) if found else None,
     }
-
-
-@functools.lru_cache(maxsize=None)
-def _min_margins():
-    """Jitted ``(robot, scenario, q (B, 3n)) -> (B,)`` min margins: the robot and the
-    scenario are arguments, so the three robots share one executable."""
-    import jax
-
-    from pccjax import config_margins, min_margin
-
-    return jax.jit(jax.vmap(lambda r, s, x: min_margin(config_margins(r, s, x)), in_axes=(None, None, 0)))
 
 
 def _feasible_fraction(key, robot, scenario, n):
@@ -64,8 +67,22 @@ def _feasible_fraction(key, robot, scenario, n):
 
     lo, hi = scenario.q_lower, scenario.q_upper
     q = lo[None, :] + jax.random.uniform(key, (n, lo.shape[0]), dtype=lo.dtype) * (hi - lo)[None, :]
-    mm = _min_margins()(robot, scenario, q)
+    mm, _ = _common.sample_margins()(robot, scenario, q)  # one executable for the three robots
     return float(jnp.mean(mm >= 0)), np.asarray(q[jnp.argmax(mm)]), float(jnp.max(mm))
+
+
+def _claim_at_bound(nom, heavy):
+    """The x10-mass claim at ``CLAIM_BOUND``: certified volumes (0 without a certified
+    box) and feasible fractions."""
+    def volume(e):
+        return e["box"]["workspace_volume_m3"] if e["box"]["certified"] else 0.0
+
+    return {"force_bound_N": CLAIM_BOUND,
+            "nominal_volume_m3": volume(nom), "mass_x10_volume_m3": volume(heavy),
+            "nominal_feasible_fraction": nom["feasible_fraction"],
+            "mass_x10_feasible_fraction": heavy["feasible_fraction"],
+            "nominal_box_certified": nom["box"]["certified"], "mass_x10_box_certified": heavy["box"]["certified"],
+            "holds": bool(volume(heavy) < 0.5 * volume(nom))}
 
 
 def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
@@ -96,6 +113,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         case = {"robot": scales, "target_configuration": q_t.tolist()}
         m_t = config_margins(robot, scenario, jnp.asarray(q_t))
         case["target_configuration_actuation_margin_Nm"] = np.asarray(m_t.actuation).tolist()
+        case["target_configuration_max_force_N"] = np.asarray(m_t.max_force).tolist()
         # how much of I_q is feasible at all (uniform samples of the limits)
         n_f = budget["n_workspace"]
         ok, q_best, m_best = _feasible_fraction(jax.random.fold_in(key, 200 + i), robot, scenario, n_f)
@@ -132,9 +150,14 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
                                             jnp.asarray(best["q_ub"]), budget["n_workspace"]))
             case["workspace_volume_m3"] = voxel_volume(tips, VOXEL)
             case["workspace_extent_m"] = {"min": tips.min(0).tolist(), "max": tips.max(0).tolist()}
+            case["theta_range_rad"] = np.stack([best["q_lb"], best["q_ub"]]).reshape(2, -1, 3)[:, :, 1].T.tolist()
         else:
             tips = np.zeros((0, 3))
             case["workspace_volume_m3"] = 0.0
+        case["max_force_N"] = best["max_force_N"]  # of the best box (None: no box)
+        # the same robot at a finite force bound (force_budget's procedure and numbers)
+        at, _ = force_budget.robot_metrics(key, i, scales, dl, (CLAIM_BOUND,), size, label=f"{label} at")
+        case["at_force_bound"] = at["bounds"][force_budget.bound_label(CLAIM_BOUND)]
         metrics["cases"][label] = case
         panels.append((label, robot, q_t, best, tips))
 
@@ -143,6 +166,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         "paper: x10 mass reaches a much smaller area": {
             "nominal_volume_m3": nom["workspace_volume_m3"], "mass_x10_volume_m3": heavy["workspace_volume_m3"],
             "holds": bool(heavy["workspace_volume_m3"] < 0.5 * nom["workspace_volume_m3"]),
+            "criterion": "x10 volume < half the nominal volume",
+            "nominal_max_force_N": nom["max_force_N"], "mass_x10_max_force_N": heavy["max_force_N"],
+            "at_force_bound": _claim_at_bound(nom["at_force_bound"], heavy["at_force_bound"]),
         },
         "paper-mode boxes contain the straight configuration": {
             "found": [metrics["cases"][c]["paper"]["status"] == "found" for c, _, _ in CASES],

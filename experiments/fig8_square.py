@@ -59,7 +59,8 @@ def summarize(res, bound):
 
 
 def run_task(name, task, out: Path, *, seed: int, size: str, figure: str, title: str, extra=None) -> dict:
-    """The quintic tracking task ``task``: metrics (plus ``extra(res, metrics)``), figure, metrics.json."""
+    """The quintic tracking task ``task``: metrics (plus ``extra(res, metrics, out)``, which may add
+    figures to ``metrics["figures"]``), figure, metrics.json."""
     out = Path(out)
     res = _tracking.task(task, _common.check_size(size), seed, "quintic")
     if res["status"] != "ok":
@@ -67,10 +68,10 @@ def run_task(name, task, out: Path, *, seed: int, size: str, figure: str, title:
     else:
         metrics = {"experiment": name, "size": size, "seed": seed, "status": "ok",
                    **summarize(res, TIP_ERROR_BOUND_M)}
-        if extra is not None:
-            extra(res, metrics)
-        plot_task(res, out / figure, title)
         metrics["figures"] = [figure]
+        if extra is not None:
+            extra(res, metrics, out)
+        plot_task(res, out / figure, title)
     _common.write_metrics(out, metrics)
     return metrics
 

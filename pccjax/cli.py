@@ -86,7 +86,7 @@ def _cmd_model(args) -> int:
     return 0
 
 
-EXPERIMENTS = ("fig6_workspace", "fig7_obstacles", "fig8_square", "fig9_box", "fig10_timeseries")
+EXPERIMENTS = ("fig6_workspace", "force_budget", "fig7_obstacles", "fig8_square", "fig9_box", "fig10_timeseries")
 
 
 def experiments_dir() -> Path:
@@ -143,19 +143,46 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
                 best = c[c["best"]]
                 rows.append(f"| {name} | {case} | Alg. 1 paper: {c['paper']['status']}, anchored: "
                             f"{c['anchored']['status']}; grow: {c['grow']['status']} | best ({c['best']}) objective "
-                            f"{_fmt(best['objective'])}, workspace {_fmt(c['workspace_volume_m3'])} m^3; "
+                            f"{_fmt(best['objective'])}, workspace {_fmt(c['workspace_volume_m3'])} m^3, needs "
+                            f"{_fmt(c.get('max_force_N'))} N; "
                             f"{_fmt(c['feasible_fraction_of_limits']['fraction'])} of I_q feasible |")
+            claim = m.get("claims", {}).get("paper: x10 mass reaches a much smaller area", {})
+            at = claim.get("at_force_bound")
+            if at:
+                rows.append(f"| {name} | x10 mass claim | unbounded: {claim['holds']}; at {_fmt(at['force_bound_N'])} "
+                            f"N: {at['holds']} | certified workspace at {_fmt(at['force_bound_N'])} N: nominal "
+                            f"{_fmt(at['nominal_volume_m3'])} m^3, x10 {_fmt(at['mass_x10_volume_m3'])} m^3 |")
+        elif name == "force_budget":
+            for robot, r in m["robots"].items():
+                bounds = m.get("bound_labels", list(r["bounds"]))  # JSON objects lose their order
+                frac = ", ".join(f"{_fmt(r['bounds'][b]['feasible_fraction'])}" for b in bounds)
+                vol = ", ".join(f"{_fmt(r['bounds'][b]['box']['workspace_volume_m3'])}"
+                                f"{'' if r['bounds'][b]['box']['certified'] else '*'}" for b in bounds)
+                force = ", ".join(_fmt(r["bounds"][b]["box"]["max_force_N"]) for b in bounds)
+                rows.append(f"| {name} | {robot} | bounds {' / '.join(bounds)} | feasible fraction {frac}; "
+                            f"box workspace {vol} m^3 (* not certified); box needs {force} N |")
         elif name == "fig7_obstacles":
-            for case, c in m["scenarios"].items():
+            body = m.get("body_mode", {})
+            cases = [(case, c, "") for case, c in m["scenarios"].items()]
+            cases += [(case, c, f", body r = {_fmt(body.get('radius_m'))} m") for case, c in
+                      body.get("scenarios", {}).items()]
+            for case, c, mode in cases:
                 cert = c.get("certification") or {}
                 rejected = "".join(f"; {r['method']} box ({_fmt(r['objective'])}) rejected, min margin "
                                    f"{_fmt(r['min_margin'])}" for r in c.get("rejected", []))
-                rows.append(f"| {name} | {case} | {c['status']} ({c.get('method', '-')}), certified: "
+                dense = c.get("dense_clearance") or {}
+                tube = f", dense tube clearance {_fmt(dense.get('min_body_m'))} m" if "dense_clearance" in c else ""
+                rows.append(f"| {name} | {case}{mode} | {c['status']} ({c.get('method', '-')}), certified: "
                             f"{cert.get('certified', '-')}{rejected} | "
                             f"objective {_fmt(c['objective'])}, min margin {_fmt(cert.get('min_margin'))}, "
-                            f"workspace {_fmt(c['workspace_volume_m3'])} m^3 |")
+                            f"workspace {_fmt(c['workspace_volume_m3'])} m^3{tube} |")
         elif name in ("fig8_square", "fig9_box"):
             extra = f", min clearance {_fmt(m.get('min_clearance_m'))} m" if name == "fig9_box" else ""
+            if name == "fig9_box" and "box_dense_clearance" in m:
+                body = m.get("body_mode", {})
+                extra += (f"; box's dense tube clearance {_fmt(m['box_dense_clearance']['min_body_m'])} m"
+                          f" (centreline {_fmt(m['box_dense_clearance']['min_centreline_m'])} m); body mode: "
+                          f"{body.get('status', '-')}")
             rows.append(f"| {name} | quintic | {m['status']} | RMS tip error {_fmt(m.get('rms_tip_error_m'))} m, "
                         f"max {_fmt(m.get('max_tip_error_m'))} m, max f {_fmt(m.get('max_chamber_force_N'))} N"
                         f"{extra} |")

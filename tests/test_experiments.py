@@ -90,6 +90,85 @@ def test_fig7_boxes_are_certified(reproduced):
                 assert s["certification"]["certified"] or s["objective"] >= r["objective"], name
 
 
+def test_fig6_reports_forces_and_the_finite_bound_claim(reproduced):
+    m = metrics(reproduced, "fig6_workspace")
+    for label, case in m["cases"].items():
+        for mode in ("paper", "anchored", "grow"):
+            box = case[mode]
+            assert (box["max_force_N"] is not None) == (box["status"] == "found"), (label, mode)
+        assert len(case["target_configuration_max_force_N"]) == 3
+        at = case["at_force_bound"]
+        assert at["force_bound_N"] == 30.0
+        if at["box"]["certified"]:
+            assert at["box"]["max_force_N"] <= 30.0 and at["box"]["certification"]["max_force_N"] <= 30.0
+    claim = m["claims"]["paper: x10 mass reaches a much smaller area"]["at_force_bound"]
+    assert claim["force_bound_N"] == 30.0
+    assert claim["holds"] == (claim["mass_x10_volume_m3"] < 0.5 * claim["nominal_volume_m3"])
+
+
+def test_force_budget(reproduced):
+    m = metrics(reproduced, "force_budget")
+    labels = m["bound_labels"]
+    bounds = [float("inf") if b is None else b for b in m["bounds_N"]]
+    assert labels[-1] == "unbounded" and bounds == sorted(bounds)
+    for label, r in m["robots"].items():
+        fractions = [r["bounds"][b]["feasible_fraction"] for b in labels]
+        assert all(a <= b for a, b in zip(fractions, fractions[1:])), (label, fractions)  # shrinks with the bound
+        for b, f in zip(labels, bounds):
+            e = r["bounds"][b]
+            # feasible at a bound below the band = feasible unbounded and needing at most the bound
+            assert e["n_disagree_with_max_force"] == 0, (label, b)
+            assert e["feasible_fraction_from_max_force"] == e["feasible_fraction"]
+            box = e["box"]
+            if box["status"] == "found" and box["certified"]:
+                assert box["max_force_N"] <= f and box["certification"]["max_force_N"] <= f, (label, b)
+                assert box["certification"]["min_margin"] >= 0 and box["workspace_volume_m3"] > 0
+            if e["n_feasible"] == 0:
+                assert box["status"] != "found" and box["workspace_volume_m3"] == 0.0
+    nom, heavy = m["robots"]["nominal"], m["robots"]["mass_x10"]
+    # the heavy robot needs more force, and cannot hold its straight pose at any bound
+    assert heavy["max_force_of_feasible_N"]["q50"] > nom["max_force_of_feasible_N"]["q50"]
+    assert all(e["box"]["grow_status"] != "found" for e in heavy["bounds"].values())
+    assert nom["bounds"]["unbounded"]["box"]["certified"]  # contains the straight pose
+    assert nom["bounds"]["unbounded"]["box"]["method"] == "grow"
+    # 3 N cannot hold the nominal straight pose (its segments need 5-7 N)
+    assert min(nom["target_configuration_max_force_N"]) > 3.0
+    assert nom["bounds"]["3 N"]["box"]["grow_status"] != "found"
+
+
+def test_fig7_dense_clearance_of_the_boxes(reproduced):
+    m = metrics(reproduced, "fig7_obstacles")
+    for name, s in m["scenarios"].items():
+        d = s["dense_clearance"]
+        if s["q_lb"] is None:
+            assert d is None
+            continue
+        assert d["points_per_segment"] == 200 and d["radius_m"] == 0.2
+        if d["min_centreline_m"] is not None:  # obstacles: the tube is the line minus its radius
+            assert d["min_body_m"] == pytest.approx(d["min_centreline_m"] - 0.2)
+    tube = m["claims"]["points-mode boxes that let the tube into an obstacle"]
+    assert set(tube) <= {"fig7_b", "fig7_c"}  # fig7_a has no obstacle
+
+
+@pytest.mark.slow
+def test_body_clearance_runs_small(tmp_path):
+    """Figs. 7 and 9 with their body clearance runs (made by default at the full size
+    only: they compile the body-mode kernels) at the small size."""
+    m = cli.load_experiment("fig7_obstacles").run(tmp_path / "fig7", size="small", body=True)
+    body = m["body_mode"]
+    assert body["radius_m"] == 0.2 and set(body["scenarios"]) == set(m["scenarios"])
+    for name, mb in body["scenarios"].items():
+        assert (tmp_path / "fig7" / f"{name}_body.png").stat().st_size > 10_000
+        if mb["q_lb"] is not None and mb["certification"]["certified"]:
+            d = mb["dense_clearance"]["min_body_m"]
+            assert d is None or d >= 0, name  # the certified tube bound holds on a dense backbone
+    assert m["claims"]["certified body-mode boxes: dense tube clearance >= 0"]
+    m9 = cli.load_experiment("fig9_box").run(tmp_path / "fig9", size="small", body=True)
+    assert m9["body_mode"]["radius_m"] == 0.2 and "grow" in m9["body_mode"]
+    if m9["body_mode"]["status"] == "ok":
+        assert m9["body_mode"]["min_clearance_m"] > 0
+
+
 @pytest.mark.parametrize("name", ["fig8_square", "fig9_box"])
 def test_tracking_claims(reproduced, name):
     m = metrics(reproduced, name)
