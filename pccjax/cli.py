@@ -9,9 +9,12 @@ Commands:
   model      evaluate the model of the paper's robot at a configuration.
 
 ``reproduce``, ``feasible``, ``track`` and ``certify`` run the scripts of the
-repository's ``experiments/`` folder (found next to the package in a clone, or
-through ``PCCJAX_EXPERIMENTS``). Errors in the input give one line on stderr and
-exit status 2.
+repository's ``experiments/`` folder (found next to the package in a clone, in the
+installed package as ``pccjax.experiments`` after ``pip install .``, or through
+``PCCJAX_EXPERIMENTS``). Executables are kept in JAX's persistent compilation cache
+(``~/.cache/pccjax/xla``; ``--no-cache`` or ``PCCJAX_NO_CACHE=1`` turns it off), so a
+second run compiles little. Errors in the input give one line on stderr and exit
+status 2.
 """
 
 from __future__ import annotations
@@ -90,15 +93,25 @@ EXPERIMENTS = ("fig6_workspace", "force_budget", "fig7_obstacles", "fig8_square"
 
 
 def experiments_dir() -> Path:
-    """The repository's ``experiments/`` folder (``$PCCJAX_EXPERIMENTS`` if set)."""
+    """The experiments folder: ``$PCCJAX_EXPERIMENTS`` if set, else the repository's
+    ``experiments/`` next to the package (a clone), else the copy installed with the
+    package (``pccjax.experiments``, from ``pip install .``)."""
     env = os.environ.get("PCCJAX_EXPERIMENTS")
-    d = Path(env) if env else Path(__file__).resolve().parents[1] / "experiments"
-    if not (d / "_common.py").is_file():
-        raise FileNotFoundError(
-            f"experiments folder not found at {d}: run from a clone installed with "
-            "`pip install -e .`, or set PCCJAX_EXPERIMENTS"
-        )
-    return d
+    candidates = [Path(env)] if env else [Path(__file__).resolve().parents[1] / "experiments", _installed_experiments()]
+    for d in candidates:
+        if d is not None and (d / "_common.py").is_file():
+            return d
+    raise FileNotFoundError(
+        f"experiments folder not found (looked in {', '.join(str(d) for d in candidates if d is not None)}): "
+        "reinstall the package (`pip install .` ships them) or set PCCJAX_EXPERIMENTS to a clone's experiments/"
+    )
+
+
+def _installed_experiments() -> Path | None:
+    spec = importlib.util.find_spec("pccjax.experiments")
+    if spec is None or not spec.submodule_search_locations:
+        return None
+    return Path(list(spec.submodule_search_locations)[0])
 
 
 def load_experiment(name: str):
@@ -199,7 +212,11 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
 def _setup(args) -> str:
     import jax
 
+    from ._cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", not args.float32)
+    if not getattr(args, "no_cache", False):
+        enable_compilation_cache()
     return "float32" if args.float32 else "float64"
 
 
@@ -209,6 +226,7 @@ def _cmd_reproduce(args) -> int:
     for name in names:
         if name not in EXPERIMENTS:
             raise ValueError(f"--only: unknown experiment {name!r} (choose from {', '.join(EXPERIMENTS)})")
+    experiments_dir()  # a missing folder fails here, before any output
     summary = {}
     for name in names:
         t = time.perf_counter()
@@ -258,6 +276,9 @@ def _common_flags(p, out):
     p.add_argument("--out", default=out, help=f"output folder (default {out})")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--float32", action="store_true", help="single precision (default float64)")
+    p.add_argument("--no-cache", action="store_true",
+                   help="do not use the persistent compilation cache (default: on, in ~/.cache/pccjax/xla, "
+                        "or $PCCJAX_CACHE_DIR; PCCJAX_NO_CACHE=1 also turns it off)")
 
 
 def build_parser() -> argparse.ArgumentParser:
