@@ -223,43 +223,50 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
 
 def _figure(out, metrics, curves):
     from pccjax import plotting
+    from pccjax._scenario import SINGULAR_FORCE
 
     plt = plotting._plt()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     finite = [f for f in BOUNDS if not math.isinf(f)]
-    x_inf = 10 ** (math.log10(finite[-1]) + 1.0)  # where "unbounded" is drawn
+    x_inf = 3 * SINGULAR_FORCE  # where "unbounded" (the singular band's bound) is drawn
     xs = finite + [x_inf]
     for (label, _, _), color in zip(ROBOTS, ("tab:blue", "tab:red")):
         rm = metrics["robots"][label]
         entries = [rm["bounds"][bound_label(f)] for f in BOUNDS]
         grid, frac = curves[label]
         axes[0].plot(grid, frac, color=color, lw=1.0, alpha=0.6)
-        axes[0].plot(xs, [e["feasible_fraction"] for e in entries], "o", color=color, label=label)
+        fr = [e["feasible_fraction"] for e in entries]
+        axes[0].plot([x for x, v in zip(xs, fr) if v > 0], [v for v in fr if v > 0], "o", color=color, label=label)
         vol = [e["box"]["workspace_volume_m3"] for e in entries]
         cert = [e["box"]["certified"] for e in entries]
         axes[1].plot(xs, vol, "-", color=color, lw=1.0, alpha=0.6)
         axes[1].plot([x for x, c in zip(xs, cert) if c], [v for v, c in zip(vol, cert) if c], "o", color=color,
-                     label=f"{label} (certified)")
+                     label=f"{label}: certified box")
         if not all(cert):
             axes[1].plot([x for x, c in zip(xs, cert) if not c], [v for v, c in zip(vol, cert) if not c], "o",
-                         mfc="none", color=color, label=f"{label} (not certified / no box)")
+                         mfc="none", color=color, label=f"{label}: no box, or not certified")
         for x, e in zip(xs, entries):
             f = e["box"]["max_force_N"]
             if f is not None:
                 axes[1].annotate(f"{f:.3g} N", (x, e["box"]["workspace_volume_m3"]), fontsize=6,
                                  textcoords="offset points", xytext=(3, 4), color=color)
+    ticks = finite + [1e3, SINGULAR_FORCE, x_inf]
     for ax in axes:
         ax.set_xscale("log")
-        ax.set_xticks(xs)
-        ax.set_xticklabels([f"{f:g}" for f in finite] + ["unb."])
-        ax.set_xlabel("chamber force bound [N]")
+        ax.set_xlim(2, 5 * SINGULAR_FORCE)
+        ax.set_xticks(ticks)
+        ax.set_xticklabels([f"{f:g}" for f in finite] + ["1e3", "1e4", "unb."])
+        ax.minorticks_off()
+        ax.set_xlabel("chamber force bound [N] (unb.: singular band, 1e4 N)")
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
     axes[0].set_yscale("log")
     axes[0].set_ylabel("feasible fraction of $I_q$ (free space)")
-    axes[0].set_title("feasible configurations (line: from the unbounded max force)", fontsize=9)
+    axes[0].set_title("feasible configurations (dots; 0 not drawn), line: from the unbounded max force",
+                      fontsize=8)
     axes[1].set_ylabel("tip workspace of the box [m$^3$]")
-    axes[1].set_title("box containing the straight pose (labels: its max force)", fontsize=9)
+    axes[1].set_title("box around the straight pose (x10: from a feasible sample); labels: force it needs",
+                      fontsize=8)
     plotting.save_figure(fig, out / "force_budget.png")
 
 
