@@ -9,9 +9,10 @@ Float64 unless stated. Measured:
 - Alg. 2 (:func:`check_inclusion`): configurations per second over ``--checks``
   samples of one box (every sample evaluated: RNG, kinematics, gravity, actuation
   margin with the singular band, obstacles, targets, limits), best of ``--repeats``
-  calls after compilation, as two figures: **JAX, one device** (a plain process with no
-  ``XLA_FLAGS``: what a user gets by default; run in a subprocess) and **JAX, all
-  cores** (this process, the batch sharded over host devices:
+  calls after compilation, as two figures: **JAX, one device** (a plain process with
+  no ``XLA_FLAGS``: what a user gets by default; run in a subprocess) and **JAX, all
+  cores** (this process, timed before and after that subprocess; the batch sharded
+  over host devices:
   ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below before jax is
   imported unless ``XLA_FLAGS`` is already set; the library itself never sets it);
   float32 in a subprocess (all cores);
@@ -265,6 +266,7 @@ def main(argv=None):
     out = run_subprocess(ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n,
                                           repeats=max(1, args.repeats)), plain=True)
     t_one = out["best"]
+    t_all = min(t_all, best_of(call, args.repeats))  # again after the subprocess (shared machine)
     print(f"\nAlg. 2 (check_inclusion), {n} samples of one box ({SCENARIO_FILE}: "
           f"{sc.n_obstacles} obstacle box(es), {sc.n_targets} target(s)), every sample evaluated, best of {max(1, args.repeats)}:")
     print(rate_line(f"JAX, one device (plain process, {out['devices']} device)", n, t_one,
@@ -396,7 +398,7 @@ def main(argv=None):
                        status=str(res.status), objective=float(res.objective), n_checked=int(res.n_checked),
                        n_accepted=int(res.n_accepted), n_evaluated=ev, evaluated_per_s=ev / t2 if ev else None)
             rows.append(row)
-            rate = f"{ev / t2 / 1e6:.3f} M evaluated/s" if ev else "no configuration evaluated"
+            rate = f"{ev / t2:,.0f} configurations evaluated/s" if ev else "no configuration evaluated"
             print(f"  {row['scenario']:20s} {mode:8s}: {t2:.3f} s after compile (compile ~{t1 - t2:.2f} s), "
                   f"{res.status}, objective {res.objective:.4g}, {res.n_checked} boxes checked, "
                   f"{res.n_accepted} accepted, {ev:,} configurations evaluated -> {rate}")
