@@ -146,9 +146,15 @@ def timed(fn):
     return out, time.perf_counter() - t
 
 
-def best_of(fn, repeats: int) -> float:
-    """Smallest wall time of ``repeats`` calls (the first call is made by the caller)."""
-    return min(timed(fn)[1] for _ in range(max(1, repeats)))
+def best_of(fn, repeats: int) -> tuple[float, float]:
+    """Smallest wall time and smallest process CPU time (all threads) of ``repeats``
+    calls (the first call is made by the caller)."""
+    wall = cpu = float("inf")
+    for _ in range(max(1, repeats)):
+        c = time.process_time()
+        wall = min(wall, timed(fn)[1])
+        cpu = min(cpu, time.process_time() - c)
+    return wall, cpu
 
 
 def ref_kwargs(robot, sc):
@@ -198,11 +204,13 @@ box = Box(np.array({lb}), np.array({ub}))
 n = {n}
 key = jax.random.PRNGKey(0)
 def call():
+    c = time.process_time()
     t = time.perf_counter(); r = check_inclusion(key, robot, sc, box, n_check=n); jax.block_until_ready(r)
-    return r, time.perf_counter() - t
-r, first = call()
-best = min(call()[1] for _ in range({repeats}))
-print(json.dumps(dict(first=first, best=best, worst=float(r.worst_margin), all_feasible=bool(r.all_feasible),
+    return r, time.perf_counter() - t, time.process_time() - c
+r, first, _ = call()
+times = [call()[1:] for _ in range({repeats})]
+best, cpu = min(t[0] for t in times), min(t[1] for t in times)
+print(json.dumps(dict(first=first, best=best, cpu=cpu, worst=float(r.worst_margin), all_feasible=bool(r.all_feasible),
       dtype=str(robot.dtype), devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""), maxrss_mb=peak_mb())))
 """
 
@@ -261,24 +269,29 @@ def main(argv=None):
     n = args.checks
     call = lambda: check_inclusion(key, robot, sc, box, n_check=n)
     r, first = timed(call)
-    t_all = best_of(call, args.repeats)
+    t_all, c_all = best_of(call, args.repeats)
     ndev = len(jax.devices())
     out = run_subprocess(ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n,
                                           repeats=max(1, args.repeats)), plain=True)
     t_one = out["best"]
-    t_all = min(t_all, best_of(call, args.repeats))  # again after the subprocess (shared machine)
+    t_all2, c_all2 = best_of(call, args.repeats)  # again after the subprocess (shared machine)
+    t_all, c_all = min(t_all, t_all2), min(c_all, c_all2)
     print(f"\nAlg. 2 (check_inclusion), {n} samples of one box ({SCENARIO_FILE}: "
           f"{sc.n_obstacles} obstacle box(es), {sc.n_targets} target(s)), every sample evaluated, best of {max(1, args.repeats)}:")
     print(rate_line(f"JAX, one device (plain process, {out['devices']} device)", n, t_one,
-                    f"; compile + first run {out['first']:.2f} s"))
+                    f"; CPU {out['cpu'] / n * 1e6:.3f} us each; compile + first run {out['first']:.2f} s"))
     print(rate_line(f"JAX, all cores ({ndev} host devices, XLA_FLAGS)", n, t_all,
-                    f"; compile + first run {first:.2f} s"))
+                    f"; CPU {c_all / n * 1e6:.3f} us each; compile + first run {first:.2f} s"))
     rep.figure("alg2_jax_one_device", n / t_one, "configurations/s",
                f"check_inclusion, {n} samples of one box, float64, plain process (no XLA_FLAGS, "
                f"{out['devices']} device), best of {args.repeats}")
     rep.figure("alg2_jax_all_cores", n / t_all, "configurations/s",
                f"check_inclusion, {n} samples of one box, float64, {ndev} host devices "
                f"(XLA_FLAGS={os.environ.get('XLA_FLAGS', '')}), best of {args.repeats}")
+    rep.figure("alg2_jax_one_device_cpu_us", out["cpu"] / n * 1e6, "us/configuration",
+               "process CPU time (all threads) per sample, JAX one device")
+    rep.figure("alg2_jax_all_cores_cpu_us", c_all / n * 1e6, "us/configuration",
+               "process CPU time (all threads) per sample, JAX all cores")
     rep.figure("alg2_compile_s", first - t_all, "s", "Alg. 2 compile time (first call minus best call), all cores")
     same_worst = abs(out["worst"] - float(r.worst_margin)) <= AGREE_TOL * max(1.0, abs(out["worst"]))
     rep.check("alg2_one_device_equals_all_cores", bool(same_worst and out["all_feasible"] == bool(r.all_feasible)))
@@ -289,7 +302,7 @@ def main(argv=None):
     mdl = nfast.feasible_model(robot, sc)
     np_call = lambda: nfast.inclusion(samples, mdl, lb, ub, np.asarray(sc.target_configurations))
     fast = np_call()
-    t_fast = best_of(np_call, args.repeats)
+    t_fast, c_fast = best_of(np_call, args.repeats)
     # the same outputs: the Inclusion fields, and margin by margin on the first samples
     agree = {k: bool(getattr(r, k)) == fast[k] for k in ("included", "all_feasible", "contains", "within_limits")}
     agree["reached"] = bool(np.array_equal(np.asarray(r.reached), fast["reached"]))
@@ -311,10 +324,13 @@ def main(argv=None):
     if not all(agree.values()):
         raise AssertionError(f"the NumPy fast baseline disagrees with the JAX check: {agree}")
     print(rate_line("NumPy fast, vectorized (benchmarks/numpy_fast.py)", n, t_fast,
-                    f"; all feasible {fast['all_feasible']}, worst margin {fast['worst_margin']:.4g}"))
+                    f"; CPU {c_fast / n * 1e6:.3f} us each; all feasible {fast['all_feasible']}, "
+                    f"worst margin {fast['worst_margin']:.4g}"))
     rep.figure("numpy_fast_vectorized", n / t_fast, "configurations/s",
                f"benchmarks/numpy_fast.py on the same {n} samples (drawn before timing), chunks of "
                f"{nfast.CHUNK}, best of {args.repeats}")
+    rep.figure("numpy_fast_cpu_us", c_fast / n * 1e6, "us/configuration",
+               "process CPU time per sample, NumPy fast vectorized")
     t = time.perf_counter()
     for i in range(args.loop):
         nfast.verdicts(samples[i:i + 1], mdl)
@@ -365,6 +381,14 @@ def main(argv=None):
          "JAX one device / NumPy validation model (vectorized; not a speed baseline)"),
     ):
         print(f"  {label:76s} x{rep.ratio(key_, num, base, what):.2f}")
+    print("  by process CPU time per configuration (all threads; less sensitive to other load on a shared machine):")
+    for key_, num, base, label in (
+        ("numpy_fast_cpu_over_jax_one_device_cpu", "numpy_fast_cpu_us", "alg2_jax_one_device_cpu_us",
+         "NumPy fast CPU time / JAX one device CPU time"),
+        ("numpy_fast_cpu_over_jax_all_cores_cpu", "numpy_fast_cpu_us", "alg2_jax_all_cores_cpu_us",
+         "NumPy fast CPU time / JAX all cores CPU time (both cores' time summed)"),
+    ):
+        print(f"  {label:76s} x{rep.ratio(key_, num, base, same + '; process CPU time per configuration'):.2f}")
 
     # ---------------------------------------------------------------- Alg. 2, body vs points
     report_clearance(args, rep)
