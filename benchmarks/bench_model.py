@@ -60,15 +60,17 @@ TARGETS_US = {"tip_position": 0.3, "gravity_vector": 1.0, "mass_matrix": 5.0,
 AGREE_TOL = {"float64": 1e-9, "float32": 1e-3}
 
 
-def _best(fn, *args, repeats=5):
-    """Smallest wall time of ``repeats`` calls (after one untimed call)."""
+def _best(fn, *args, repeats=5, cpu=False):
+    """Smallest wall time of ``repeats`` calls (after one untimed call), and the
+    output; with ``cpu`` also the smallest process CPU time (all threads)."""
     out = jax.block_until_ready(fn(*args))
-    best = float("inf")
+    best = best_cpu = float("inf")
     for _ in range(max(1, repeats)):
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         jax.block_until_ready(fn(*args))
         best = min(best, time.perf_counter() - t0)
-    return best, out
+        best_cpu = min(best_cpu, time.process_time() - c0)
+    return (best, best_cpu, out) if cpu else (best, out)
 
 
 def _inputs(robot, batch):
@@ -103,11 +105,11 @@ def jax_timings(args, robot, q, qd, tau, keep_outputs: bool):
         t0 = time.perf_counter()
         compiled = f.lower(robot, *xs).compile()
         t_compile = time.perf_counter() - t0
-        t, out = _best(compiled, robot, *xs, repeats=args.repeats)
-        res[name] = dict(us=t / args.batch * 1e6, compile_s=t_compile)
+        t, c, out = _best(compiled, robot, *xs, repeats=args.repeats, cpu=True)
+        res[name] = dict(us=t / args.batch * 1e6, cpu_us=c / args.batch * 1e6, compile_s=t_compile)
         if keep_outputs:
             res[name]["out"] = np.asarray(out, dtype=np.float64)
-            res[name]["retime"] = lambda c=compiled: _best(c, robot, *xs, repeats=args.repeats)[0] / args.batch * 1e6
+            res[name]["retime"] = lambda c=compiled: _best(c, robot, *xs, repeats=args.repeats, cpu=True)[:2]
     return res
 
 
@@ -172,7 +174,8 @@ def main(argv=None):
     one = json.loads(child.stdout.strip().splitlines()[-1])
     res_one = one["cases"]
     for r in res_all.values():  # timed again after the subprocess: the best of both (shared machine)
-        r["us"] = min(r["us"], r.pop("retime")())
+        t, c = r.pop("retime")()
+        r["us"], r["cpu_us"] = min(r["us"], t / args.batch * 1e6), min(r["cpu_us"], c / args.batch * 1e6)
 
     # NumPy fast on the same configurations, the same outputs
     mdl = nfast.dynamics_model(robot)
@@ -193,7 +196,7 @@ def main(argv=None):
     tol = AGREE_TOL[dtype]
     what_same = f"the same {args.batch} configurations (seed 0), the same outputs"
     print(f"\n{'function':28s} {'JAX 1 dev':>10s} {'JAX all':>10s} {'NumPy fast':>11s} {'fast/1dev':>10s} "
-          f"{'fast/all':>9s} {'validation':>11s} {'target':>7s} {'compile s':>10s}  (us per configuration)")
+          f"{'fast/all':>9s} {'CPU f/1d':>9s} {'validation':>11s} {'target':>7s} {'compile s':>10s}  (us per configuration)")
     agree = {}
     for case, r_all in res_all.items():
         us_all, us_one = r_all["us"], res_one[case]["us"]
@@ -201,11 +204,20 @@ def main(argv=None):
                    f"pccjax.{case.replace('_curvature', '')} batched over {ndev} host devices, {dtype}, batch {args.batch}")
         rep.figure(f"{case}_jax_one_device_us", us_one, "us/configuration",
                    f"the same in a plain process ({one['devices']} device)")
+        rep.figure(f"{case}_jax_all_cores_cpu_us", r_all["cpu_us"], "us/configuration",
+                   "process CPU time (all threads), all cores")
+        rep.figure(f"{case}_jax_one_device_cpu_us", res_one[case]["cpu_us"], "us/configuration",
+                   "process CPU time (all threads), one device")
         rep.figure(f"{case}_compile_s", r_all["compile_s"], "s", "lower + compile, all cores")
         cols = [f"{us_one:10.3f}", f"{us_all:10.3f}"]
         if case in numpy_fns:
-            t, out = _best(numpy_fns[case], q, qd, tau, repeats=min(args.repeats, 2))
+            t, c, out = _best(numpy_fns[case], q, qd, tau, repeats=min(args.repeats, 2), cpu=True)
             us_np = t / args.batch * 1e6
+            rep.figure(f"{case}_numpy_fast_cpu_us", c / args.batch * 1e6, "us/configuration",
+                       "process CPU time, NumPy fast")
+            cpu_ratio = rep.ratio(f"{case}_numpy_fast_cpu_over_jax_one_device_cpu", f"{case}_numpy_fast_cpu_us",
+                                  f"{case}_jax_one_device_cpu_us",
+                                  what_same + "; process CPU time per configuration, NumPy fast / JAX one device")
             a = r_all["out"].reshape(args.batch, -1)
             b = np.asarray(out).reshape(args.batch, -1)
             err = float(np.max(np.abs(a - b).max(1) / np.maximum(1.0, np.abs(a).max(1))))
@@ -219,9 +231,9 @@ def main(argv=None):
                            what_same + "; NumPy fast time / JAX one-device time")
             r2 = rep.ratio(f"{case}_numpy_fast_over_jax_all_cores", f"{case}_numpy_fast_us", f"{case}_jax_all_cores_us",
                            what_same + "; NumPy fast time / JAX all-cores time")
-            cols += [f"{us_np:11.3f}", f"{r1:9.1f}x", f"{r2:8.1f}x"]
+            cols += [f"{us_np:11.3f}", f"{r1:9.1f}x", f"{r2:8.1f}x", f"{cpu_ratio:8.1f}x"]
         else:
-            cols += [f"{'-':>11s}", f"{'-':>10s}", f"{'-':>9s}"]
+            cols += [f"{'-':>11s}", f"{'-':>10s}", f"{'-':>9s}", f"{'-':>9s}"]
         if case in validation_fns:
             t, _ = _best(validation_fns[case], q[:nv], repeats=1)
             us_v = t / nv * 1e6
@@ -236,7 +248,8 @@ def main(argv=None):
         print(f"{case:28s} " + " ".join(cols), flush=True)
     rep.check("numpy_fast_max_relative_difference", agree)
     print(f"\nJAX all cores = {ndev} host devices in this process; JAX one device = a plain process "
-          f"({one['devices']} device); ratios = NumPy fast time / JAX time on {what_same} "
+          f"({one['devices']} device); ratios = NumPy fast time / JAX time on {what_same}; "
+          "'CPU f/1d' = the same by process CPU time, NumPy fast / JAX one device "
           f"(largest relative difference: " + ", ".join(f"{k} {v:.1e}" for k, v in agree.items()) + ").")
     if args.float32:
         print("float32 run: JAX in float32, NumPy fast in float64 (the same configurations and outputs, "
