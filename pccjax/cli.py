@@ -169,9 +169,10 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
             for robot, r in m["robots"].items():
                 bounds = m.get("bound_labels", list(r["bounds"]))  # JSON objects lose their order
                 frac = ", ".join(f"{_fmt(r['bounds'][b]['feasible_fraction'])}" for b in bounds)
-                vol = ", ".join(f"{_fmt(r['bounds'][b]['box']['workspace_volume_m3'])}"
-                                f"{'' if r['bounds'][b]['box']['certified'] else '*'}" for b in bounds)
-                force = ", ".join(_fmt(r["bounds"][b]["box"]["max_force_N"]) for b in bounds)
+                boxes = [r["bounds"][b]["box"] for b in bounds]
+                vol = ", ".join("none" if x["status"] != "found" else
+                                f"{_fmt(x['workspace_volume_m3'])}{'' if x['certified'] else '*'}" for x in boxes)
+                force = ", ".join(_fmt(x["max_force_N"]) for x in boxes)
                 rows.append(f"| {name} | {robot} | bounds {' / '.join(bounds)} | feasible fraction {frac}; "
                             f"box workspace {vol} m^3 (* not certified); box needs {force} N |")
         elif name == "fig7_obstacles":
@@ -195,7 +196,7 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
                 body = m.get("body_mode", {})
                 extra += (f"; box's dense tube clearance {_fmt(m['box_dense_clearance']['min_body_m'])} m"
                           f" (centreline {_fmt(m['box_dense_clearance']['min_centreline_m'])} m); body mode: "
-                          f"{body.get('status', '-')}")
+                          f"{body.get('status', 'skipped' if 'skipped' in body else '-')}")
             rows.append(f"| {name} | quintic | {m['status']} | RMS tip error {_fmt(m.get('rms_tip_error_m'))} m, "
                         f"max {_fmt(m.get('max_tip_error_m'))} m, max f {_fmt(m.get('max_chamber_force_N'))} N"
                         f"{extra} |")
