@@ -21,8 +21,8 @@ proves the whole segment clear; the bound is exact to ``ds / 2``.
 
 Forces and the singular band: ``max_force`` (n,) is the chamber force [N] each
 segment's steady state needs (:func:`pccjax.required_force`: the smallest bound under
-which its wrench is producible). Near theta = pi, 2 pi it grows like ``1 / |sin
-theta|``. Feasibility uses the robot's ``force_bound`` where finite and the
+which its wrench is producible; ``inf`` where none is). Near theta = pi, 2 pi it grows
+like ``1 / |sin theta|``. Feasibility uses the robot's ``force_bound`` where finite and the
 scenario's ``singular_force`` (safety value, default 1e4 N) where it is unbounded:
 the *band* of a segment is where its need exceeds that bound. Outside the band the
 actuation margin is :func:`pccjax.admissible_margin` at that bound; inside it is
@@ -72,7 +72,8 @@ class Margins(NamedTuple):
         inside, negative outside (minus the signed distance).
       limits: (3n,) ``min(q - q_lower, q_upper - q)`` [rad or m].
       max_force: (n,) the chamber force [N] each segment's steady state needs
-        (:func:`pccjax.required_force`); ``inf`` only where ``sin(theta)`` is exactly 0.
+        (:func:`pccjax.required_force`); ``inf`` where no force bound produces its
+        wrench (outside the cone of unbounded chambers) or ``sin(theta)`` is exactly 0.
     """
 
     actuation: jax.Array
@@ -168,7 +169,10 @@ def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
     has_S = aS > 0
     force_in = jnp.where(has_S, Fv / jnp.where(has_S, aS, 1.0), jnp.inf)
     force_out = force_needed(robot.actuation, D, w)
-    return jnp.where(band, inside, outside), jnp.where(band, force_in, force_out)
+    # outside the cone no force bound produces the wrench: it needs an infinite force
+    producible = jnp.where(band, _cone(robot.actuation, D, v), _cone(robot.actuation, D, w)) >= 0
+    force = jnp.where(producible, jnp.where(band, force_in, force_out), jnp.inf)
+    return jnp.where(band, inside, outside), force
 
 
 def actuation_margin(robot: Robot, q, x, tau, variant: str, singular_force: float):
@@ -362,7 +366,7 @@ def config_margins(
 
     Returns:
       :class:`Margins`; finite everywhere (values and gradients), except
-      ``max_force`` where ``sin(theta)`` is exactly 0.
+      ``max_force``, which is ``inf`` where no force bound holds the configuration.
     """
     if variant not in VARIANTS:
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")

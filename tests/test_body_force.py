@@ -172,6 +172,17 @@ def test_max_force_is_the_force_the_allocation_needs():
         assert np.all(np.abs(np.asarray(f_free)).reshape(3, 4).max(axis=1) >= need[i] * (1 - 1e-12))
 
 
+def test_max_force_is_infinite_outside_the_cone():
+    """The x10-mass robot's straight pose cannot be held at any force (outside the
+    vacuum cone): its max_force is inf on those segments, finite elsewhere."""
+    heavy = p.paper_robot(mass_scale=10.0)
+    q = jnp.array([0.0, 0.0, -0.2] * 3)
+    m = p.config_margins(heavy, p.make_scenario(heavy), q)
+    cone = np.asarray(p.admissible_margin(heavy, p.steady_state_wrench(heavy, q))) >= 0
+    assert not cone.all()
+    np.testing.assert_array_equal(np.isinf(np.asarray(m.max_force)), ~cone)
+
+
 def test_required_force_is_the_bound_of_the_admissible_set():
     """On random wrenches inside the cone: admissible at the required force, not below,
     for vacuum and pressure robots."""
@@ -225,14 +236,15 @@ def _band_edge(robot, sc, q, i, lo, hi):
     return 0.5 * (lo + hi)
 
 
-@pytest.mark.parametrize("singular_force", [1e4, 50.0])
+@pytest.mark.parametrize("singular_force", [1e4, 500.0])
 def test_band_edge_is_continuous_with_finite_differences_on_both_sides(singular_force):
     """Across the band's edge (max_force = singular_force) below pi: the margin is
     continuous (the jump over 2e-9 rad is below 1e-5 N m), 0 or negative there, and its
     gradient equals central finite differences on both sides; no configuration needing
     more than the band is feasible."""
     sc = p.make_scenario(ROBOT, singular_force=singular_force)
-    q = jnp.array([0.3, 1.0, -0.2, 1.0, 2.0, -0.2, 0.0, 0.4, -0.1])
+    # segment 2 inside the vacuum cone from theta = 2 up to pi (finite force needs)
+    q = jnp.array([5.489, 2.968, -0.044, 4.812, 2.0, -0.436, 0.462, 0.442, -0.066])
     edge = _band_edge(ROBOT, sc, q, 1, 2.0, math.pi - 1e-9)
     act = jax.jit(lambda x: p.config_margins(ROBOT, sc, x).actuation[1])
     at = lambda t: q.at[4].set(t)
