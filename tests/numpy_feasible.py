@@ -100,7 +100,7 @@ def margins(q, *, rest_length, mass, k_bend, k_axial, delta, q_lower, q_upper,
     inside = np.minimum(c * cone, 0.0) - D * F * (1 - c)
     act = np.where(band, inside, _margin_at_bound(wrench, D, F))
     act = np.where(exact, np.nan, act)
-    need = np.where(exact, np.nan, need)
+    need = np.where(exact, np.nan, np.where(cone >= 0, need, np.inf))  # outside the cone: no bound holds it
     pts = ref.check_points(q, rest_length)  # (B, 2n, 3)
     if clearance == "body":
         s = np.linspace(0.0, 1.0, body_points)
