@@ -9,13 +9,15 @@ Float64 unless stated. Measured:
 - Alg. 2 (:func:`check_inclusion`): configurations per second over ``--checks``
   samples of one box (every sample evaluated: RNG, kinematics, gravity, actuation
   margin with the singular band, obstacles, targets, limits), best of ``--repeats``
-  calls after compilation, as two figures: **JAX, one device** (a plain process with
-  no ``XLA_FLAGS``: what a user gets by default; run in a subprocess) and **JAX, all
-  cores** (this process, timed before and after that subprocess; the batch sharded
-  over host devices:
+  calls after compilation, as three figures: **JAX, plain process default** (no
+  ``XLA_FLAGS``, ``PCCJAX_THREADS`` unset: what a user gets by default, one device and
+  the library's host threads), **JAX, one device, one thread** (``PCCJAX_THREADS=1``:
+  one core, as NumPy), both in subprocesses, and **JAX, all cores** (this process,
+  timed before and after those subprocesses; the batch sharded over host devices:
   ``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below before jax is
   imported unless ``XLA_FLAGS`` is already set; the library itself never sets it);
-  float32 in a subprocess (all cores);
+  float32 in a subprocess (all cores); process CPU time per configuration beside each
+  (less sensitive to other load on a shared machine);
 - **NumPy fast** (``benchmarks/numpy_fast.py``): the same check written for speed
   (vectorized over the batch in chunks, analytic gravity from the exact arc centroids,
   closed-form singular band), evaluated on the *same* samples (drawn with the library's
@@ -157,6 +159,15 @@ def best_of(fn, repeats: int) -> tuple[float, float]:
     return wall, cpu
 
 
+def rel_err(a, b) -> float:
+    """Largest ``|a - b| / max(1, |a|)`` over the finite entries; inf where a and b are
+    not infinite at the same entries (max_force is inf where no bound produces the wrench)."""
+    if not np.array_equal(np.isinf(a), np.isinf(b)) or not np.array_equal(np.sign(a[np.isinf(a)]), np.sign(b[np.isinf(b)])):
+        return float("inf")
+    fin = np.isfinite(a)
+    return float(np.max(np.abs(a[fin] - b[fin]) / np.maximum(1.0, np.abs(a[fin])), initial=0.0))
+
+
 def ref_kwargs(robot, sc):
     return dict(
         rest_length=np.asarray(robot.rest_length), mass=np.asarray(robot.mass),
@@ -169,12 +180,16 @@ def ref_kwargs(robot, sc):
     )
 
 
-def run_subprocess(code: str, x64: bool = True, plain: bool = False) -> dict:
+def run_subprocess(code: str, x64: bool = True, plain: bool = False, threads: int | None = None) -> dict:
     """Runs ``code`` in a fresh Python; ``plain``: without ``XLA_FLAGS`` (one host device,
-    the default a user gets)."""
+    as a user's process) and with ``PCCJAX_THREADS`` set to ``threads`` (None: unset, the
+    library's default)."""
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
     if plain:
         env.pop("XLA_FLAGS", None)
+        env.pop("PCCJAX_THREADS", None)
+        if threads is not None:
+            env["PCCJAX_THREADS"] = str(threads)
     if not x64:
         env["JAX_ENABLE_X64"] = "0"
     out = subprocess.run([sys.executable, "-c", textwrap.dedent(code)], env=env, capture_output=True,
@@ -210,7 +225,12 @@ def call():
 r, first, _ = call()
 times = [call()[1:] for _ in range({repeats})]
 best, cpu = min(t[0] for t in times), min(t[1] for t in times)
-print(json.dumps(dict(first=first, best=best, cpu=cpu, worst=float(r.worst_margin), all_feasible=bool(r.all_feasible),
+try:
+    from pccjax._batching import host_threads
+    threads = host_threads() if n >= 8192 else 1
+except ImportError:
+    threads = 1
+print(json.dumps(dict(first=first, best=best, cpu=cpu, threads=threads, worst=float(r.worst_margin), all_feasible=bool(r.all_feasible),
       dtype=str(robot.dtype), devices=len(jax.devices()), xla_flags=os.environ.get("XLA_FLAGS", ""), maxrss_mb=peak_mb())))
 """
 
@@ -271,30 +291,36 @@ def main(argv=None):
     r, first = timed(call)
     t_all, c_all = best_of(call, args.repeats)
     ndev = len(jax.devices())
-    out = run_subprocess(ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n,
-                                          repeats=max(1, args.repeats)), plain=True)
-    t_one = out["best"]
-    t_all2, c_all2 = best_of(call, args.repeats)  # again after the subprocess (shared machine)
+    code = ALG2_CODE.format(x64=True, path=path, lb=lb.tolist(), ub=ub.tolist(), n=n, repeats=max(1, args.repeats))
+    plain = run_subprocess(code, plain=True)  # what a user gets: the library's default host threads
+    single = run_subprocess(code, plain=True, threads=1)  # one device, one thread
+    t_all2, c_all2 = best_of(call, args.repeats)  # again after the subprocesses (shared machine)
     t_all, c_all = min(t_all, t_all2), min(c_all, c_all2)
     print(f"\nAlg. 2 (check_inclusion), {n} samples of one box ({SCENARIO_FILE}: "
           f"{sc.n_obstacles} obstacle box(es), {sc.n_targets} target(s)), every sample evaluated, best of {max(1, args.repeats)}:")
-    print(rate_line(f"JAX, one device (plain process, {out['devices']} device)", n, t_one,
-                    f"; CPU {out['cpu'] / n * 1e6:.3f} us each; compile + first run {out['first']:.2f} s"))
+    labels = {
+        "alg2_jax_plain_default": (f"JAX, plain process default ({plain['devices']} device, {plain['threads']} host threads)",
+                                   plain, "plain process (no XLA_FLAGS, PCCJAX_THREADS unset: the library's default, "
+                                   f"{plain['devices']} device, {plain['threads']} host threads)"),
+        "alg2_jax_one_thread": ("JAX, one device, one thread (PCCJAX_THREADS=1)", single,
+                                f"plain process with PCCJAX_THREADS=1 ({single['devices']} device, 1 thread)"),
+    }
+    for key_, (label, o, what) in labels.items():
+        print(rate_line(label, n, o["best"], f"; CPU {o['cpu'] / n * 1e6:.3f} us each; compile + first run {o['first']:.2f} s"))
+        rep.figure(key_, n / o["best"], "configurations/s",
+                   f"check_inclusion, {n} samples of one box, float64, {what}, best of {args.repeats}")
+        rep.figure(key_ + "_cpu_us", o["cpu"] / n * 1e6, "us/configuration", f"process CPU time (all threads) per sample, {what}")
     print(rate_line(f"JAX, all cores ({ndev} host devices, XLA_FLAGS)", n, t_all,
                     f"; CPU {c_all / n * 1e6:.3f} us each; compile + first run {first:.2f} s"))
-    rep.figure("alg2_jax_one_device", n / t_one, "configurations/s",
-               f"check_inclusion, {n} samples of one box, float64, plain process (no XLA_FLAGS, "
-               f"{out['devices']} device), best of {args.repeats}")
     rep.figure("alg2_jax_all_cores", n / t_all, "configurations/s",
                f"check_inclusion, {n} samples of one box, float64, {ndev} host devices "
                f"(XLA_FLAGS={os.environ.get('XLA_FLAGS', '')}), best of {args.repeats}")
-    rep.figure("alg2_jax_one_device_cpu_us", out["cpu"] / n * 1e6, "us/configuration",
-               "process CPU time (all threads) per sample, JAX one device")
     rep.figure("alg2_jax_all_cores_cpu_us", c_all / n * 1e6, "us/configuration",
                "process CPU time (all threads) per sample, JAX all cores")
     rep.figure("alg2_compile_s", first - t_all, "s", "Alg. 2 compile time (first call minus best call), all cores")
-    same_worst = abs(out["worst"] - float(r.worst_margin)) <= AGREE_TOL * max(1.0, abs(out["worst"]))
-    rep.check("alg2_one_device_equals_all_cores", bool(same_worst and out["all_feasible"] == bool(r.all_feasible)))
+    same_result = all(abs(o["worst"] - float(r.worst_margin)) <= AGREE_TOL * max(1.0, abs(o["worst"]))
+                      and o["all_feasible"] == bool(r.all_feasible) for o in (plain, single))
+    rep.check("alg2_same_result_in_every_configuration", bool(same_result))
 
     # ---------------------------------------------------------------- the same samples in NumPy
     draw = jax.jit(jax.vmap(lambda j: check_sample(key_data(key), j, jnp.asarray(lb), jnp.asarray(ub))))
@@ -307,12 +333,11 @@ def main(argv=None):
     agree = {k: bool(getattr(r, k)) == fast[k] for k in ("included", "all_feasible", "contains", "within_limits")}
     agree["reached"] = bool(np.array_equal(np.asarray(r.reached), fast["reached"]))
     agree["worst_margin"] = abs(float(r.worst_margin) - fast["worst_margin"]) <= AGREE_TOL * max(1.0, abs(fast["worst_margin"]))
-    agree["max_force"] = abs(float(r.max_force) - fast["max_force"]) <= AGREE_TOL * max(1.0, fast["max_force"])
+    agree["max_force"] = bool(rel_err(np.asarray(float(r.max_force)), np.asarray(fast["max_force"])) <= AGREE_TOL)
     k = min(args.agree, n)
     lib = jax.jit(jax.vmap(lambda x: config_margins(robot, sc, x)))(jnp.asarray(samples[:k]))
     fm = nfast.margins(samples[:k], mdl)
-    err = max(float(np.max(np.abs(np.asarray(getattr(lib, f)) - fm[f]) / np.maximum(1.0, np.abs(np.asarray(getattr(lib, f))))))
-              for f in fm if fm[f].size)
+    err = max(rel_err(np.asarray(getattr(lib, f)), fm[f]) for f in fm)
     same_verdicts = bool(np.array_equal(nfast.verdicts(samples[:k], mdl)[0], np.asarray(is_feasible(lib))))
     agree[f"config_margins_first_{k}"] = bool(err <= AGREE_TOL and same_verdicts)
     rep.check("numpy_fast_equals_jax", agree)
@@ -363,28 +388,35 @@ def main(argv=None):
 
     same = f"the same {n} samples of one box, the same outputs (verdicts, targets reached, worst margin, largest force)"
     print("\nRatios (throughput / throughput, measured in this run):")
+    draws = same + "; JAX also draws the samples"
     for key_, num, base, what, label in (
-        ("jax_one_device_over_numpy_fast", "alg2_jax_one_device", "numpy_fast_vectorized",
-         same + "; JAX also draws the samples", "JAX one device / NumPy fast vectorized"),
-        ("jax_all_cores_over_numpy_fast", "alg2_jax_all_cores", "numpy_fast_vectorized",
-         same + "; JAX also draws the samples", "JAX all cores / NumPy fast vectorized"),
-        ("jax_all_cores_over_one_device", "alg2_jax_all_cores", "alg2_jax_one_device", same,
-         "JAX all cores / JAX one device"),
-        ("jax_one_device_over_numpy_fast_loop", "alg2_jax_one_device", "numpy_fast_loop",
+        ("jax_plain_default_over_numpy_fast", "alg2_jax_plain_default", "numpy_fast_vectorized", draws,
+         "JAX plain process default / NumPy fast vectorized"),
+        ("jax_one_thread_over_numpy_fast", "alg2_jax_one_thread", "numpy_fast_vectorized", draws,
+         "JAX one device, one thread / NumPy fast vectorized (one core each)"),
+        ("jax_all_cores_over_numpy_fast", "alg2_jax_all_cores", "numpy_fast_vectorized", draws,
+         "JAX all cores (2 host devices) / NumPy fast vectorized"),
+        ("jax_all_cores_over_plain_default", "alg2_jax_all_cores", "alg2_jax_plain_default", same,
+         "JAX all cores (2 host devices) / JAX plain process default"),
+        ("jax_plain_default_over_one_thread", "alg2_jax_plain_default", "alg2_jax_one_thread", same,
+         "JAX plain process default / JAX one device, one thread"),
+        ("jax_one_thread_over_numpy_fast_loop", "alg2_jax_one_thread", "numpy_fast_loop",
          f"per configuration; the loop runs the first {args.loop} of the samples",
-         "JAX one device / NumPy fast per-sample loop"),
+         "JAX one device, one thread / NumPy fast per-sample loop"),
         ("numpy_fast_over_validation", "numpy_fast_vectorized", "numpy_validation_vectorized",
          f"per configuration; the validation model runs the first {nb} of the samples",
          "NumPy fast / NumPy validation model (both vectorized)"),
-        ("jax_one_device_over_validation", "alg2_jax_one_device", "numpy_validation_vectorized",
+        ("jax_one_thread_over_validation", "alg2_jax_one_thread", "numpy_validation_vectorized",
          f"per configuration; the validation model runs the first {nb} of the samples",
-         "JAX one device / NumPy validation model (vectorized; not a speed baseline)"),
+         "JAX one thread / NumPy validation model (vectorized; not a speed baseline)"),
     ):
         print(f"  {label:76s} x{rep.ratio(key_, num, base, what):.2f}")
     print("  by process CPU time per configuration (all threads; less sensitive to other load on a shared machine):")
     for key_, num, base, label in (
-        ("numpy_fast_cpu_over_jax_one_device_cpu", "numpy_fast_cpu_us", "alg2_jax_one_device_cpu_us",
-         "NumPy fast CPU time / JAX one device CPU time"),
+        ("numpy_fast_cpu_over_jax_one_thread_cpu", "numpy_fast_cpu_us", "alg2_jax_one_thread_cpu_us",
+         "NumPy fast CPU time / JAX one device, one thread CPU time"),
+        ("numpy_fast_cpu_over_jax_plain_default_cpu", "numpy_fast_cpu_us", "alg2_jax_plain_default_cpu_us",
+         "NumPy fast CPU time / JAX plain process default CPU time (threads summed)"),
         ("numpy_fast_cpu_over_jax_all_cores_cpu", "numpy_fast_cpu_us", "alg2_jax_all_cores_cpu_us",
          "NumPy fast CPU time / JAX all cores CPU time (both cores' time summed)"),
     ):
@@ -453,7 +485,8 @@ def main(argv=None):
     print("\nTargets (issue 4 item 8; float64, this machine):")
     targets["alg1_paper_size_wall_le_0.7s"] = worst_wall <= 0.7
     print(f"  Alg. 1 at paper size <= 0.7 s wall after compile: worst {worst_wall:.3f} s -> {verdict(worst_wall <= 0.7)}")
-    for lab, key_ in (("one device", "alg2_jax_one_device"), ("all cores", "alg2_jax_all_cores")):
+    for lab, key_ in (("plain process default", "alg2_jax_plain_default"), ("one thread", "alg2_jax_one_thread"),
+                      ("all cores", "alg2_jax_all_cores")):
         ok = fig[key_] >= 1.4e6
         targets[f"alg2_{key_[9:]}_ge_1.4M"] = ok
         ok2 = fig[key_] >= 2 * fig["numpy_fast_vectorized"]

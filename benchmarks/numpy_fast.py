@@ -249,6 +249,9 @@ def _margins_chunk(q, mdl: FeasibleModel):
     with np.errstate(divide="ignore"):
         force_in = np.where(aS > 0, Fv / np.where(aS > 0, aS, 1.0), np.inf)
     max_force = np.where(band, force_in, need(awx, awy, wz))
+    # outside the cone of unbounded chambers no force bound produces the wrench
+    producible = np.where(band, zsign * D * vz - avx - avy, zsign * D * wz - awx - awy) >= 0
+    max_force = np.where(producible, max_force, np.inf)
     # clearance, targets, limits
     px, py, pz = (np.stack([pt[c] for pt in pts], 1) for c in range(3))  # (B, 2n) each
     rows = [_signed_distance(px, py, pz, box) for box in mdl.obstacles]
@@ -266,7 +269,8 @@ def _margins_chunk(q, mdl: FeasibleModel):
 def margins(q, mdl: FeasibleModel, chunk: int = CHUNK) -> dict:
     """The :class:`pccjax.Margins` fields of configurations q (B, 3n) (paper chart) as a
     dict of arrays: actuation (B, n), clearance (B, n_obs + n_sph, 2n), target (B, n_t),
-    limits (B, 3n), max_force (B, n)."""
+    limits (B, 3n), max_force (B, n) (``inf`` where no force bound produces the wrench:
+    outside the cone of unbounded chambers, or sin(theta) exactly 0)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     parts = [_margins_chunk(q[s], mdl) for s in _chunks(q.shape[0], chunk)]
     return {k: np.concatenate([pt[k] for pt in parts]) for k in parts[0]}

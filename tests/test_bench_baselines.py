@@ -23,18 +23,23 @@ OBSTACLES = [([0.5, -0.2, 0.0], [0.9, 0.2, 2.0]), ([-0.3, 0.6, 1.0], [0.3, 1.2, 
 SPHERES = [([0.0, -0.8, 1.5], 0.3)]
 TARGETS = [([-1.0, -0.2, 1.5], [-0.6, 0.2, 2.0]), ([-3.0, -3.0, -3.0], [3.0, 3.0, 3.0])]
 TOL = 1e-9
+# the paper robot's segment 2 is inside the vacuum cone from theta_2 = 2.8 up to pi here
+# (finite force needs, crossing singular_force = 1e4 N below pi; tests/test_body_force.py)
+BAND_Q = np.array([5.489, 2.968, -0.044, 4.812, 2.0, -0.436, 0.462, 0.442, -0.066])
 
 
 def _configurations(robot, n, seed):
-    """Uniform in the limits, plus straight and nearly straight segments and
-    segments on both sides of the singular band's edge near theta = pi."""
+    """Uniform in the limits, plus straight and nearly straight segments and a
+    segment on both sides of the singular band's edge below theta = pi (the second
+    segment of BAND_Q, inside the vacuum cone from theta = 2.8 up to pi)."""
     rng = np.random.default_rng(seed)
     lo, hi = np.asarray(robot.q_lower), np.asarray(robot.q_upper)
     q = rng.uniform(lo, hi, (n, lo.shape[0]))
     q[:10, 1::3] = 0.0
     q[10:40, 1::3] *= 10.0 ** rng.uniform(-9, -1, (30, 1))
-    d = 10.0 ** np.linspace(-6, -1.5, 40)
-    q[40:80, 1] = math.pi + np.where(np.arange(40) % 2, d, -d)
+    if lo.shape[0] == 9:
+        q[40:80] = BAND_Q
+        q[40:80, 4] = math.pi - 10.0 ** np.linspace(-6, -0.7, 40)
     return q
 
 
@@ -47,8 +52,11 @@ def _assert_margins_agree(lib, fast):
     for k, a in lib.items():
         b = fast[k]
         assert a.shape == b.shape, k
+        assert np.array_equal(np.isinf(a), np.isinf(b)), k  # max_force: inf where no bound produces the wrench
+        fin = np.isfinite(a)
+        a, b = a[fin], b[fin]
         scale = np.maximum(1.0, np.abs(a))
-        assert np.all(np.abs(a - b) <= TOL * scale), (k, np.max(np.abs(a - b) / scale))
+        assert np.all(np.abs(a - b) <= TOL * scale), (k, np.max(np.abs(a - b) / scale, initial=0.0))
 
 
 @pytest.mark.parametrize(
@@ -65,8 +73,10 @@ def test_fast_margins_equal_config_margins(robot_kw):
     _assert_margins_agree(lib, fast)
     feasible = np.asarray(p.is_feasible(p.Margins(**lib)))
     assert np.array_equal(nfast.verdicts(q, nfast.feasible_model(robot, scenario))[0], feasible)
-    if not robot_kw:  # the paper's robot: the band decides some of these verdicts
-        band = lib["max_force"][40:80, 0] > float(scenario.singular_force)
+    if not robot_kw:  # the paper's robot: both sides of the band's edge are compared
+        force = lib["max_force"][40:80, 1]
+        assert np.isfinite(force).all()
+        band = force > float(scenario.singular_force)
         assert band.any() and (~band).any()
 
 
@@ -98,7 +108,10 @@ def test_fast_inclusion_equals_check_inclusion_on_its_samples():
         assert bool(getattr(lib, k)) == fast[k], k
     assert np.array_equal(np.asarray(lib.reached), fast["reached"])
     assert abs(float(lib.worst_margin) - fast["worst_margin"]) <= TOL * max(1.0, abs(fast["worst_margin"]))
-    assert abs(float(lib.max_force) - fast["max_force"]) <= TOL * fast["max_force"]
+    if np.isinf(fast["max_force"]):  # some sample's wrench is outside the cone
+        assert np.isinf(float(lib.max_force))
+    else:
+        assert abs(float(lib.max_force) - fast["max_force"]) <= TOL * fast["max_force"]
 
 
 def test_fast_dynamics_equal_library():
@@ -106,7 +119,7 @@ def test_fast_dynamics_equal_library():
     mdl = nfast.dynamics_model(robot)
     rng = np.random.default_rng(2)
     q = _configurations(robot, 200, 2)
-    q[40:80, 1] = rng.uniform(0, 2 * math.pi, 40)  # no need for the band here
+    q[40:80] = rng.uniform(np.asarray(robot.q_lower), np.asarray(robot.q_upper), (40, 9))  # no band here
     q[0, 1::3] = 0.0  # straight in the paper's chart: phi rows dropped
     qd, tau = rng.normal(size=q.shape), rng.normal(size=q.shape)
     # one executable for all five (one compilation)
