@@ -10,6 +10,18 @@ growth, the grown box's after it; a box holding theta = pi or 2 pi fails) cut of
 any violation they find
 (:func:`cut_violations`), or shrink the box back towards the anchor box.
 
+The budget is spent in *evaluation equivalents*, one margin evaluation of one
+configuration (:func:`pccjax.config_margins`) costing 1. With ``costs=``
+:data:`EVALUATION_COSTS` every model evaluation counts at its measured cost: the IK of
+the anchors (``"ik_step"`` per IK step and start), the margin evaluations of the
+samples, anchors, slab tests and final checks (1 each) and the value-and-gradient
+evaluations of the projected-gradient searches (``"gradient_step"`` each); the costs
+are measured ratios of compute time (``benchmarks/bench_search.py`` re-measures them).
+The default for now, :data:`CHECKS`, is the earlier accounting (the IK uncounted, a
+gradient step one check), kept so that budgets chosen for it give the same boxes.
+Either way :class:`GrowResult` reports the work in its own units (``work``) and what
+was charged for each kind of it (``counts``); ``n_evaluated`` is their total.
+
 The driver passes one explicit state (:class:`_Search`: the box, the counters, the
 index of the next random draw and the :class:`Budget`) through named phases:
 anchors (:func:`_ik_anchors`, :func:`_anchor_box`), growth (:func:`_grow_rounds` or
@@ -50,7 +62,8 @@ class GrowResult(NamedTuple):
       n_checked: slab tests run (candidate extensions checked).
       n_accepted: slab tests passed.
       status: :class:`pccjax.Status`, ``FOUND`` or ``ANCHOR_INFEASIBLE``.
-      n_evaluated: configurations evaluated (the checks used, the budget's unit).
+      n_evaluated: the budget spent, in evaluation equivalents (module docstring):
+        ``sum(counts.values())``.
       anchor_lb, anchor_ub: (3n,) the starting box (hull of the anchors).
       n_repairs: shrinks made by the final check (cuts and bisection steps).
       max_force: the largest chamber force [N] needed by the points of the returned
@@ -58,6 +71,23 @@ class GrowResult(NamedTuple):
       anchor: (3n,) the configuration the search chose as its anchor when it was given
         none (no anchor, target configuration or target box): the feasible sample
         of the limits with the largest margin; None otherwise.
+      counts: what each kind of work was charged, in evaluation equivalents
+        (:data:`KINDS`). With a ``costs`` dict (e.g. :data:`EVALUATION_COSTS`):
+        ``"ik"`` ``= work["ik_steps"] * costs["ik_step"]``, ``"samples"`` ``=
+        work["samples"]``, ``"gradient"`` ``= work["gradient_steps"] *
+        costs["gradient_step"]`` and ``"final"`` ``= work["final_samples"] +
+        work["final_gradient_steps"] * costs["gradient_step"]`` (:func:`work_cost`).
+        With :data:`CHECKS`: ``"ik"`` 0, a slab test ``n_slab`` samples and
+        ``2 n_pgd`` gradient, a final check ``n_samples + n_points + n_gradient``.
+      work: the work in its own units (:data:`WORK`): ``"ik_steps"`` (IK steps times
+        starts; each start's tip evaluations, the 8 of its choice of start, the first and
+        the last, count as one more step), ``"samples"`` (margin evaluations outside the
+        final checks: anchor samples, IK solutions, anchors, slab samples and the last
+        point of each gradient search), ``"gradient_steps"`` (value-and-gradient
+        evaluations of the slab tests' gradient searches: ``steps + 1`` per start),
+        ``"final_samples"`` (margin evaluations of the final checks: samples, corners,
+        face centres, aligned points and the gradient searches' last points, twice) and
+        ``"final_gradient_steps"`` (their value-and-gradient evaluations).
     """
 
     q_lb: np.ndarray
@@ -72,16 +102,85 @@ class GrowResult(NamedTuple):
     n_repairs: int
     max_force: float = float("nan")
     anchor: np.ndarray | None = None
+    counts: dict | None = None
+    work: dict | None = None
+
+
+# evaluation equivalents (compute time relative to one margin evaluation of one
+# configuration) of the work that is not a margin evaluation, measured by
+# benchmarks/bench_search.py (float64, 1024 configurations per vmapped call, same
+# process; 2 shared CPU cores, so the spread of repeated runs is given):
+# - "gradient_step": a value-and-gradient of one family's margin as the gradient
+#   search runs it (vmapped over starts with a batched family index, so both
+#   families' branches run): 1.9-3.1 margin evaluations with up to two obstacles,
+#   3.0-4.3 in the five-plate cubby (fig7_c);
+# - "ik_step": one step of constrained_ik (tip Jacobian, 12 trial tips, the 3x3
+#   solves): 3.3-6.3 (the IK does not see the obstacles, the margins do, so the ratio
+#   is lowest with many obstacles).
+# Charged: the typical values rounded up (the cubby's gradient steps are undercharged
+# by up to a third; benchmarks/bench_search.py prints the measured ratios beside).
+EVALUATION_COSTS = {"gradient_step": 3, "ik_step": 5}
+# the accounting before these costs (grow_box's default for now, so that budgets
+# chosen for it keep their boxes): the IK not counted, a slab test n_slab + 2 n_pgd, a
+# final check n_samples + n_points + n_gradient (Certificate's counts); the gradient
+# searches' last values and the final checks' force evaluations not counted
+CHECKS = "checks"
+DEFAULT_COSTS = CHECKS
+WORK = ("ik_steps", "samples", "gradient_steps", "final_samples", "final_gradient_steps")
+KINDS = ("ik", "samples", "gradient", "final")
+_UNCOUNTED_IK = {"gradient_step": 1, "ik_step": 0}  # CHECKS' prices where they are per unit
+
+
+def _check_costs(costs):
+    """``costs`` validated: :data:`CHECKS` or a dict of positive ints with the keys of
+    :data:`EVALUATION_COSTS` (None: :data:`DEFAULT_COSTS`)."""
+    if costs is None:
+        costs = DEFAULT_COSTS
+    if isinstance(costs, str) and costs == CHECKS:
+        return CHECKS
+    if not isinstance(costs, dict) or set(costs) != set(EVALUATION_COSTS):
+        raise ValueError(f"costs: expected {CHECKS!r} or a dict with the keys {sorted(EVALUATION_COSTS)}, "
+                         f"got {costs!r}")
+    return {k: positive_int(f"costs[{k!r}]", v) for k, v in costs.items()}
+
+
+def work_cost(work: dict, costs: dict) -> dict:
+    """The cost by kind (:data:`KINDS`, evaluation equivalents) of work by unit
+    (:data:`WORK`) at ``costs`` (:data:`EVALUATION_COSTS`' keys)."""
+    g = costs["gradient_step"]
+    return {"ik": work["ik_steps"] * costs["ik_step"], "samples": work["samples"],
+            "gradient": work["gradient_steps"] * g,
+            "final": work["final_samples"] + work["final_gradient_steps"] * g}
 
 
 class Budget(NamedTuple):
-    """Configurations a search may evaluate (``total``) and has evaluated (``spent``)."""
+    """Evaluation equivalents a search may spend (``total``) and has spent
+    (``spent``); what it was spent on (``kinds``: :data:`KINDS` order) and the work done
+    in its units (``work``: :data:`WORK` order)."""
 
     total: int
     spent: int = 0
+    kinds: tuple = (0,) * len(KINDS)
+    work: tuple = (0,) * len(WORK)
 
-    def pay(self, cost: int) -> "Budget":
-        return self._replace(spent=self.spent + int(cost))
+    def pay(self, cost: int = 0, *, kinds: dict | None = None, **work: int) -> "Budget":
+        """The budget with ``cost`` (or the ``kinds`` dict's costs by :data:`KINDS`
+        name; a plain ``cost`` is a ``"samples"`` one) more spent, and ``work``
+        (units by :data:`WORK` name) done."""
+        kinds = {"samples": int(cost)} if kinds is None else kinds
+        for names, given in ((KINDS, kinds), (WORK, work)):
+            unknown = set(given) - set(names)
+            if unknown:
+                raise ValueError(f"Budget.pay: unknown {sorted(unknown)}")
+        spent = tuple(c + int(kinds.get(k, 0)) for k, c in zip(KINDS, self.kinds))
+        done = tuple(w + int(work.get(k, 0)) for k, w in zip(WORK, self.work))
+        return self._replace(spent=self.spent + sum(int(v) for v in kinds.values()), kinds=spent, work=done)
+
+    def kinds_dict(self) -> dict:
+        return dict(zip(KINDS, (int(c) for c in self.kinds)))
+
+    def work_dict(self) -> dict:
+        return dict(zip(WORK, (int(w) for w in self.work)))
 
     def affords(self, cost: int, keep: int = 0) -> bool:
         """Whether ``cost`` more leaves at least ``keep`` of the total unspent."""
@@ -106,14 +205,17 @@ class _Setup(NamedTuple):
     hi: np.ndarray
     n_slab: int
     n_pgd: int
-    test_cost: int  # configurations one slab test evaluates
+    test_work: dict  # the work of one slab test (WORK units)
+    test_cost: int  # its cost in evaluation equivalents
     n_final: int
     final_starts: int
     final_pgd_steps: int
     final_corners: bool
-    final_cost: int  # most configurations one final check evaluates
+    final_cost: int  # the most one final check costs (evaluation equivalents)
     final_reserve: int
     budget: int  # n_check_budget (the default priced by _setup)
+    costs: dict | str  # CHECKS, EVALUATION_COSTS or the caller's
+    ik_steps: int
 
 
 class _Search(NamedTuple):
@@ -129,6 +231,18 @@ class _Search(NamedTuple):
     draws: int = 0
 
 
+def _charge(setup: _Setup, st: _Search, checks: dict | None = None, **work) -> _Search:
+    """The state with ``work`` (:data:`WORK` units) paid for at ``setup.costs``
+    (:data:`CHECKS`: ``checks``, costs by kind, where that accounting does not price
+    the work per unit)."""
+    full = {k: work.get(k, 0) for k in WORK}
+    if setup.costs == CHECKS:
+        kinds = work_cost(full, _UNCOUNTED_IK) if checks is None else checks
+    else:
+        kinds = work_cost(full, setup.costs)
+    return st._replace(budget=st.budget.pay(kinds=kinds, **work))
+
+
 def _test(setup: _Setup, st: _Search, t_lo, t_hi):
     """One slab test of the box ``[t_lo, t_hi]``: (passed, worst margin, where,
     reached (n_t,), state)."""
@@ -137,8 +251,8 @@ def _test(setup: _Setup, st: _Search, t_lo, t_hi):
     w, q, rch = slab_test(setup.robot, setup.padded, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
                            setup.n_slab, setup.n_pgd)
     ok = w >= 0
-    st = st._replace(budget=st.budget.pay(setup.test_cost), n_tests=st.n_tests + 1, n_pass=st.n_pass + ok,
-                     draws=st.draws + 1)
+    st = _charge(setup, st, checks=dict(samples=setup.n_slab, gradient=2 * setup.n_pgd), **setup.test_work)
+    st = st._replace(n_tests=st.n_tests + 1, n_pass=st.n_pass + ok, draws=st.draws + 1)
     return ok, w, q, rch[: setup.scenario.n_targets], st
 
 
@@ -152,7 +266,12 @@ def _final_check(setup: _Setup, st: _Search, b_lb, b_ub):
     c = certify_box(jax.random.fold_in(setup.key, st.draws), setup.robot, setup.scenario, (b_lb, b_ub),
                     n_samples=setup.n_final, block_size=setup.n_final, n_starts=setup.final_starts,
                     pgd_steps=setup.final_pgd_steps, corners=setup.final_corners)
-    return c, st._replace(budget=st.budget.pay(c.n_samples + c.n_points + c.n_gradient), draws=st.draws + 1)
+    starts = c.n_gradient // (setup.final_pgd_steps + 1)  # certify_box counts steps + 1 per start
+    # the gradient search's value-and-gradients; its last points' values and their
+    # forces (certify_box evaluates both) beside the samples and the points
+    st = _charge(setup, st, checks=dict(final=c.n_samples + c.n_points + c.n_gradient),
+                 final_samples=c.n_samples + c.n_points + 2 * starts, final_gradient_steps=c.n_gradient)
+    return c, st._replace(draws=st.draws + 1)
 
 
 # --------------------------------------------------------------------------- anchors
@@ -161,7 +280,7 @@ def _final_check(setup: _Setup, st: _Search, b_lb, b_ub):
 _tips_jit = jax.jit(jax.vmap(tip_position, in_axes=(None, 0)))
 
 
-def _ik_candidates(robot, scenario, key, t, bases, n_starts):
+def _ik_candidates(robot, scenario, key, t, bases, n_starts, steps: int):
     """IK solutions (inside the limits) with the tip at target box t's centre, from
     starts near the base anchors (theta nudged off 0, where the paper chart is
     singular; the straight segments bent towards the target, the best of 8
@@ -180,22 +299,24 @@ def _ik_candidates(robot, scenario, key, t, bases, n_starts):
                               c[:, 0::3])
         tips = np.asarray(_tips_jit(robot, jnp.asarray(c, dtype=robot.dtype)))
         q0[j] = c[np.argmin(np.sum((tips - x) ** 2, axis=1))]
-    res = constrained_ik(robot, (lo, hi), np.repeat(x[None, :], n_starts, axis=0), q0, steps=60, tol=1e-6)
+    res = constrained_ik(robot, (lo, hi), np.repeat(x[None, :], n_starts, axis=0), q0, steps=steps, tol=1e-6)
     return np.asarray(res.q, dtype=np.float64)[np.asarray(res.reached)]
 
 
 def _ik_anchors(setup: _Setup, st: _Search, anchors: list, n_ik_starts: int, max_hull_tests: int):
     """For each target box, a feasible IK solution whose hull with the anchors so far
     passes a slab test (smallest hull first, at most ``max_hull_tests`` tried; every
-    evaluation counted): (anchors, state)."""
+    evaluation counted, the IK's ``n_ik_starts * (ik_steps + 1)`` steps included):
+    (anchors, state)."""
     anchors = list(anchors)
     ik_key = jax.random.fold_in(setup.key, 2**31 - 1)
     for t in range(setup.scenario.n_targets):
-        cands = _ik_candidates(setup.robot, setup.scenario, ik_key, t, anchors, n_ik_starts)
+        cands = _ik_candidates(setup.robot, setup.scenario, ik_key, t, anchors, n_ik_starts, setup.ik_steps)
+        st = _charge(setup, st, ik_steps=n_ik_starts * (setup.ik_steps + 1))
         if not cands.shape[0]:
             continue
         act, clear, _, _ = eval_points(setup.robot, setup.padded, cands)
-        st = st._replace(budget=st.budget.pay(cands.shape[0]))
+        st = _charge(setup, st, samples=cands.shape[0])
         cands = cands[np.minimum(act, clear) >= 0]
         base = np.stack(anchors) if anchors else cands[:1]
         size = [np.sum((np.maximum(base.max(0), q) - np.minimum(base.min(0), q)) ** 2) for q in cands]
@@ -214,7 +335,7 @@ def _anchor_box(setup: _Setup, st: _Search, anchors: list):
     A = np.stack(anchors)
     a_lb, a_ub = np.clip(A.min(axis=0), setup.lo, setup.hi), np.clip(A.max(axis=0), setup.lo, setup.hi)
     act, clear, rch, _ = eval_points(setup.robot, setup.padded, A)
-    st = st._replace(budget=st.budget.pay(A.shape[0]))
+    st = _charge(setup, st, samples=A.shape[0])
     anchors_ok = bool(np.all(np.minimum(act, clear) >= 0))
     reached = rch[:, : setup.scenario.n_targets].any(axis=0)
     ok_box, _, _, rch_box, st = _test(setup, st, a_lb, a_ub)
@@ -348,12 +469,24 @@ def _repair(setup: _Setup, st: _Search, a_lb, a_ub, a_check, max_repairs: int, n
 # --------------------------------------------------------------------------- driver
 
 
-def _costs(m: int, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners):
-    """(slab test, final check) costs in configurations: what one slab test and at most
-    what one final check evaluates (certify_box's counts)."""
+def _costs(m: int, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners, costs):
+    """(slab test work, its cost, the most a final check costs), costs in evaluation
+    equivalents: a slab test evaluates ``n_slab`` samples, then (``n_pgd > 0``) one
+    gradient search per family of ``n_pgd + 1`` value-and-gradients and a last value;
+    a final check (certify_box's work) its samples, points and at most
+    ``final_starts`` searches per family of ``final_pgd_steps + 1`` value-and-gradients,
+    each start's last point evaluated twice (value, force)."""
     n_points = (2**m if final_corners else 0) + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
-    final_cost = n_final + n_points + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
-    return n_slab + 2 * n_pgd, final_cost
+    searches = 2 * final_starts if final_pgd_steps else 0
+    final_work = dict(final_samples=n_final + n_points + 2 * searches,
+                      final_gradient_steps=searches * (final_pgd_steps + 1))
+    test_work = dict(samples=n_slab + (2 if n_pgd else 0), gradient_steps=2 * (n_pgd + 1) if n_pgd else 0)
+    if costs == CHECKS:
+        final_cost = n_final + n_points + 2 * final_starts * (final_pgd_steps + 1) if n_final else 0
+        return test_work, n_slab + 2 * n_pgd, final_cost
+    zero = dict.fromkeys(WORK, 0)
+    final_cost = sum(work_cost({**zero, **final_work}, costs).values()) if n_final else 0
+    return test_work, sum(work_cost({**zero, **test_work}, costs).values()), final_cost
 
 
 def _given_anchors(setup: _Setup, anchor, m: int) -> list:
@@ -386,7 +519,7 @@ def _sampled_anchor(setup: _Setup, st: _Search):
     qs = np.asarray(draw_block(key, jnp.asarray(setup.lo, dtype=dtype), jnp.asarray(setup.hi, dtype=dtype),
                                jnp.asarray(0, dtype=jnp.uint32), block=ANCHOR_SAMPLES), dtype=np.float64)
     act, clear, _, force = eval_points(setup.robot, setup.padded, qs)
-    st = st._replace(budget=st.budget.pay(ANCHOR_SAMPLES))
+    st = _charge(setup, st, samples=ANCHOR_SAMPLES)
     feasible = np.minimum(act, clear) >= 0
     if not np.any(feasible):
         return None, st
@@ -395,20 +528,50 @@ def _sampled_anchor(setup: _Setup, st: _Search):
     return qs[int(np.argmax(np.where(feasible, score, -np.inf)))], st
 
 
-def _no_box(st: _Search, m: int, a_lb=None, a_ub=None, anchor=None) -> GrowResult:
+def _tallies(setup: _Setup, st: _Search) -> dict:
+    """GrowResult's ``counts`` and ``work``."""
+    return dict(counts=st.budget.kinds_dict(), work=st.budget.work_dict())
+
+
+def _no_box(setup: _Setup, st: _Search, m: int, a_lb=None, a_ub=None, anchor=None) -> GrowResult:
     nan = np.full((m,), np.nan)
     return GrowResult(nan, nan.copy(), -np.inf, st.n_tests, st.n_pass, Status.ANCHOR_INFEASIBLE, st.budget.spent,
-                      nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0, anchor=anchor)
+                      nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0, anchor=anchor,
+                      **_tallies(setup, st))
+
+
+def _prices(robot: Robot, scenario: Scenario, anchor, *, n_slab, n_pgd, n_final, final_reserve, final_starts,
+            final_pgd_steps, n_ik_starts, max_hull_tests, final_corners, costs, ik_steps) -> dict:
+    """What :func:`grow_box`'s work costs (evaluation equivalents) with these options:
+    ``test`` one slab test, ``final`` at most one final check, ``anchors`` at most the
+    anchor box (IK, candidates, hull tests, anchors, its slab test), ``need`` what a
+    budget must pay for (the anchor box and ``1 + final_reserve`` final checks)."""
+    m = 3 * robot.n_segments
+    test_work, test_cost, final_cost = _costs(m, n_slab, n_pgd, n_final, final_starts, final_pgd_steps,
+                                              final_corners, costs)
+    n_t = scenario.n_targets
+    # the anchors' cost: IK, its solutions and hull tests per target box, the anchor points, the anchor box
+    ik = 0 if costs == CHECKS else n_ik_starts * (ik_steps + 1) * costs["ik_step"]
+    anchor_cost = (n_t * (ik + n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
+                   + scenario.n_target_configurations + n_t + test_cost)
+    if anchor is None and not n_t and not scenario.n_target_configurations:
+        anchor_cost += ANCHOR_SAMPLES + 1
+    need = anchor_cost + (1 + final_reserve) * final_cost
+    return dict(test=test_cost, test_work=test_work, final=final_cost, anchors=anchor_cost, ik=n_t * ik, need=need,
+                default_budget=need + GROWTH_TESTS * test_cost)
 
 
 def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_slab, n_pgd, n_final, final_reserve,
-           final_starts, final_pgd_steps, n_ik_starts, max_hull_tests, final_corners) -> _Setup:
+           final_starts, final_pgd_steps, n_ik_starts, max_hull_tests, final_corners, costs=None,
+           ik_steps=60) -> _Setup:
     """Validates :func:`grow_box`'s inputs and prices its work: the :class:`_Setup`.
 
     Raises:
       ValueError: a bad option, or a budget that cannot pay for the anchor box and
         ``1 + final_reserve`` final checks.
     """
+    costs = _check_costs(costs)
+    ik_steps = positive_int("ik_steps", ik_steps)
     n_slab = positive_int("n_slab", n_slab)
     n_pgd = positive_int("n_pgd", n_pgd, 0)
     n_final = positive_int("n_final", n_final, 0)
@@ -417,23 +580,20 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_s
     final_pgd_steps = positive_int("final_pgd_steps", final_pgd_steps, 0)
     n_ik_starts = positive_int("n_ik_starts", n_ik_starts)
     m = 3 * robot.n_segments
-    test_cost, final_cost = _costs(m, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners)
-    n_t = scenario.n_targets
-    # the anchors' cost: IK candidates and hull tests per target box, the anchor points, the anchor box
-    anchor_cost = (n_t * (n_ik_starts + max_hull_tests * test_cost) + (anchor is not None)
-                   + scenario.n_target_configurations + n_t + test_cost)
-    if anchor is None and not n_t and not scenario.n_target_configurations:
-        anchor_cost += ANCHOR_SAMPLES + 1
-    need = anchor_cost + (1 + final_reserve) * final_cost
+    pr = _prices(robot, scenario, anchor, n_slab=n_slab, n_pgd=n_pgd, n_final=n_final, final_reserve=final_reserve,
+                 final_starts=final_starts, final_pgd_steps=final_pgd_steps, n_ik_starts=n_ik_starts,
+                 max_hull_tests=max_hull_tests, final_corners=final_corners, costs=costs, ik_steps=ik_steps)
+    anchor_cost, final_cost, need = pr["anchors"], pr["final"], pr["need"]
     if n_check_budget is None:  # the default: what the checks need and room for GROWTH_TESTS slab tests
-        n_check_budget = need + GROWTH_TESTS * test_cost
+        n_check_budget = pr["default_budget"]
     n_check_budget = positive_int("n_check_budget", n_check_budget)
     if n_check_budget < need:
         raise ValueError(f"n_check_budget: {n_check_budget} does not pay for the anchor box ({anchor_cost} "
-                         f"configurations at most) and 1 + final_reserve = {1 + final_reserve} final checks of "
-                         f"{final_cost} (n_final + 2^(3n) corners + face centres + aligned points + gradient "
-                         f"steps): {need} in all; "
-                         f"raise it or lower n_final, final_starts or final_pgd_steps")
+                         f"evaluation equivalents at most, {pr['ik']} of them IK) and 1 + final_reserve = "
+                         f"{1 + final_reserve} final checks of {final_cost} (n_final + 2^(3n) corners + face "
+                         f"centres + aligned points + gradient steps, costs {costs!r}): {need} in "
+                         f"all; raise it or lower n_final, final_starts or final_pgd_steps (or n_ik_starts, "
+                         f"ik_steps)")
     if np.shape(scenario.q_lower) != (m,):
         raise ValueError(f"scenario: limits have {np.shape(scenario.q_lower)[0]} entries for a "
                          f"{robot.n_segments}-segment robot (expected {m})")
@@ -442,9 +602,9 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, *, n_check_budget, n_s
     setup = _Setup(
         robot=robot, scenario=scenario,
         padded=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)),
-        key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_cost=test_cost, n_final=n_final,
-        final_starts=final_starts, final_pgd_steps=final_pgd_steps, final_corners=final_corners,
-        final_cost=final_cost, final_reserve=final_reserve, budget=n_check_budget,
+        key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_work=pr["test_work"], test_cost=pr["test"],
+        n_final=n_final, final_starts=final_starts, final_pgd_steps=final_pgd_steps, final_corners=final_corners,
+        final_cost=final_cost, final_reserve=final_reserve, budget=n_check_budget, costs=costs, ik_steps=ik_steps,
     )
     return setup
 
@@ -469,13 +629,15 @@ def grow_box(
     n_ik_starts: int = 16,
     max_hull_tests: int = 4,
     final_corners: bool = True,
+    ik_steps: int = 60,
+    costs: dict | None = None,
 ) -> GrowResult:
     """A large feasible box grown from a feasible anchor, face by face (module docstring).
 
     The anchor box is the bounding box of ``anchor`` (if given), the scenario's
     target configurations and, for each target box, an IK solution reaching its centre
-    (:func:`pccjax.constrained_ik` from ``n_ik_starts`` starts, the IK itself not
-    counted as checks), feasible and with the smallest hull with the other anchors
+    (:func:`pccjax.constrained_ik` from ``n_ik_starts`` starts of ``ik_steps`` steps;
+    counted with a ``costs`` dict), feasible and with the smallest hull with the other anchors
     that passes a test. With none of these, the anchor is the feasible one of
     :data:`ANCHOR_SAMPLES` uniform samples of the limits with the largest scale-free
     margin (counted; reported as ``GrowResult.anchor``). The anchor box must pass a
@@ -501,20 +663,24 @@ def grow_box(
     growth stops while the budget still pays for ``final_reserve`` more. Then the grown
     box is checked and repaired (:func:`cut_violations`, at most ``max_repairs`` cuts,
     then at most ``n_shrink`` bisection steps towards the anchor box). Every
-    evaluation — IK candidates, slab tests and final checks — counts against
-    ``n_check_budget``, and no test or check starts that the budget cannot pay for, so
+    evaluation — the IK, its solutions, the anchors, slab samples, gradient steps and
+    final checks — counts against ``n_check_budget`` in evaluation equivalents (with
+    ``costs=EVALUATION_COSTS``: a margin evaluation 1, a gradient step
+    ``costs["gradient_step"]``, an IK step ``costs["ik_step"]``; the default
+    :data:`CHECKS` leaves the IK uncounted and counts a gradient step as one; module
+    docstring), and no test or check starts that the budget cannot pay for, so
     ``n_evaluated <= n_check_budget``; when it is spent the last box that passed a
     final check is returned (at worst the anchor box). A ``FOUND`` box has passed its
-    final check.
+    final check. :func:`grow_prices` tells what a budget must pay for.
 
     Args:
       key: a PRNG key.
       robot, scenario: the robot and the scenario.
       anchor: optional (3n,) feasible configuration the box must contain.
-      n_check_budget: configurations the search may evaluate, final checks included
-        (must pay for the anchors and ``1 + final_reserve`` final checks; a
-        ``ValueError`` says how much that is). Default (None): exactly that plus
-        :data:`GROWTH_TESTS` slab tests.
+      n_check_budget: evaluation equivalents the search may spend, IK and final
+        checks included (must pay for the anchors and ``1 + final_reserve`` final
+        checks; a ``ValueError`` says how much that is). Default (None): exactly that
+        plus :data:`GROWTH_TESTS` slab tests.
       n_slab: samples per slab test (static shape).
       n_pgd: gradient steps per family after each slab test's samples.
       n_bisect: bisection steps per face (``"greedy"``); the smallest step is
@@ -532,35 +698,40 @@ def grow_box(
       final_corners: whether the final checks evaluate the ``2^(3n)`` corners
         (:func:`pccjax.certify_box`'s ``corners``; ``False`` for budgets that cannot
         pay for them: 512 configurations per check for three segments).
+      ik_steps: steps of each IK start.
+      costs: the accounting: :data:`CHECKS` (the default, :data:`DEFAULT_COSTS`) or
+        the evaluation equivalents of a gradient step and an IK step, a dict with
+        the keys of :data:`EVALUATION_COSTS` (positive ints), e.g. that one.
 
     Returns:
-      :class:`GrowResult` (``n_evaluated`` counts every evaluated configuration).
+      :class:`GrowResult` (``n_evaluated``: the evaluation equivalents spent, by kind
+      in ``counts``, the work in its units in ``work``).
     """
     if schedule not in SCHEDULES:
         raise ValueError(f"schedule: must be one of {SCHEDULES}, got {schedule!r}")
     setup = _setup(key, robot, scenario, anchor, n_check_budget=n_check_budget, n_slab=n_slab, n_pgd=n_pgd,
                    n_final=n_final, final_reserve=final_reserve, final_starts=final_starts,
                    final_pgd_steps=final_pgd_steps, n_ik_starts=n_ik_starts, max_hull_tests=max_hull_tests,
-                   final_corners=final_corners)
+                   final_corners=final_corners, costs=costs, ik_steps=ik_steps)
     n_bisect = positive_int("n_bisect", n_bisect, 0)
     max_repairs = positive_int("max_repairs", max_repairs, 0)
     n_shrink = positive_int("n_shrink", n_shrink, 0)
     n_ik_starts = positive_int("n_ik_starts", n_ik_starts)
-    m, n_t = 3 * robot.n_segments, scenario.n_targets
+    m = 3 * robot.n_segments
     anchors = _given_anchors(setup, anchor, m)
     st = _Search(None, None, Budget(setup.budget))
     found = None
-    if not anchors and not n_t:
+    if not anchors and not scenario.n_targets:
         found, st = _sampled_anchor(setup, st)
         if found is None:
-            return _no_box(st, m)
+            return _no_box(setup, st, m)
         anchors = [found]
     anchors, st = _ik_anchors(setup, st, anchors, n_ik_starts, max_hull_tests)
     if not anchors:
-        return _no_box(st, m)
+        return _no_box(setup, st, m)
     ok, a_lb, a_ub, a_check, st = _anchor_box(setup, st, anchors)
     if not ok:
-        return _no_box(st, m, a_lb, a_ub, found)
+        return _no_box(setup, st, m, a_lb, a_ub, found)
     st = st._replace(lb=a_lb.copy(), ub=a_ub.copy())
     faces = sorted(((i, side) for i in range(m) for side in (0, 1)), key=lambda f: -_room(setup, st, f))
     grow = _grow_greedy if schedule == "greedy" else _grow_rounds
@@ -571,4 +742,25 @@ def grow_box(
         force = c.max_force
     d = st.ub - st.lb
     return GrowResult(st.lb, st.ub, float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,
-                      a_lb, a_ub, n_repairs, force, found)
+                      a_lb, a_ub, n_repairs, force, found, **_tallies(setup, st))
+
+
+def grow_prices(robot: Robot, scenario: Scenario, anchor=None, **options) -> dict:
+    """What :func:`grow_box` with these keyword ``options`` (its defaults otherwise)
+    costs, in evaluation equivalents: ``test`` one slab test, ``final`` at most one
+    final check, ``anchors`` at most the anchor box (``ik`` of it the IK), ``need`` the
+    least ``n_check_budget`` it accepts and ``default_budget`` its default (``need``
+    plus :data:`GROWTH_TESTS` slab tests)."""
+    import inspect
+
+    params = inspect.signature(grow_box).parameters
+    opts = {k: v.default for k, v in params.items() if v.kind is inspect.Parameter.KEYWORD_ONLY}
+    unknown = set(options) - set(opts)
+    if unknown:
+        raise TypeError(f"grow_prices: unknown options {sorted(unknown)}")
+    opts.update(options)
+    keys = ("n_slab", "n_pgd", "n_final", "final_reserve", "final_starts", "final_pgd_steps", "n_ik_starts",
+            "max_hull_tests", "final_corners", "ik_steps")
+    pr = _prices(robot, scenario, anchor, costs=_check_costs(opts["costs"]), **{k: opts[k] for k in keys})
+    pr.pop("test_work")
+    return pr

@@ -69,6 +69,13 @@ def pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
     of the certification share one executable per scenario shape; callers
     pass :data:`PGD_STARTS` starts (see :func:`pgd_search`). Step k of ``steps``
     moves by ``eta0 (eta1 / eta0)^(k / (steps - 1))`` of the box's widths.
+
+    Work per start (what :func:`pccjax.grow_box` counts): ``steps + 1``
+    value-and-gradients (two at the start: before the loop and in its first
+    iteration; one at each of the next ``steps - 1`` points) and one value (the last
+    point). ``families`` is batched, so ``lax.switch`` runs both families'
+    branches for every start: a value-and-gradient costs about two to three margin
+    evaluations (``pccjax._grow.EVALUATION_COSTS``).
     """
     width = q_ub - q_lb
     span = jnp.maximum(steps - 1, 1).astype(q_lb.dtype)
@@ -133,7 +140,8 @@ def slab_samples(robot, scenario, key, lo, hi, *, n: int):
 def slab_test(robot, scenario, key, lo, hi, n: int, pgd_steps: int):
     """Test of a box by n samples, then ``pgd_steps`` projected-gradient steps from the
     worst sample of each constraint family: (worst margin, where, reached (n_t,)) as
-    host values."""
+    host values. Work: ``n`` margin evaluations, and with ``pgd_steps > 0`` two
+    searches of :func:`pgd` (``pgd_steps + 1`` value-and-gradients and one value each)."""
     w, q, starts, reached = slab_samples(robot, scenario, key, lo, hi, n=n)
     w, q = float(w), np.asarray(q, dtype=np.float64)
     if pgd_steps:
