@@ -7,6 +7,9 @@ Commands:
   track      a tracking task of the full pipeline (``--task square|box``).
   certify    certify a box written by ``feasible`` (its ``metrics.json``).
   model      evaluate the model of the paper's robot at a configuration.
+  readme     regenerate README.md's generated blocks (results and performance tables,
+             the main-job time, the findings) from ``results/`` and
+             ``benchmarks/results/``; ``--check`` fails when the README is stale.
 
 ``reproduce``, ``feasible``, ``track`` and ``certify`` run the scripts of the
 repository's ``experiments/`` folder (found next to the package in a clone, in the
@@ -221,12 +224,32 @@ def _setup(args) -> str:
     return "float32" if args.float32 else "float64"
 
 
+def _readme_sources_for_reproduce(args):
+    """``reproduce --readme``: the README's results blocks read ``results/`` (full size)
+    and ``results/small/`` (small size); a run elsewhere, or of a subset, cannot refresh
+    them. Checked before anything runs. Returns (Sources, names of the blocks to refresh)."""
+    from ._readme import FULL_SIZE_BLOCKS, Sources
+
+    if not Path(args.readme).is_file():
+        raise FileNotFoundError(f"--readme: no such file: {args.readme}")
+    if args.only:
+        raise ValueError("--readme: needs the whole main job (no --only)")
+    out = Path(args.out).resolve()
+    if args.size == "full" and out == Path("results").resolve():
+        return Sources(results=Path(args.out)), FULL_SIZE_BLOCKS
+    if args.size == "small" and out == Path("results/small").resolve():
+        return Sources(small=Path(args.out)), ("results-small",)
+    raise ValueError(f"--readme: the README's results blocks read results/ (--size full) and results/small/ "
+                     f"(--size small); --out {args.out} at --size {args.size} is neither")
+
+
 def _cmd_reproduce(args) -> int:
-    dtype = _setup(args)
     names = EXPERIMENTS if not args.only else tuple(args.only.split(","))
     for name in names:
         if name not in EXPERIMENTS:
             raise ValueError(f"--only: unknown experiment {name!r} (choose from {', '.join(EXPERIMENTS)})")
+    readme = _readme_sources_for_reproduce(args) if args.readme else None
+    dtype = _setup(args)
     experiments_dir()  # a missing folder fails here, before any output
     summary = {}
     for name in names:
@@ -238,6 +261,32 @@ def _cmd_reproduce(args) -> int:
     write_json_atomic(Path(args.out) / "summary.json", {"dtype": dtype, "size": args.size, "experiments": summary})
     _write_text_atomic(Path(args.out) / "summary.md", results_table(Path(args.out), names, summary, dtype, args.size))
     print(f"wrote {Path(args.out)}/<experiment>/metrics.json and figures; summary in {Path(args.out) / 'summary.json'}")
+    if readme is not None:
+        from ._readme import update
+
+        src, blocks = readme
+        changed = update(Path(args.readme), src, only=blocks)
+        print(f"{args.readme}: block(s) {', '.join(changed) or 'none'} rewritten from {args.out}/")
+    return 0
+
+
+def _cmd_readme(args) -> int:
+    from ._readme import Sources, stale, update
+
+    src = Sources(results=Path(args.results), small=Path(args.small) if args.small else None, bench=Path(args.bench))
+    readme = Path(args.readme)
+    if not readme.is_file():
+        raise FileNotFoundError(f"--readme: no such file: {readme}")
+    if args.check:
+        names = stale(readme.read_text(), src)
+        if names:
+            print(f"pccjax readme: {readme} is stale: block(s) {', '.join(names)} differ from {src.results}/, "
+                  f"{src.small_dir}/ and {src.bench}/ (run `pccjax readme`)", file=sys.stderr)
+            return 1
+        print(f"{readme}: every generated block matches the files")
+        return 0
+    changed = update(readme, src)
+    print(f"{readme}: block(s) {', '.join(changed) or 'none'} rewritten" if changed else f"{readme}: up to date")
     return 0
 
 
@@ -298,7 +347,21 @@ def build_parser() -> argparse.ArgumentParser:
     _common_flags(r, "results")
     r.add_argument("--size", choices=("small", "full"), default="full")
     r.add_argument("--only", default="", help="comma-separated subset of " + ",".join(EXPERIMENTS))
+    r.add_argument("--readme", nargs="?", const="README.md", default=None, metavar="README",
+                   help="after the run, rewrite the README's results blocks from it (default README.md; needs "
+                        "--out results at --size full, or --out results/small at --size small, and no --only)")
     r.set_defaults(func=_cmd_reproduce)
+
+    g = sub.add_parser("readme", help="regenerate README.md's generated blocks from results/ and benchmarks/results/")
+    g.add_argument("--check", action="store_true",
+                   help="write nothing; exit 1 naming the stale blocks when the README differs from the files")
+    g.add_argument("--readme", default="README.md")
+    g.add_argument("--results", default="results", help="full-size results of `pccjax reproduce` (default results)")
+    g.add_argument("--small", default=None,
+                   help="small-size results, `pccjax reproduce --size small --out results/small` "
+                        "(default <results>/small)")
+    g.add_argument("--bench", default="benchmarks/results", help="benchmark JSON files (default benchmarks/results)")
+    g.set_defaults(func=_cmd_readme)
 
     f = sub.add_parser("feasible", help="certified feasible box of a scenario file (TOML)")
     f.add_argument("--scenario", required=True)
