@@ -206,6 +206,26 @@ def head(data, size=SHORT):
     return MotionData(t=data.t[:size], q=data.q[:size], f=data.f[:size], qd=qd)
 
 
+def test_rollout_recovers_two_parameters_short(train):
+    """The default method in the default tier, kept short: mass and bending stiffness
+    (30 and 25 % off; the other parameters at their true values) from two 50-step
+    windows of the closed-loop record, noise free, by Levenberg-Marquardt. The
+    record comes from the closed loop (PD + allocation), the loss plays its forces
+    back open loop, so the true values give a zero loss and nothing else does.
+    Measured: converged in 5 Jacobian evaluations, both within 3e-12 (relative)."""
+    start = TRUE.replace(mass=NOMINAL.mass, bend_stiffness=NOMINAL.bend_stiffness)
+    res = fit_parameters(start, head(train, 2 * WINDOW + 1), params=("mass", "bend_stiffness"),
+                         method="rollout", window=WINDOW, optimizer=LM, steps=20)
+    assert res.status.converged, res.status
+    for name in ("mass", "bend_stiffness"):
+        fitted, true = float(getattr(res.robot, name)[0]), float(getattr(TRUE, name)[0])
+        assert fitted == pytest.approx(true, rel=1e-6), (name, fitted, true, res.status)
+    for name in ("axial_stiffness", "bend_damping", "axial_damping"):  # not fitted: kept
+        assert float(getattr(res.robot, name)[0]) == float(getattr(TRUE, name)[0])
+    assert res.status.grad_evals <= 10, res.status
+    assert res.losses[0] > 1e10 * res.losses[-1]
+
+
 # The rollout tests are in the slow tier: the forward-mode Jacobian of the rollout
 # compiles in 30-45 s at O0 on the 2 loaded cores, and at O0 one evaluation
 # (4 windows of 50 steps, 5 tangents) takes 1-4 s, about 25x the optimised build's
