@@ -30,7 +30,9 @@ SIZES = ("small", "full")
 GROW = {"small": dict(schedule="rounds", n_bisect=10, final_starts=4, final_pgd_steps=40),
         "full": dict(schedule="rounds", n_bisect=10)}
 CERTIFY_BLOCK = {"small": 2**9, "full": 2**12}
-GROW_BUDGET = {"small": 16_000, "full": 100_000}
+# in evaluation equivalents (grow_box's default accounting: IK and gradient steps at
+# their measured cost); the small size pays for the anchors, five final checks and some growth
+GROW_BUDGET = {"small": 40_000, "full": 100_000}
 
 
 def grow_options(size: str) -> dict:

@@ -17,8 +17,9 @@ the anchors (``"ik_step"`` per IK step and start), the margin evaluations of the
 samples, anchors, slab tests and final checks (1 each) and the value-and-gradient
 evaluations of the projected-gradient searches (``"gradient_step"`` each); the costs
 are measured ratios of compute time (``benchmarks/bench_search.py`` re-measures them).
-The default for now, :data:`CHECKS`, is the earlier accounting (the IK uncounted, a
-gradient step one check), kept so that budgets chosen for it give the same boxes.
+This is the default. ``costs=`` :data:`CHECKS` is the earlier accounting (the IK
+uncounted, a gradient step one check), kept so that budgets chosen for it give the
+same boxes.
 Either way :class:`GrowResult` reports the work in its own units (``work``) and what
 was charged for each kind of it (``counts``); ``n_evaluated`` is their total.
 
@@ -120,12 +121,12 @@ class GrowResult(NamedTuple):
 # Charged: the typical values rounded up (the cubby's gradient steps are undercharged
 # by up to a third; benchmarks/bench_search.py prints the measured ratios beside).
 EVALUATION_COSTS = {"gradient_step": 3, "ik_step": 5}
-# the accounting before these costs (grow_box's default for now, so that budgets
-# chosen for it keep their boxes): the IK not counted, a slab test n_slab + 2 n_pgd, a
+# the accounting before these costs (kept as an option, ``costs="checks"``, so that a
+# budget chosen for it keeps its box): the IK not counted, a slab test n_slab + 2 n_pgd, a
 # final check n_samples + n_points + n_gradient (Certificate's counts); the gradient
 # searches' last values and the final checks' force evaluations not counted
 CHECKS = "checks"
-DEFAULT_COSTS = CHECKS
+DEFAULT_COSTS = EVALUATION_COSTS
 WORK = ("ik_steps", "samples", "gradient_steps", "final_samples", "final_gradient_steps")
 KINDS = ("ik", "samples", "gradient", "final")
 _UNCOUNTED_IK = {"gradient_step": 1, "ik_step": 0}  # CHECKS' prices where they are per unit
@@ -699,9 +700,10 @@ def grow_box(
         (:func:`pccjax.certify_box`'s ``corners``; ``False`` for budgets that cannot
         pay for them: 512 configurations per check for three segments).
       ik_steps: steps of each IK start.
-      costs: the accounting: :data:`CHECKS` (the default, :data:`DEFAULT_COSTS`) or
-        the evaluation equivalents of a gradient step and an IK step, a dict with
-        the keys of :data:`EVALUATION_COSTS` (positive ints), e.g. that one.
+      costs: the accounting: the evaluation equivalents of a gradient step and an IK
+        step, a dict with the keys of :data:`EVALUATION_COSTS` (positive ints; default
+        :data:`DEFAULT_COSTS` = :data:`EVALUATION_COSTS`, the measured ratios), or
+        :data:`CHECKS` (the earlier accounting).
 
     Returns:
       :class:`GrowResult` (``n_evaluated``: the evaluation equivalents spent, by kind

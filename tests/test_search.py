@@ -204,7 +204,7 @@ def test_certify_validates_inputs():
 def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
     budget = 14000  # 5 final checks of 2^11 + 47 points + 8 x 41 gradient steps (2423 each), ~1900 for the growth
     g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**11,
-                 final_starts=4, final_pgd_steps=40)
+                 final_starts=4, final_pgd_steps=40, costs="checks")  # the budget's arithmetic: one check each
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
     assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
     assert np.all(g.q_lb >= np.asarray(SCEN.q_lower)) and np.all(g.q_ub <= np.asarray(SCEN.q_upper))
@@ -312,7 +312,8 @@ def test_certify_without_corners_and_a_small_budget_growth():
     # the budget's arithmetic: the anchor costs 1 + (16 + 2 x 8) = 33, a final check
     # without corners 64 + 39 + 2 x 2 x 11 = 147 (+ 8 corners for one segment), and three
     # of them must be affordable: 474 without corners, 498 with them
-    opts = dict(n_slab=16, n_pgd=8, n_final=64, final_starts=2, final_pgd_steps=10, final_reserve=2)
+    opts = dict(n_slab=16, n_pgd=8, n_final=64, final_starts=2, final_pgd_steps=10, final_reserve=2,
+                costs="checks")  # the arithmetic above: a gradient step one check, the IK uncounted
     budget = 490
     g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, final_corners=False, **opts)
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
@@ -356,7 +357,7 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     final = 2**13 + 15 + 32 + 8 * 41  # one final check: samples, box and aligned points, gradient steps
     budget = 400 + 6 * final  # the anchor box's check, the grown box's, 4 bisection steps
     g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
-                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5)
+                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5, costs="checks")
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
     assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
     assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)

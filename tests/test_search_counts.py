@@ -90,7 +90,7 @@ def test_prices_by_hand():
     anchors = ik + 4 + 2 * test + 1 + 1 + test  # IK, its solutions, 2 hull tests; the configuration, reach, box
     assert pr == dict(test=test, final=final, anchors=anchors, ik=ik, need=anchors + 3 * final,
                       default_budget=anchors + 3 * final + _grow.GROWTH_TESTS * test)
-    old = grow_prices(ONE, SCEN, **OPTS)  # CHECKS: what the earlier accounting charged
+    old = grow_prices(ONE, SCEN, **OPTS, costs="checks")  # what the earlier accounting charged
     assert old["test"] == 16 + 2 * 4 and old["final"] == 64 + 47 + 2 * 1 * 6 and old["ik"] == 0
 
 
@@ -129,14 +129,15 @@ def test_budget_never_exceeded_and_the_least_budget(monkeypatch):
 
 
 @pytest.mark.slow
-def test_default_accounting_reports_the_uncounted_ik(monkeypatch):
-    """The default (CHECKS, the earlier accounting): the IK is done and reported in
-    ``work`` but charged nothing; a gradient step is charged as one check."""
-    assert _grow.DEFAULT_COSTS == CHECKS
+def test_checks_accounting_reports_the_uncounted_ik(monkeypatch):
+    """``costs="checks"`` (the earlier accounting; the default is EVALUATION_COSTS): the
+    IK is done and reported in ``work`` but charged nothing; a gradient step is charged
+    as one check."""
+    assert _grow.DEFAULT_COSTS == EVALUATION_COSTS
     rc = _Recount(monkeypatch)
-    price = grow_prices(ONE, SCEN, **OPTS)
+    price = grow_prices(ONE, SCEN, **OPTS, costs=CHECKS)
     budget = price["need"] + 12 * price["test"]
-    g = grow_box(jax.random.key(0), ONE, SCEN, n_check_budget=budget, **OPTS)
+    g = grow_box(jax.random.key(0), ONE, SCEN, n_check_budget=budget, **OPTS, costs=CHECKS)
     assert g.status == Status.FOUND and g.work == rc.work and g.work["ik_steps"] == 44
     _check_counts(g, CHECKS, budget)
     assert g.counts["ik"] == 0
