@@ -236,9 +236,9 @@ def _readme_sources_for_reproduce(args):
         raise ValueError("--readme: needs the whole main job (no --only)")
     out = Path(args.out).resolve()
     if args.size == "full" and out == Path("results").resolve():
-        return Sources(results=Path(args.out)), FULL_SIZE_BLOCKS
+        return Sources(), FULL_SIZE_BLOCKS  # the folders as `pccjax readme` names them
     if args.size == "small" and out == Path("results/small").resolve():
-        return Sources(small=Path(args.out)), ("results-small",)
+        return Sources(), ("results-small",)
     raise ValueError(f"--readme: the README's results blocks read results/ (--size full) and results/small/ "
                      f"(--size small); --out {args.out} at --size {args.size} is neither")
 

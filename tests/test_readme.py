@@ -208,7 +208,8 @@ class _CopyExperiment:
     def run(self, out, seed, size):
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        m = json.loads((ROOT / "results" / self.name / "metrics.json").read_text())
+        folder = ROOT / "results" / ("small" if size == "small" else "")
+        m = json.loads((folder / self.name / "metrics.json").read_text())
         (out / "metrics.json").write_text(json.dumps(m))
         return m
 
@@ -232,4 +233,17 @@ def test_reproduce_readme_refreshes_the_results_blocks(tmp_path, monkeypatch, ca
     old = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(before)}
     new = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(after)}
     assert [n for n in old if old[n] != new[n]] == ["results-run"]
+    assert cli.main(["readme", "--check"]) == 0
+
+
+def test_reproduce_readme_at_the_small_size_refreshes_the_small_table(tmp_path, monkeypatch, capsys):
+    _copy_sources(tmp_path)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(cli, "load_experiment", _CopyExperiment)
+    before = (tmp_path / "README.md").read_text()
+    assert cli.main(["reproduce", "--no-cache", "--size", "small", "--out", "results/small", "--readme"]) == 0
+    after = (tmp_path / "README.md").read_text()
+    old = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(before)}
+    new = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(after)}
+    assert [n for n in old if old[n] != new[n]] == ["results-small"]  # its wall times
     assert cli.main(["readme", "--check"]) == 0
