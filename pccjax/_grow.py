@@ -290,7 +290,9 @@ def _ik_candidates(robot, scenario, key, t, bases, n_starts, steps: int):
     m = lo.size
     box = np.asarray(scenario.targets[t], dtype=np.float64)
     x = 0.5 * (box[0] + box[1])
-    u = np.asarray(jax.random.uniform(jax.random.fold_in(key, t), (n_starts, m), dtype=jnp.float64))
+    # JAX's default float (float64 with x64, float32 without: no truncation warning)
+    u = np.asarray(jax.random.uniform(jax.random.fold_in(key, t), (n_starts, m), dtype=jnp.zeros(()).dtype),
+                   dtype=np.float64)
     q0 = lo[None, :] + (hi - lo)[None, :] * (0.1 + 0.8 * u)  # away from theta = 0 and the limits
     nudge = np.tile([0.0, 0.05, 0.0], m // 3)
     for j, b in enumerate(bases[: n_starts // 2]):
