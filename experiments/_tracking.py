@@ -19,9 +19,17 @@ import _common
 
 # Per size: motion timing [s], step [s] and the simulated horizon [s]:
 # every task of a size is simulated over the same horizon (the last waypoint held
-# after the path ends), so that all rollouts of a size share one compilation
+# after the path ends, at least the longer task's path: the square's 12.8 s at the
+# small size), so that all rollouts of a size share one compilation. The small size
+# keeps the full size's moves (2 s each) and shortens only the dwells: the motion,
+# and so the forces it needs, are the full size's. With 1 s moves (4x the reference
+# accelerations) the vacuum chambers' one-sided cone cannot produce the wrench that
+# decelerates the tip into the walled box of Fig. 9: 1323 of 8000 steps saturated
+# and 2.8 cm RMS tip error, 400x the full size's 0.07 mm, on either size's box
+# (the full size's box at 1 s moves: 2.8 cm; the small size's box at 2 s moves:
+# 0.07 mm); dt = 2e-3 is no way out (the square task saturates at 90 % of its steps)
 SIZES = {
-    "small": dict(move_time=1.0, dwell_time=0.4, dt=1e-3, horizon=8.0),
+    "small": dict(move_time=2.0, dwell_time=0.4, dt=1e-3, horizon=13.0),
     "full": dict(move_time=2.0, dwell_time=1.0, dt=1e-3, horizon=17.0),
 }
 SCENARIOS = Path(__file__).resolve().parent / "scenarios"
