@@ -153,9 +153,10 @@ def test_is_a_pytree_and_changing_values_does_not_recompile():
     robot = p.make_robot(1)
     sc = make_scenario(robot, obstacles=[([0, 0, 0], [1, 1, 1])], targets=[([0, 0, 0], [1, 1, 2])])
     leaves, treedef = jax.tree.flatten(sc)
-    assert len(leaves) == 7
+    assert len(leaves) == 8  # 7 arrays and the singular band's force
     back = jax.tree.unflatten(treedef, leaves)
     np.testing.assert_array_equal(back.obstacles, sc.obstacles)
+    assert (back.clearance, back.body_points) == (sc.clearance, sc.body_points)
     traces = []
 
     @jax.jit
@@ -167,4 +168,6 @@ def test_is_a_pytree_and_changing_values_does_not_recompile():
     sc2 = sc.replace(obstacles=np.array([[[0, 0, 0], [2, 2, 2]]]))
     assert float(f(sc2)) == 10.0  # 6 + 4
     assert len(traces) == 1
+    assert float(f(sc.replace(singular_force=50.0))) == 7.0 and len(traces) == 1  # a leaf: no retrace
+    assert float(f(sc.replace(clearance="body"))) == 7.0 and len(traces) == 2  # static: retraced
     assert sc.astype(jnp.float32).obstacles.dtype == jnp.float32
