@@ -38,9 +38,9 @@ SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 N_TRIALS = N_CHECK = 100 if SMALL else 1000
 N_CERTIFY = 2**12 if SMALL else 1_000_000
 BLOCK = 2**9 if SMALL else 2**12  # samples per device call: the final checks and the certification share it
-# grow_box's budget counts its final checks too: a tenth of Alg. 1's at the full size,
-# at the small one what five cheaper final checks need plus a few slab tests
-GROW = (dict(n_check_budget=16000, n_final=BLOCK, final_starts=4, final_pgd_steps=40) if SMALL
+# grow_box's budget counts every evaluation (IK, gradient steps at their measured cost, final checks),
+# a tenth of Alg. 1's nominal checks at the full size, at the small one the anchors, five final checks and some growth
+GROW = (dict(n_check_budget=40000, n_final=BLOCK, final_starts=4, final_pgd_steps=40) if SMALL
         else dict(n_check_budget=N_TRIALS * N_CHECK // 10, n_final=BLOCK))
 
 # %% [markdown]
