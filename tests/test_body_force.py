@@ -265,25 +265,26 @@ def test_band_edge_is_continuous_with_finite_differences_on_both_sides(singular_
     assert not np.any(feas[(ts > edge) & (ts < 2 * math.pi - edge)])
 
 
+@pytest.mark.parametrize("variant", ["curvature", pytest.param("paper", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("theta", [math.pi, 2 * math.pi, math.pi - 1e-6, math.pi - 1e-9, math.pi + 1e-9])
-def test_at_and_near_pi_infeasible_finite_values_and_gradients(theta):
-    """At pi and 2 pi exactly (and just off pi): infeasible, margins finite and about
-    -Delta F, gradients finite, in both variants and in the fused kernel; the
-    margins of the other segments are those of the configuration."""
+def test_at_and_near_pi_infeasible_finite_values_and_gradients(theta, variant):
+    """At pi and 2 pi exactly (and just off pi): infeasible, margins finite and below
+    -Delta F / 2, max_force above the band, gradients finite, in each variant and in
+    the fused kernel."""
     sc = p.make_scenario(ROBOT, obstacles=OBSTACLES)
     q = jnp.array([0.3, 0.5, -0.2, 1.0, theta, -0.2, 0.0, 0.4, -0.1])
-    for variant in ("curvature", "paper"):
-        m = p.config_margins(ROBOT, sc, q, variant=variant)
-        assert not bool(p.is_feasible(m))
-        a = float(m.actuation[1])
-        assert np.isfinite(a) and a < -0.5 * 0.2 * sc.singular_force
-        assert float(m.max_force[1]) > sc.singular_force
-        for leaf in m[:4]:
-            assert np.isfinite(np.asarray(leaf)).all()
-        g = jax.grad(lambda x: p.min_margin(p.config_margins(ROBOT, sc, x, variant=variant)))(q)
-        assert np.isfinite(np.asarray(g)).all()
-        fused = _FUSED(ROBOT, padded_for_evaluation(sc), q, variant)
-        np.testing.assert_allclose(fused.actuation, m.actuation, rtol=1e-10, atol=1e-9)
+    # one variant per case: the paper's is in the slow tier (it compiles everything again)
+    m = p.config_margins(ROBOT, sc, q, variant=variant)
+    assert not bool(p.is_feasible(m))
+    a = float(m.actuation[1])
+    assert np.isfinite(a) and a < -0.5 * 0.2 * sc.singular_force
+    assert float(m.max_force[1]) > sc.singular_force
+    for leaf in m[:4]:
+        assert np.isfinite(np.asarray(leaf)).all()
+    g = jax.grad(lambda x: p.min_margin(p.config_margins(ROBOT, sc, x, variant=variant)))(q)
+    assert np.isfinite(np.asarray(g)).all()
+    fused = _FUSED(ROBOT, padded_for_evaluation(sc), q, variant)
+    np.testing.assert_allclose(fused.actuation, m.actuation, rtol=1e-10, atol=1e-9)
 
 
 def test_fig6b_like_configuration_needs_more_than_a_bound_and_is_rejected_by_it():
