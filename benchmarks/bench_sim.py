@@ -3,20 +3,26 @@
 Scenario: the paper's robot (3 segments, vacuum, gravity), PD + compensation (eq. 17)
 with :func:`pccjax.default_gains`, optimal allocation, RK4 with zero-order hold,
 dt = 1 ms, a 2 s horizon (2000 steps), regulation from rest near the straight pose to
-a feasible constant reference. Measured in one run:
+a feasible constant reference. Float64. Measured in one run:
 
-- compile time of each executable, separately (``jit(...).lower(...).compile()``);
+- compile time of each executable, separately (``jit(...).lower(...).compile()``;
+  for the gradients also the Python tracing and lowering alone);
 - 1 robot: one rollout;
 - B robots (default 100) in one ``vmap``, the batch sharded over the host devices
   (``XLA_FLAGS=--xla_force_host_platform_device_count=2``, set below unless
   ``XLA_FLAGS`` is already set) so that both cores work; every robot has its own
   masses and initial state;
 - the gradient of a tracking loss of the B-robot rollout with respect to every
-  robot's parameters (reverse mode through the ``jax.checkpoint``-ed scan), timed
-  over ``--grad-seconds`` (default 0.2 s, to keep the default run near 3 minutes:
-  the gradient's compilation alone takes about 2 minutes) and compared per step
-  with the forward rollout (both costs are linear in the horizon;
-  ``--grad-seconds 2`` measures the full 2 s gradient);
+  robot's parameters, by both reverse passes of :func:`pccjax.simulate`:
+  ``gradient="autodiff"`` (JAX's reverse mode through the ``jax.checkpoint``-ed scan,
+  the default and the reference) and ``gradient="adjoint"`` (the reverse pass per RK4
+  stage of ``pccjax/_adjoint.py``), their agreement (largest difference over the
+  largest magnitude, per parameter array), each timed over ``--grad-seconds``
+  (default 0.2 s) and compared per step with the forward rollout (both costs are
+  linear in the horizon; ``--grad-seconds 2`` measures the full 2 s gradients);
+- the same three executables compiled with :func:`pccjax.compiler_options` (XLA's
+  loop emitters, no YNNPACK fusions), for information: the targets are judged with
+  XLA's defaults, as a user's plain ``jax.jit`` gets them;
 - a plain NumPy RK4 loop of the same plant (tests/numpy_reference.py, curvature
   chart, float64) for a few steps from the same state with the same held chamber
   forces, against the JAX plant on the same steps (states compared). The NumPy
@@ -24,11 +30,14 @@ a feasible constant reference. Measured in one run:
   ``sum_nodes w m J^T (J_dot kd)`` with ``J`` by complex step and ``J_dot kd`` by a
   central finite difference of ``J`` along ``kd`` (h = 1e-6).
 
-The 100-robot rollout and the gradient are the shortest of ``--repeats`` (default 2)
-runs after compilation, the other figures one run (no tuning); the machine may be
-shared, so rerun for stable numbers. Run from the repository root:
+The B-robot rollout and the gradients are the shortest of ``--repeats`` (default 3)
+runs after compilation, run in turns (forward, autodiff, adjoint, forward, ...) so
+that a change of the machine's load hits all of them; the other figures are one run.
+The machine may be shared (its load average is printed): only ratios measured in the
+same run compare. Figures go to ``benchmarks/results/bench_sim[.quick].json``. Run
+from the repository root:
 
-    python benchmarks/bench_sim.py            # default, about 3.5 minutes on 2 idle cores
+    python benchmarks/bench_sim.py            # default, about 4 minutes on 2 idle cores
     python benchmarks/bench_sim.py --robots 10 --no-grad
 """
 
@@ -39,7 +48,7 @@ import os
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=2")
 
 import argparse  # noqa: E402
-import platform  # noqa: E402
+import functools  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))  # this checkout's pccjax, not an installed one
@@ -63,11 +72,18 @@ from pccjax._control import (  # noqa: E402
 from pccjax._simulation import simulate  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy_reference as npr  # noqa: E402
+from _report import Report, machine, machine_line  # noqa: E402
 
-TARGET_BATCH_S = 8.0  # 100 robots x 2 s
-TARGET_GRAD_RATIO = 5.0  # gradient / forward
+# issue 3: 100 robots x 2 s, gradient / forward, compile of each executable
+TARGET_BATCH_S = 8.0
+TARGET_GRAD_RATIO = 5.0
 TARGET_COMPILE_S = 10.0
+# issue 18 item 3: the gradient of the closed-loop rollout
+TARGET_GRAD_RATIO_18 = 4.0
+TARGET_GRAD_COMPILE_18_S = 15.0
+GRADIENTS = ("autodiff", "adjoint")
 
 Q_REF = np.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])  # feasible (test_simulation)
 
@@ -90,9 +106,36 @@ def timed(fn, *args, label=None, repeats=1):
 
 
 def compiled(fn, *args, options=None):
+    """(executable, compile time [s], of which Python tracing and lowering [s])."""
     t = time.perf_counter()
-    exe = jax.jit(fn).lower(*args).compile(compiler_options=options)
-    return exe, time.perf_counter() - t
+    lowered = jax.jit(fn).lower(*args)
+    traced = time.perf_counter() - t
+    exe = lowered.compile(compiler_options=options)
+    return exe, time.perf_counter() - t, traced
+
+
+def in_turns(exes, args, repeats):
+    """{name: (output, shortest wall time, process CPU time / wall of that run)} of
+    ``repeats`` runs of every executable, run in turns."""
+    best = {}
+    for _ in range(repeats):
+        for name, exe in exes.items():
+            t, c = time.perf_counter(), time.process_time()
+            out = jax.block_until_ready(exe(*args))
+            wall = time.perf_counter() - t
+            if name not in best or wall < best[name][1]:
+                best[name] = (out, wall, (time.process_time() - c) / wall)
+    return best
+
+
+def agreement(g, ref):
+    """Largest ``max |g - ref| / max |ref|`` over the arrays of two gradients."""
+    out = 0.0
+    for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(ref)):
+        scale = float(jnp.max(jnp.abs(b)))
+        if scale > 0:
+            out = max(out, float(jnp.max(jnp.abs(a - b))) / scale)
+    return out
 
 
 # pccjax.compiler_options(): on CPU, XLA's loop emitters instead of its fusion emitters
@@ -168,19 +211,28 @@ def main():
     ap.add_argument("--grad-seconds", type=float, default=0.2,
                     help="horizon [s] of the timed gradient (its compilation does not depend on it); "
                          "2.0 gives the full 2 s gradient, about 2 minutes more")
-    ap.add_argument("--repeats", type=int, default=2,
-                    help="runs of each 100-robot rollout and gradient after compilation; the shortest is "
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs of each 100-robot rollout and gradient after compilation, in turns; the shortest is "
                          "reported (a single run on this shared VM varied by up to 15 %%)")
+    ap.add_argument("--gradients", default=",".join(GRADIENTS),
+                    help="the reverse passes to time, comma separated (autodiff, adjoint)")
     ap.add_argument("--no-grad", action="store_true", help="skip the gradient (its compilation is the longest part)")
     ap.add_argument("--no-ynn-compare", action="store_true", help="skip the rerun with pccjax.compiler_options() (CPU)")
+    ap.add_argument("--json", default=None, help="where to write the figures (default benchmarks/results/bench_sim.json)")
     args = ap.parse_args()
+    gradients = [g for g in args.gradients.split(",") if g]
+    for g in gradients:
+        if g not in GRADIENTS:
+            ap.error(f"--gradients: unknown {g!r}, expected some of {GRADIENTS}")
     steps = int(round(args.seconds / args.dt))
     nb = args.robots
 
     devices = jax.devices()
-    print("machine:", platform.processor() or platform.machine(), f"| os.cpu_count() = {os.cpu_count()}")
-    print("jax", jax.__version__, "| devices:", devices, "| XLA_FLAGS:", os.environ.get("XLA_FLAGS"))
-    print(f"scenario: paper robot, PD + compensation + allocation, RK4 dt = {args.dt} s, {steps} steps ({args.seconds} s)")
+    info = machine(jax)
+    print(f"pccjax bench_sim | {machine_line(info)}")
+    print(f"scenario: paper robot, PD + compensation + allocation, RK4 dt = {args.dt} s, {steps} steps ({args.seconds} s), float64")
+    quick = args.robots != 100 or args.seconds != 2.0 or args.dt != 1e-3
+    rep = Report("bench_sim", quick, info, "float64")
 
     robot = pj.paper_robot()
     ref = reference_from_paper(jnp.asarray(Q_REF))
@@ -197,21 +249,25 @@ def main():
 
     grad_steps = int(round(args.grad_seconds / args.dt))
 
-    def loss(rs, xs):
-        roll = lambda r, x: simulate(r, controller, x, dt=args.dt, steps=grad_steps, reference=ref)
+    def loss(rs, xs, gradient):
+        roll = lambda r, x: simulate(r, controller, x, dt=args.dt, steps=grad_steps, reference=ref, gradient=gradient)
         traj = jax.vmap(roll)(rs, xs)
         e = traj.k - ref.k
         return jnp.mean(jnp.sum(e * e, axis=-1)) + 1e-4 * jnp.mean(traj.f**2)
 
+    grad_of = {g: jax.grad(functools.partial(loss, gradient=g)) for g in gradients}
+
     results = {}
 
     # 1 robot
-    exe1, c1 = compiled(rollout, robot, x0)
+    exe1, c1, _ = compiled(rollout, robot, x0)
     traj1, t1 = timed(exe1, robot, x0)
     err = float(jnp.abs(traj1.k[-1] - ref.k).max())
     sat = int((~traj1.info.feasible).any(axis=1).sum())
     print(f"\n1 robot x {args.seconds} s: {t1:.2f} s wall ({1e6 * t1 / steps:.0f} us/step), compile {c1:.1f} s"
           f"  [final |k - k_ref| = {err:.1e}, saturated steps {sat}, max f = {float(traj1.f.max()):.1e} N]")
+    rep.figure("one_robot_us_per_step", 1e6 * t1 / steps, "us/step", "1 robot, wall time per step, one run")
+    rep.figure("one_robot_compile_s", c1, "s", "1-robot rollout compile time (XLA defaults)")
 
     # B robots, sharded over the host devices
     mesh = jax.make_mesh((len(devices),), ("batch",), axis_types=(jax.sharding.AxisType.Auto,))
@@ -221,35 +277,74 @@ def main():
     robots_s = jax.device_put(robots, shard)
     x0_s = jax.device_put(x0_batch, shard)
     batched = jax.vmap(rollout)
-    exeb, cb = compiled(batched, robots_s, x0_s)
-    trajb, tb = timed(exeb, robots_s, x0_s, label="batch", repeats=args.repeats)
+    exes, compile_s, traced_s = {}, {}, {}
+    exes["forward"], compile_s["forward"], traced_s["forward"] = compiled(batched, robots_s, x0_s)
+    if not args.no_grad:
+        for g in gradients:
+            exes[g], compile_s[g], traced_s[g] = compiled(grad_of[g], robots_s, x0_s)
+    runs = in_turns(exes, (robots_s, x0_s), args.repeats)
+    trajb, tb, cores = runs["forward"]
+    cb = compile_s["forward"]
     shards = [s.data.shape for s in trajb.k.addressable_shards]
     errb = float(jnp.abs(trajb.k[:, -1] - ref.k).max())
     print(f"{nb} robots x {args.seconds} s (vmap, sharded over {len(devices)} devices, shards {shards}): "
           f"{tb:.2f} s wall ({1e6 * tb / (steps * nb):.1f} us per robot-step; CPU time / wall = "
-          f"{CPU_USE['batch']:.2f} cores), compile {cb:.1f} s  [worst final |k - k_ref| = {errb:.1e}]")
+          f"{cores:.2f} cores), compile {cb:.1f} s  [worst final |k - k_ref| = {errb:.1e}]")
+    rep.figure("batch_s", tb, "s", f"{nb} robots x {args.seconds} s, wall, shortest of {args.repeats}")
+    rep.figure("batch_us_per_robot_step", 1e6 * tb / (steps * nb), "us/robot-step", f"{nb} robots, wall per robot-step")
+    rep.figure("batch_compile_s", cb, "s", f"{nb}-robot rollout compile time (XLA defaults)")
     results.update(batch=tb, compile=max(c1, cb))
 
-    if not args.no_grad:
-        grad = jax.grad(loss)
-        exeg, cg = compiled(grad, robots_s, x0_s)
-        g, tg = timed(exeg, robots_s, x0_s, label="grad", repeats=args.repeats)
-        finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(g))
+    grads = {}
+    for g in gradients if not args.no_grad else ():
+        grads[g], tg, cores = runs[g]
+        finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(grads[g]))
         ratio = (tg / grad_steps) / (tb / steps)  # per step: both are linear in the horizon
-        print(f"gradient of the {nb}-robot loss ({args.grad_seconds} s horizon) wrt every robot's parameters: "
-              f"{tg:.2f} s wall ({1e6 * tg / (grad_steps * nb):.1f} us per robot-step, {CPU_USE['grad']:.2f} cores), "
-              f"compile {cg:.1f} s"
-              f"  [finite: {finite}; per step {ratio:.2f}x the {nb}-robot forward rollout]")
-        results.update(grad_ratio=ratio, compile=max(results["compile"], cg))
-        if CPU_OPTIONS is not None and not args.no_ynn_compare:
-            exeb2, cb2 = compiled(batched, robots_s, x0_s, options=CPU_OPTIONS)
-            _, tb2 = timed(exeb2, robots_s, x0_s, repeats=args.repeats)
-            exeg2, cg2 = compiled(grad, robots_s, x0_s, options=CPU_OPTIONS)
-            g2, tg2 = timed(exeg2, robots_s, x0_s, repeats=args.repeats)
-            same = max(float(jnp.max(jnp.abs(a - b))) for a, b in zip(jax.tree.leaves(g), jax.tree.leaves(g2)))
-            print(f"  same, compiled with pccjax.compiler_options() = {CPU_OPTIONS}: forward {tb2:.2f} s (compile {cb2:.1f} s), gradient "
-                  f"{tg2:.2f} s (compile {cg2:.1f} s), per step {(tg2 / grad_steps) / (tb2 / steps):.2f}x; "
-                  f"gradients agree to {same:.1e}")
+        same = "" if g == "autodiff" or "autodiff" not in grads else \
+            f"; agrees with autodiff to {agreement(grads[g], grads['autodiff']):.1e}"
+        print(f"gradient, {g}, of the {nb}-robot loss ({args.grad_seconds} s horizon) wrt every robot's parameters: "
+              f"{tg:.2f} s wall ({1e6 * tg / (grad_steps * nb):.1f} us per robot-step, {cores:.2f} cores), "
+              f"compile {compile_s[g]:.1f} s (tracing and lowering {traced_s[g]:.1f} s)"
+              f"  [finite: {finite}; per step {ratio:.2f}x the {nb}-robot forward rollout{same}]")
+        rep.figure(f"grad_{g}_s", tg, "s", f"gradient ({g}), {nb} robots x {args.grad_seconds} s, wall, shortest of {args.repeats}")
+        rep.figure(f"grad_{g}_per_step_s", tg / grad_steps, "s/step", f"gradient ({g}) wall time per step")
+        rep.figure("forward_per_step_s", tb / steps, "s/step", f"{nb}-robot forward rollout wall time per step")
+        rep.ratio(f"grad_{g}_over_forward", f"grad_{g}_per_step_s", "forward_per_step_s",
+                  f"per step, {nb} robots, same run (gradient over {grad_steps} steps, forward over {steps})")
+        rep.figure(f"grad_{g}_compile_s", compile_s[g], "s", f"gradient ({g}) compile time (XLA defaults), tracing included")
+        rep.figure(f"grad_{g}_trace_s", traced_s[g], "s", f"gradient ({g}) Python tracing and lowering")
+        rep.check(f"grad_{g}_finite", finite)
+        results[f"grad_ratio_{g}"] = ratio
+        results[f"grad_compile_{g}"] = compile_s[g]
+        results["compile"] = max(results["compile"], compile_s[g])
+    if "autodiff" in grads and "adjoint" in grads:
+        agree = agreement(grads["adjoint"], grads["autodiff"])
+        rep.check("grad_adjoint_vs_autodiff_rel", agree)
+        if not agree <= 1e-9:
+            raise SystemExit(f"the adjoint gradient differs from autodiff's by {agree:.1e} relative (> 1e-9)")
+        rep.ratio("grad_adjoint_over_autodiff", "grad_adjoint_s", "grad_autodiff_s", "same gradient, same run")
+        print(f"  adjoint / autodiff: run {runs['adjoint'][1] / runs['autodiff'][1]:.2f}x, "
+              f"compile {compile_s['adjoint'] / compile_s['autodiff']:.2f}x")
+
+    if CPU_OPTIONS is not None and not args.no_ynn_compare:
+        exes2, c2 = {}, {}
+        exes2["forward"], c2["forward"], _ = compiled(batched, robots_s, x0_s, options=CPU_OPTIONS)
+        for g in grads:
+            exes2[g], c2[g], _ = compiled(grad_of[g], robots_s, x0_s, options=CPU_OPTIONS)
+        runs2 = in_turns(exes2, (robots_s, x0_s), args.repeats)
+        tb2 = runs2["forward"][1]
+        line = f"  same, compiled with pccjax.compiler_options() = {CPU_OPTIONS}: forward {tb2:.2f} s (compile {c2['forward']:.1f} s)"
+        rep.figure("opts_batch_s", tb2, "s", f"{nb} robots x {args.seconds} s with compiler_options(), wall")
+        rep.figure("opts_batch_compile_s", c2["forward"], "s", "forward compile time with compiler_options()")
+        for g in grads:
+            tg2 = runs2[g][1]
+            r2 = (tg2 / grad_steps) / (tb2 / steps)
+            line += (f"; gradient {g} {tg2:.2f} s (compile {c2[g]:.1f} s), per step {r2:.2f}x, "
+                     f"agrees with the default compilation to {agreement(runs2[g][0], grads[g]):.1e}")
+            rep.figure(f"opts_grad_{g}_s", tg2, "s", f"gradient ({g}) with compiler_options(), wall")
+            rep.figure(f"opts_grad_{g}_compile_s", c2[g], "s", f"gradient ({g}) compile time with compiler_options()")
+            rep.figure(f"opts_grad_{g}_ratio", r2, "x", f"gradient ({g}) / forward per step, both with compiler_options()")
+        print(line)
 
     # NumPy RK4 loop of the same plant vs the JAX plant, same held forces
     ns = args.numpy_steps
@@ -261,7 +356,7 @@ def main():
     k_np, kd_np = plant.rk4(k_np0, kd_np0, np.asarray(f_hold), args.dt, ns)
     t_np = time.perf_counter() - t
     open_loop = lambda r, x, f: simulate(r, ConstantForces(f), x, dt=args.dt, steps=ns)
-    exen, cn = compiled(open_loop, robot, x0, f_hold)
+    exen, cn, _ = compiled(open_loop, robot, x0, f_hold)
     trajn, t_jx = timed(exen, robot, x0, f_hold)
     diff = max(float(np.abs(np.asarray(trajn.k[-1]) - k_np).max()), float(np.abs(np.asarray(trajn.kd[-1]) - kd_np).max()))
     print(f"\nNumPy RK4 loop, 1 robot, plant only, {ns} steps: {t_np:.2f} s ({1e3 * t_np / ns:.1f} ms/step); "
@@ -270,14 +365,25 @@ def main():
     print(f"JAX closed loop vs NumPy plant alone, per robot-step: 1 robot {t_np / ns / (t1 / steps):.0f}x, "
           f"{nb} robots {t_np / ns / (tb / (steps * nb)):.0f}x")
 
-    print("\ntargets:")
-    print(f"  {nb} robots x {args.seconds} s <= {TARGET_BATCH_S} s wall: {results['batch']:.2f} s -> "
-          f"{'met' if results['batch'] <= TARGET_BATCH_S else 'NOT met'}")
-    if "grad_ratio" in results:
-        print(f"  gradient <= {TARGET_GRAD_RATIO}x forward: {results['grad_ratio']:.2f}x -> "
-              f"{'met' if results['grad_ratio'] <= TARGET_GRAD_RATIO else 'NOT met'}")
-    print(f"  compile <= {TARGET_COMPILE_S} s (each executable): worst {results['compile']:.1f} s -> "
-          f"{'met' if results['compile'] <= TARGET_COMPILE_S else 'NOT met'}")
+    rep.figure("numpy_ms_per_step", 1e3 * t_np / ns, "ms/step", "NumPy RK4 plant, 1 robot")
+    rep.check("numpy_jax_states_agree", diff)
+
+    print("\ntargets (float64, this machine, XLA defaults):")
+    ok = lambda c: "met" if c else "NOT met"
+    print(f"  issue 3: {nb} robots x {args.seconds} s <= {TARGET_BATCH_S} s wall: {results['batch']:.2f} s -> "
+          f"{ok(results['batch'] <= TARGET_BATCH_S)}")
+    for g in gradients if not args.no_grad else ():
+        r = results[f"grad_ratio_{g}"]
+        print(f"  issue 3: gradient ({g}) <= {TARGET_GRAD_RATIO}x forward: {r:.2f}x -> {ok(r <= TARGET_GRAD_RATIO)}")
+    print(f"  issue 3: compile <= {TARGET_COMPILE_S} s (each executable): worst {results['compile']:.1f} s -> "
+          f"{ok(results['compile'] <= TARGET_COMPILE_S)}")
+    for g in gradients if not args.no_grad else ():
+        r, c = results[f"grad_ratio_{g}"], results[f"grad_compile_{g}"]
+        print(f"  issue 18: gradient ({g}) <= {TARGET_GRAD_RATIO_18}x forward: {r:.2f}x -> {ok(r <= TARGET_GRAD_RATIO_18)}; "
+              f"its compile <= {TARGET_GRAD_COMPILE_18_S} s: {c:.1f} s -> {ok(c <= TARGET_GRAD_COMPILE_18_S)}")
+        rep.check(f"issue18_grad_{g}_ratio_met", r <= TARGET_GRAD_RATIO_18)
+        rep.check(f"issue18_grad_{g}_compile_met", c <= TARGET_GRAD_COMPILE_18_S)
+    print(f"\nfigures written to {rep.write(args.json)}")
 
 
 if __name__ == "__main__":

@@ -14,9 +14,11 @@ each stage's own configuration (the pressures are held, not the generalized
 forces). This is a sampled-data controller at rate ``1/dt``, as on a real robot.
 
 The simulator is a pure function of its array inputs: ``jit``-, ``vmap``- and
-``grad``-able (the step is wrapped in ``jax.checkpoint``, so reverse mode stores
-only the state at every step). Batch over initial states, references or robot
-parameters with ``jax.vmap``.
+``grad``-able. Reverse mode is JAX's through the scan with the step wrapped in
+``jax.checkpoint`` (``gradient="autodiff"``, the default: it stores only the state
+at every step), or the reverse pass per RK4 stage of :mod:`pccjax._adjoint`
+(``gradient="adjoint"``: the same gradient, faster; it stores every stage's state).
+Batch over initial states, references or robot parameters with ``jax.vmap``.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from . import _chain
+from . import _adjoint, _chain
 from ._batching import host_jit
 from ._actuation import alpha_curvature
 from ._control import (
@@ -49,6 +51,8 @@ from ._robot import Robot
 # (k_{-1} = 0) and the step adds dt * sum_s _RK4_B[s] k_s.
 _RK4_A = (0.0, 0.5, 0.5, 1.0)
 _RK4_B = (1.0 / 6.0, 1.0 / 3.0, 1.0 / 3.0, 1.0 / 6.0)
+
+GRADIENTS = ("autodiff", "adjoint")  # simulate(gradient=...)
 
 
 class Trajectory(NamedTuple):
@@ -142,6 +146,13 @@ def rk4_step(robot: Robot, state: State, f, dt) -> State:
     Returns:
       :class:`State` at ``t + dt``.
     """
+    return _rk4(robot, state, f, dt)
+
+
+def _rk4(robot: Robot, state: State, f, dt, stages: bool = False):
+    """:func:`rk4_step`; with ``stages=True`` also the states of stages 2-4,
+    :class:`State` of (3, 3n) arrays (stage 1 is ``state`` itself), for the reverse
+    pass of :mod:`pccjax._adjoint`."""
     k, kd = state
     n = robot.n_segments
     wrench = _local_wrench(robot, f).reshape(n, 3)
@@ -151,15 +162,17 @@ def rk4_step(robot: Robot, state: State, f, dt) -> State:
     def stage(carry, ab):
         acc_k, acc_v, prev_k, prev_v = carry
         a, b = ab
-        dk, dv = _derivative(robot, k + (a * dt) * prev_k, kd + (a * dt) * prev_v, wrench)
-        return (acc_k + b * dk, acc_v + b * dv, dk, dv), None
+        ks, vs = k + (a * dt) * prev_k, kd + (a * dt) * prev_v
+        dk, dv = _derivative(robot, ks, vs, wrench)
+        return (acc_k + b * dk, acc_v + b * dv, dk, dv), ((ks, vs) if stages else None)
 
     z = jnp.zeros_like(k)
-    (acc_k, acc_v, _, _), _ = jax.lax.scan(stage, (z, z, z, z), coef)
-    return State(k + dt * acc_k, kd + dt * acc_v)
+    (acc_k, acc_v, _, _), seen = jax.lax.scan(stage, (z, z, z, z), coef)
+    nxt = State(k + dt * acc_k, kd + dt * acc_v)
+    return (nxt, State(seen[0][1:], seen[1][1:])) if stages else nxt
 
 
-def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference, dt):
+def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference, dt, stages: bool = False):
     """:func:`closed_loop_step` for ``PDController(gains)`` with the exact model
     (``model=None``): the controller shares the first RK4 stage's chain evaluation.
 
@@ -176,6 +189,10 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
     the controller and the first stage, and again, unused, in the last stage); running
     the controller inside the scan under a ``lax.cond`` on the stage index would avoid
     that, but in reverse mode the cond costs more than the duplicated chain.
+
+    With ``stages=True`` it also returns the states of stages 2-4 (:class:`State` of
+    (3, 3n) arrays; stage 1 is ``state``), for the reverse pass of
+    :mod:`pccjax._adjoint`.
     """
     k, kd = state
     n = robot.n_segments
@@ -193,12 +210,16 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
         a_next, b = xs
         dv = chain_accelerations("curvature", robot, segs, dsegs, mw, ks, vs, _applied(robot, ks, wrench))
         k_next, v_next = k + (a_next * dt) * vs, kd + (a_next * dt) * dv
-        return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), None
+        seen = (k_next, v_next) if stages else None
+        return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), seen
 
     z = jnp.zeros_like(k)
     xs = (jnp.asarray(_RK4_A[1:] + (0.0,), dtype), jnp.asarray(_RK4_B, dtype))
-    (acc_k, acc_v, *_), _ = jax.lax.scan(stage, (z, z, k, kd, segs, dsegs), xs)
-    return State(k + dt * acc_k, kd + dt * acc_v), f, info
+    (acc_k, acc_v, *_), seen = jax.lax.scan(stage, (z, z, k, kd, segs, dsegs), xs)
+    nxt = State(k + dt * acc_k, kd + dt * acc_v)
+    if stages:  # the last stage's next point is unused
+        return nxt, f, info, State(seen[0][:3], seen[1][:3])
+    return nxt, f, info
 
 
 def closed_loop_step(robot: Robot, controller, state: State, reference: Reference, t, dt):
@@ -219,11 +240,24 @@ def closed_loop_step(robot: Robot, controller, state: State, reference: Referenc
     derivative) shared between the controller and the first RK4 stage
     (``_pd_closed_loop_step``).
     """
-    if type(controller) is PDController and controller.model is None:
+    return _closed_loop_step(robot, controller, state, reference, t, dt)
+
+
+def _is_fused(controller):
+    """Whether :func:`closed_loop_step` runs the fused PD step for ``controller``."""
+    return type(controller) is PDController and controller.model is None
+
+
+def _closed_loop_step(robot: Robot, controller, state: State, reference: Reference, t, dt, stages: bool = False):
+    """:func:`closed_loop_step`; with ``stages=True`` also the states of RK4 stages 2-4."""
+    if _is_fused(controller):
         # the same computation, the chain evaluation at x_i shared with the first stage
-        return _pd_closed_loop_step(robot, controller.gains, state, reference, dt)
+        return _pd_closed_loop_step(robot, controller.gains, state, reference, dt, stages)
     f, info = controller(robot, t, state, reference)
-    return rk4_step(robot, state, f, dt), f, info
+    if stages:
+        nxt, seen = _rk4(robot, state, f, dt, stages=True)
+        return nxt, f, info, seen
+    return _rk4(robot, state, f, dt), f, info
 
 
 # ---------------------------------------------------------------------------
@@ -341,6 +375,7 @@ def simulate(
     steps: int,
     reference=None,
     t0=0.0,
+    gradient: str = "autodiff",
 ) -> Trajectory:
     """Closed-loop rollout: controller at every step, RK4 plant, zero-order hold.
 
@@ -369,12 +404,26 @@ def simulate(
         ``t_i``); or a pure, jittable function ``t -> Reference`` (e.g. from
         :func:`trajectory_reference`).
       t0: initial time [s].
+      gradient: how reverse mode (``jax.grad``, ``jax.vjp``) differentiates the
+        rollout; the values are the same either way (static).
+
+        - ``"autodiff"`` (default): JAX's reverse mode through the scan, each step
+          rematerialised (``jax.checkpoint``). Every transformation works,
+          forward mode (``jax.jvp``, ``jax.jacfwd``) included.
+        - ``"adjoint"``: a reverse pass written per RK4 stage
+          (:mod:`pccjax._adjoint`): the forward pass also stores the states of
+          every RK4 stage, and the reverse pass goes through each stage's
+          acceleration and chain once, and, with :class:`pccjax.PDController` on
+          the exact model, through the branch the allocation took. Same gradient to
+          round-off, faster to run and to compile; reverse mode only (forward mode
+          raises).
 
     Returns:
       :class:`Trajectory`.
 
     Raises:
-      ValueError: on bad shapes, ``dt <= 0``, ``steps`` not a positive int, or NaN
+      ValueError: on bad shapes, ``dt <= 0``, ``steps`` not a positive int, an
+        unknown ``gradient``, or NaN
         / inf in ``x0`` or reference arrays (checked when concrete, i.e. outside
         ``jit``/``vmap``/``grad`` tracing; traced inputs are checked for shape only
         and a blow-up shows in ``Trajectory.finite``).
@@ -384,6 +433,8 @@ def simulate(
     if isinstance(steps, (bool, np.bool_)) or not isinstance(steps, (int, np.integer)) or steps < 1:
         raise ValueError(f"steps: must be a positive int, got {steps!r}")
     steps = int(steps)
+    if gradient not in GRADIENTS:
+        raise ValueError(f"gradient: must be one of {GRADIENTS}, got {gradient!r}")
     if not callable(controller):
         raise ValueError(f"controller: must be callable, got {type(controller).__name__}")
     m = 3 * robot.n_segments
@@ -397,37 +448,62 @@ def simulate(
     ref_dyn, ref_static = _split(ref)
     return _simulate(
         robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0,
-        ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps,
+        ctrl_static=ctrl_static, ref_static=ref_static, mode=mode, steps=steps, gradient=gradient,
     )
 
 
-def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps):
-    controller = _merge(ctrl_dyn, ctrl_static)
-    ref_src = _merge(ref_dyn, ref_static)
+def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, ref_static, mode, steps, gradient):
     dtype = jnp.result_type(k0, kd0, robot.rest_length)
     state0 = State(k0.astype(dtype), kd0.astype(dtype))
     dt, t0 = dt.astype(dtype), t0.astype(dtype)
+    params = (robot, ctrl_dyn, ref_dyn, dt, t0)
 
-    def reference_at(i, t, sample):
+    def reference_at(params, i, sample):
+        """The reference the controller sees at step ``i``, and ``t_i``."""
+        _, _, ref_dyn, dt, t0 = params
+        t = t0 + i.astype(dtype) * dt
         if mode == "constant":
-            r = ref_src
+            r = _merge(ref_dyn, ref_static)
         elif mode == "samples":
             r = sample
         else:
-            r = as_reference(ref_src(t))
-        return Reference(*(jnp.broadcast_to(jnp.asarray(x, dtype), k0.shape) for x in r))
+            r = as_reference(_merge(ref_dyn, ref_static)(t))
+        return Reference(*(jnp.broadcast_to(jnp.asarray(x, dtype), k0.shape) for x in r)), t
 
-    @jax.checkpoint
-    def step(state, xs):
-        i, sample = xs
-        t = t0 + i.astype(dtype) * dt
-        r = reference_at(i, t, sample)
-        nxt, f, info = closed_loop_step(robot, controller, state, r, t, dt)
-        return nxt, (nxt, f, r, info)
+    def step(params, state, i, sample, stages=False):
+        """``(next_state, f, info, r[, stage states])`` of step ``i``."""
+        robot, ctrl_dyn, _, dt, _ = params
+        r, t = reference_at(params, i, sample)
+        out = _closed_loop_step(robot, _merge(ctrl_dyn, ctrl_static), state, r, t, dt, stages)
+        return out[:3] + (r,) + out[3:]
 
-    idx = jnp.arange(steps)
-    samples = ref_src if mode == "samples" else None
-    _, (states, f, refs, info) = jax.lax.scan(step, state0, (idx, samples))
+    def rollout(params, state0, samples):
+        """``(states, f, refs, info)`` stacked over the steps."""
+
+        @jax.checkpoint
+        def body(state, xs):
+            i, sample = xs
+            nxt, f, info, r = step(params, state, i, sample)
+            return nxt, (nxt, f, r, info)
+
+        return jax.lax.scan(body, state0, (jnp.arange(steps), samples))[1]
+
+    samples = _merge(ref_dyn, ref_static) if mode == "samples" else None
+    if gradient == "autodiff":
+        states, f, refs, info = rollout(params, state0, samples)
+    else:
+        # the same rollout (the same values), with the reverse pass of pccjax._adjoint
+        def control(params, state, r, t):
+            robot, ctrl_dyn = params[:2]
+            return _merge(ctrl_dyn, ctrl_static)(robot, t, state, r)
+
+        gains = (lambda params: _merge(params[1], ctrl_static).gains) if _is_fused(_merge(ctrl_dyn, ctrl_static)) else None
+        problem = _adjoint.Problem(
+            forward=rollout, step=step, reference=reference_at, control=control, gains=gains, steps=steps,
+            wrench=lambda robot, f: _local_wrench(robot, f).reshape(robot.n_segments, 3), applied=_applied,
+            tableau=(_RK4_A, _RK4_B),
+        )
+        states, f, refs, info = _adjoint.rollout(problem, params, state0, samples)
     k = jnp.concatenate([state0.k[None], states.k])
     kd = jnp.concatenate([state0.kd[None], states.kd])
     t = t0 + jnp.arange(steps + 1, dtype=dtype) * dt
@@ -437,7 +513,7 @@ def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, re
 
 # called from the host: compiled with pccjax.compiler_options() (faster to compile and
 # run on CPU); under a transformation the enclosing jit decides
-_simulate = host_jit(_simulate_impl, static_argnames=("ctrl_static", "ref_static", "mode", "steps"))
+_simulate = host_jit(_simulate_impl, static_argnames=("ctrl_static", "ref_static", "mode", "steps", "gradient"))
 
 
 def trajectory_reference(fn: Callable, *, chart: str = "paper"):

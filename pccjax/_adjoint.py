@@ -1,0 +1,391 @@
+"""Reverse pass of the closed-loop rollout, written per RK4 stage
+(``simulate(..., gradient="adjoint")``).
+
+The rollout ``x_{i+1} = Phi(p, x_i, r_i)`` (controller, then one RK4 step with the
+chamber forces held) is a ``jax.custom_vjp``: evaluated alone it is the same scan
+as the autodiff path (so the same values); differentiated, its forward pass also
+stores the states of RK4 stages 2-4 of every step, and its reverse pass runs one
+reverse scan over the steps. Per step, with ``lam`` the cotangent of ``x_{i+1}``::
+
+    x_{i+1} = x + dt sum_s b_s K_s,   K_s = (v_s, a_s),   a_s = acc(X_s, wrench),
+    X_1 = x,   X_{s+1} = x + a_{s+1} dt K_s
+
+    for s = 4 .. 1:   cK_s = dt b_s lam + a_{s+1} dt cX_{s+1}
+                      cX_s = (d acc / d X_s)^T cK_s.v + (0, cK_s.k)   (+ the controller at s = 1)
+
+The stage states are stored, so no stage is integrated twice. Each stage's
+cotangent goes through its acceleration (the implicit form of
+:func:`pccjax._dynamics.chain_accelerations`: one solve with the Cholesky factor of
+``B``, then the transpose of the inverse dynamics), then through the chain of
+frames at the stage's point (:func:`pccjax._chain.segments` and its derivative
+along the velocity). With :class:`pccjax.PDController` on the exact model the
+controller at ``x_i`` (eq. 17 and the allocation) shares the chain of stage 1, as in
+the forward step, so its cotangent joins stage 1's before the one chain reverse
+there; the allocation is differentiated through the branch it took (the closed form
+where the wrench is producible, else the one closest active set), which is what
+automatic differentiation computes with far less work. Everything else is
+``jax.vjp`` of the model's own functions, so the gradient is the derivative of the
+same discrete map as the autodiff path's (equal to round-off).
+
+Memory: the states of every step and stage, ``4 (6n)`` numbers a step.
+Forward-mode differentiation (``jax.jvp``, ``jax.jacfwd``) of this path is not
+available (a ``custom_vjp``): use ``gradient="autodiff"`` for those.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import lax
+
+from . import _chain
+from ._actuation import (
+    SINGULAR_MARGIN,
+    alpha_inv_curvature,
+    chamber_matrix,
+    default_singular_tol,
+    singular_curvature,
+)
+from ._allocation import admissible_margin, force_bounds
+# the allocation's own closed form and active-set helpers: the reverse pass below
+# differentiates the branch the allocation took, with the allocation's formulas
+from ._allocation import _KAPPA, _clip, _closed_form4, _codes_upto2, _eps, _fixed_values
+from ._control import ControlInfo, pd_torque
+from ._dynamics import chain_accelerations, node_weights
+from ._robot import Robot
+
+class Problem(NamedTuple):
+    """The rollout of :func:`pccjax.simulate` as seen by the reverse pass (static).
+
+    ``params`` is ``(robot, ctrl_dyn, ref_dyn, dt, t0)``.
+
+    Attributes:
+      forward: ``(params, state0, samples) -> (states, f, r, info)``, the rollout (the
+        values; it is what runs when nothing is differentiated).
+      step: ``(params, state, i, sample, stages) -> (next_state, f, info, r[, stage_states])``
+        (stage states when ``stages``).
+      reference: ``(params, i, sample) -> (r, t)``, the reference the controller sees
+        at step ``i`` and its time.
+      control: ``(params, state, r, t) -> (f, info)``, the controller.
+      gains: ``params -> Gains`` for the fused PD step (PDController, exact model),
+        else None.
+      steps: the number of steps.
+      wrench: ``(robot, f) -> (n, 3)`` local wrenches ``M_i f_i``.
+      applied: ``(robot, k, wrench) -> (3n,)`` generalized forces ``alpha_k(k) wrench``.
+      tableau: ``(a, b)``, the RK4 coefficients: stage s is evaluated at
+        ``x + a[s] dt K_{s-1}``, the step adds ``dt sum_s b[s] K_s``.
+    """
+
+    forward: Callable
+    step: Callable
+    reference: Callable
+    control: Callable
+    gains: Any
+    steps: int
+    wrench: Callable
+    applied: Callable
+    tableau: tuple
+
+
+# ---------------------------------------------------------------------------
+# Pytree helpers
+# ---------------------------------------------------------------------------
+
+
+def _is_float(x):
+    return jnp.issubdtype(jnp.result_type(x), jnp.inexact)
+
+
+def _add(a, b):
+    return jax.tree.map(jnp.add, a, b)
+
+
+def _zeros(t):
+    return jax.tree.map(jnp.zeros_like, t)
+
+
+class _Split(NamedTuple):
+    """A pytree's leaves split into the floating ones (differentiated) and the rest."""
+
+    treedef: Any
+    is_float: tuple
+
+    @staticmethod
+    def of(tree):
+        leaves, treedef = jax.tree.flatten(tree)
+        return _Split(treedef, tuple(bool(_is_float(x)) for x in leaves))
+
+    def parts(self, tree):
+        leaves = jax.tree.leaves(tree)
+        return ([x for x, f in zip(leaves, self.is_float) if f], [x for x, f in zip(leaves, self.is_float) if not f])
+
+    def join(self, floats, others):
+        fi, oi = iter(floats), iter(others)
+        return jax.tree.unflatten(self.treedef, [next(fi) if f else next(oi) for f in self.is_float])
+
+
+# ---------------------------------------------------------------------------
+# Model pieces, as functions of the chain
+# ---------------------------------------------------------------------------
+
+
+def _chain_at(robot: Robot, k, kd):
+    """``(segs, dsegs)``: the chain at ``k`` and its derivative along ``kd``, without the
+    derivative's centroid fields (the dynamics do not read them; as constants they
+    cost nothing in the reverse pass)."""
+    s, _ = node_weights(robot, k.dtype)
+    segs, dsegs = jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (k,), (kd,))
+    unused = dict(centroid=jnp.zeros(dsegs.centroid.shape, k.dtype), centroid_vel=jnp.zeros(dsegs.centroid_vel.shape, k.dtype))
+    return segs, dsegs._replace(**unused)
+
+
+def _stage_acceleration(prob: Problem, robot: Robot, segs, dsegs, k, kd, wrench):
+    """eq. 1 at a stage from its chain: the accelerations under ``tau = g(k) f``."""
+    _, mw = node_weights(robot, k.dtype)
+    return chain_accelerations("curvature", robot, segs, dsegs, mw, k, kd, prob.applied(robot, k, wrench))
+
+
+# ---------------------------------------------------------------------------
+# The allocation, differentiated through the branch it took
+# ---------------------------------------------------------------------------
+
+
+def _closest_candidates(tau, M, l, u, codes, oa, ob):
+    """The allocation's least-squares candidates (c, k) on at most two free chambers
+    (the formulas of :func:`pccjax._allocation._enumerate_closest`)."""
+    fixed, _, _ = _fixed_values(codes, l, u)
+    r = tau[None, :] - fixed @ M.T
+    a, b = oa @ M.T, ob @ M.T
+    ma, mb = jnp.any(oa > 0, axis=1), jnp.any(ob > 0, axis=1)
+    aa, ab, bb = jnp.sum(a * a, 1), jnp.sum(a * b, 1), jnp.sum(b * b, 1)
+    ar, br = jnp.sum(a * r, 1), jnp.sum(b * r, 1)
+    det = jnp.where(mb, aa * bb - ab * ab, 1.0)
+    det = jnp.where(det != 0, det, 1.0)
+    aa_s = jnp.where(ma, aa, 1.0)
+    aa_s = jnp.where(aa_s != 0, aa_s, 1.0)
+    x = jnp.where(mb, (bb * ar - ab * br) / det, jnp.where(ma, ar / aa_s, 0.0))
+    y = jnp.where(mb, (aa * br - ab * ar) / det, 0.0)
+    return fixed + x[:, None] * oa + y[:, None] * ob
+
+
+def _closest_index(tau, M, l, u):
+    """The candidate the allocation picks for a wrench it cannot produce (the choice of
+    :func:`pccjax._allocation._select`); not differentiated."""
+    codes, oa, ob = _codes_upto2(M.shape[1])
+    dtype = M.dtype
+    oa, ob = jnp.asarray(oa, dtype), jnp.asarray(ob, dtype)
+    f = _closest_candidates(tau, M, l, u, jnp.asarray(codes), oa, ob)
+    _, bad_fix, bscale = _fixed_values(codes, l, u)
+    k = M.shape[1]
+    eps = _eps(dtype)
+    free_b, at_lo = codes == 0, codes == 1
+    g = (f @ M.T - tau[None, :]) @ M
+    tiny = jnp.finfo(dtype).tiny
+    m_norm = jnp.sqrt(jnp.sum(M * M))
+    tau_norm = jnp.sqrt(jnp.sum(tau * tau))
+    fmax = jnp.max(jnp.abs(f), axis=1, keepdims=True)
+    tol_f = _KAPPA * eps * (fmax + bscale) + tiny
+    tol_g = _KAPPA * eps * m_norm * (m_norm * fmax * math.sqrt(k) + tau_norm) + tiny
+    g_viol = jnp.where(free_b, jnp.abs(g), jnp.where(at_lo, -g, g))
+    v = jnp.maximum(jnp.maximum(l[None, :] - f, f - u[None, :]) / tol_f, g_viol / tol_g)
+    viol = jnp.max(jnp.where(bad_fix, jnp.inf, v), axis=1)
+    valid = viol <= 1.0
+    i_best = jnp.argmin(jnp.where(valid, jnp.sum(f * f, axis=1), jnp.inf))
+    return jnp.where(valid[i_best], i_best, jnp.argmin(viol))
+
+
+def _allocate4_taken(tau, D, l, u, feasible):
+    """:func:`pccjax._allocation._allocate4` with only the branch taken differentiable."""
+    f_closed, _, _ = _closed_form4(tau, D, l, u)
+    M = chamber_matrix(D)
+    sg = lax.stop_gradient
+    idx = _closest_index(sg(tau), sg(M), sg(l), sg(u))
+    codes, oa, ob = _codes_upto2(M.shape[1])
+    one = lambda c: jnp.asarray(c)[idx][None]
+    f_far = _clip(_closest_candidates(tau, M, l, u, one(codes), one(oa).astype(M.dtype), one(ob).astype(M.dtype))[0], l, u)
+    return _clip(jnp.where(feasible, f_closed, f_far), l, u)
+
+
+def _to_forces(robot: Robot, k, tau):
+    """:func:`pccjax._control.to_forces` with the allocation of :func:`_allocate4_taken`."""
+    n = robot.n_segments
+    ks = k.reshape(n, 3)
+    singular = singular_curvature(ks, default_singular_tol(ks.dtype))
+    stand_in = ks.at[:, :2].set(0.0)
+    ainv = jax.vmap(alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
+    tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
+    tau_xyz = jnp.where(singular[:, None], 0.0, tau_xyz)
+    lower, upper = force_bounds(robot)
+    feasible = admissible_margin(robot, tau_xyz) >= 0
+    dtype = tau_xyz.dtype
+    f = jax.vmap(_allocate4_taken)(tau_xyz, robot.delta, lower.astype(dtype), upper.astype(dtype), feasible)
+    margin = admissible_margin(robot, tau_xyz)
+    margin = jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
+    return f.reshape(4 * n), ControlInfo(tau=tau, tau_xyz=tau_xyz, margin=margin, feasible=feasible & ~singular)
+
+
+def _pd_control(robot: Robot, gains, k, kd, r, segs, dsegs):
+    """Eq. 17 and the allocation from the chain at ``(k, kd)`` (the controller of the
+    fused PD step): ``(f, ControlInfo)``."""
+    _, mw = node_weights(robot, k.dtype)
+    compensation = _chain.inertial_gravity_force(robot, segs, dsegs, mw, r.kd, r.kdd)
+    tau = pd_torque(robot, gains, k, kd, r.k, r.kd, compensation, "curvature")
+    return _to_forces(robot, k, tau)
+
+
+# ---------------------------------------------------------------------------
+# One step backwards
+# ---------------------------------------------------------------------------
+
+
+def _step_backward(prob: Problem, split: _Split, pf, pn, x, i, sample, f, stages, lam, ct_f, ct_r, ct_info):
+    """Cotangents ``(params floats, x, sample)`` of one step, given the cotangent
+    ``lam`` of the next state and those of the step's outputs ``f``, ``r``, ``info``."""
+    params = split.join(pf, pn)
+    robot, dt = params[0], params[3]
+    dtype = x.k.dtype
+
+    def reference(pf_, smp):
+        return prob.reference(split.join(pf_, pn), i, smp)
+
+    (r, t), ref_vjp = jax.vjp(reference, pf, sample)
+    wrench = prob.wrench(robot, f)
+    ks = jnp.concatenate([x.k[None], stages.k])
+    vs = jnp.concatenate([x.kd[None], stages.kd])
+    a_next = jnp.asarray(tuple(prob.tableau[0][1:]) + (0.0,), dtype)
+    b = jnp.asarray(prob.tableau[1], dtype)
+    first = jnp.arange(4) == 0
+    lk, lv = lam
+    robot_of = lambda pf_: split.join(pf_, pn)[0]
+
+    def controller(operands):
+        """Stage 1 only: the controller's cotangents, once every stage's wrench
+        cotangent is in."""
+        g_w, segs, dsegs = operands
+        d_pf_w, d_f = jax.vjp(lambda pf_, f_: prob.wrench(robot_of(pf_), f_), pf, f)[1](g_w)
+        cts = (ct_f + d_f, ct_info)
+        if prob.gains is not None:
+            def ctl(pf_, k_, kd_, r_, sg_, dsg_):
+                p_ = split.join(pf_, pn)
+                return _pd_control(p_[0], prob.gains(p_), k_, kd_, r_, sg_, dsg_)
+
+            d_pf, d_k, d_kd, d_r, d_sg, d_dsg = jax.vjp(ctl, pf, x.k, x.kd, r, segs, dsegs)[1](cts)
+            d_t = jnp.zeros_like(t)
+        else:
+            def ctl(pf_, k_, kd_, r_, t_):
+                return prob.control(split.join(pf_, pn), type(x)(k_, kd_), r_, t_)
+
+            d_pf, d_k, d_kd, d_r, d_t = jax.vjp(ctl, pf, x.k, x.kd, r, t)[1](cts)
+            d_sg, d_dsg = _zeros(segs), _zeros(dsegs)
+        return _add(d_pf, d_pf_w), d_k, d_kd, d_r, d_t, d_sg, d_dsg
+
+    def no_controller(operands):
+        g_w, segs, dsegs = operands
+        return _zeros(pf), jnp.zeros_like(x.k), jnp.zeros_like(x.kd), _zeros(r), jnp.zeros_like(t), _zeros(segs), _zeros(dsegs)
+
+    def stage(carry, inp):
+        cXk, cXv, g_pf, g_w, g_xk, g_xv, g_r, g_t = carry
+        k_s, v_s, an, bs, is_first = inp
+        # K_s = (v_s, a_s) enters x_{i+1} (weight dt b_s) and X_{s+1} (weight a_{s+1} dt)
+        cKk = (dt * bs) * lk + (an * dt) * cXk
+        cKv = (dt * bs) * lv + (an * dt) * cXv
+        # the chain at the stage's point, and its reverse (used once the controller's
+        # share of stage 1's cotangent is in)
+        (segs, dsegs), chain_vjp = jax.vjp(_chain_at, robot, k_s, v_s)
+
+        def acc(pf_, sg_, dsg_, k_, v_, w_):
+            return _stage_acceleration(prob, robot_of(pf_), sg_, dsg_, k_, v_, w_)
+
+        a_s, acc_vjp = jax.vjp(acc, pf, segs, dsegs, k_s, v_s, wrench)
+        d_pf, d_sg, d_dsg, d_k, d_v, d_w = acc_vjp(cKv)
+        # dt: x_{i+1} = x + dt sum b K, X_{s+1} = x + a_{s+1} dt K_s
+        g_dt = bs * (jnp.vdot(lk, v_s) + jnp.vdot(lv, a_s)) + an * (jnp.vdot(cXk, v_s) + jnp.vdot(cXv, a_s))
+        d_pf = _add(d_pf, split.parts(_dt_cotangent(params, g_dt))[0])
+        g_w = g_w + d_w
+        c_pf, c_k, c_kd, c_r, c_t, c_sg, c_dsg = lax.cond(is_first, controller, no_controller, (g_w, segs, dsegs))
+        r_rob, r_k, r_v = chain_vjp((_add(d_sg, c_sg), _add(d_dsg, c_dsg)))
+        d_pf = _add(_add(d_pf, c_pf), split.parts(_robot_cotangent(params, r_rob))[0])
+        cXk_s = d_k + r_k + c_k
+        cXv_s = d_v + cKk + r_v + c_kd
+        return (cXk_s, cXv_s, _add(g_pf, d_pf), g_w, g_xk + cXk_s, g_xv + cXv_s, _add(g_r, c_r), g_t + c_t), None
+
+    z = jnp.zeros_like(x.k)
+    init = (z, z, _zeros(pf), jnp.zeros_like(wrench), lk, lv, _zeros(r), jnp.zeros_like(t))
+    (_, _, g_pf, _, g_xk, g_xv, g_r, g_t), _ = lax.scan(stage, init, (ks, vs, a_next, b, first), reverse=True)
+    d_pf, d_sample = ref_vjp((_add(g_r, ct_r), g_t))
+    return _add(g_pf, d_pf), type(x)(g_xk, g_xv), d_sample
+
+
+def _dt_cotangent(params, g_dt):
+    """A params-shaped cotangent with ``g_dt`` on ``dt`` and zeros elsewhere."""
+    robot, ctrl_dyn, ref_dyn, dt, t0 = params
+    return (_zeros(robot), _zeros(ctrl_dyn), _zeros(ref_dyn), g_dt.astype(dt.dtype), jnp.zeros_like(t0))
+
+
+def _robot_cotangent(params, g_robot):
+    robot, ctrl_dyn, ref_dyn, dt, t0 = params
+    return (g_robot, _zeros(ctrl_dyn), _zeros(ref_dyn), jnp.zeros_like(dt), jnp.zeros_like(t0))
+
+
+# ---------------------------------------------------------------------------
+# The rollout
+# ---------------------------------------------------------------------------
+
+
+def rollout(prob: Problem, params, state0, samples):
+    """``(states (N, ...), f, r, info)`` of the rollout (stacked over the N steps),
+    with the reverse pass above.
+
+    Args:
+      prob: :class:`Problem`.
+      params: ``(robot, ctrl_dyn, ref_dyn, dt, t0)``; the floating-point leaves are
+        differentiated (the others get zero cotangents).
+      state0: the initial :class:`pccjax.State`.
+      samples: the per-step reference samples (a pytree with a leading axis N) or None.
+    """
+    split = _Split.of(params)
+    pf, pn = split.parts(params)
+    steps = prob.steps
+
+    @jax.custom_vjp
+    def run(pf, pn, state0, samples):
+        return prob.forward(split.join(pf, pn), state0, samples)
+
+    def fwd(pf, pn, state0, samples):
+        params = split.join(pf, pn)
+
+        def body(state, xs):
+            i, sample = xs
+            nxt, f, info, r, stages = prob.step(params, state, i, sample, True)
+            return nxt, ((nxt, f, r, info), stages)
+
+        _, (ys, stages) = lax.scan(body, state0, (jnp.arange(steps), samples))
+        return ys, (pf, pn, state0, samples, ys[0], ys[1], stages)
+
+    def bwd(res, ct):
+        pf, pn, state0, samples, nxt, f, stages = res
+        ct_nxt, ct_f, ct_r, ct_info = ct
+        before = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b[:-1]]), state0, nxt)
+
+        def body(carry, inp):
+            lam, g_pf = carry
+            i, x, smp, f_i, st, c_nxt, c_f, c_r, c_info = inp
+            d_pf, d_x, d_smp = _step_backward(
+                prob, split, pf, pn, x, i, smp, f_i, st, _add(lam, c_nxt), c_f, c_r, c_info
+            )
+            return (d_x, _add(g_pf, d_pf)), d_smp
+
+        idx = jnp.arange(steps, dtype=jnp.int32)
+        (lam, g_pf), d_samples = lax.scan(
+            body, (_zeros(state0), _zeros(pf)), (idx, before, samples, f, stages, ct_nxt, ct_f, ct_r, ct_info),
+            reverse=True,
+        )
+        zero_pn = [np.zeros(jnp.shape(x), jax.dtypes.float0) for x in pn]
+        return g_pf, zero_pn, lam, d_samples
+
+    run.defvjp(fwd, bwd)
+    return run(pf, pn, state0, samples)
