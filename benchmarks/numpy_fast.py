@@ -14,7 +14,7 @@ clearance mode: the actuation margin of every segment's steady-state wrench
 unbounded chambers at ``scenario.singular_force``, the signed distances of the check
 points (middle and end of every segment) to the obstacle boxes and spheres, the tip's
 depth in the target boxes, and the limits. Gravity is the chain recursion over exact
-arc centroids (as ``pccjax._margin_kernel``): with the base frame ``(R_j, o_j)`` of
+arc centroids (as ``pccjax._chain.gravity``): with the base frame ``(R_j, o_j)`` of
 segment j, its end rotation ``rho_j``, end offset ``t_j``, centroid ``a_j`` and
 ``g_j = R_j^T g``, ``U_j(k_j) = -g_j . (m_j a_j + M_{>j} t_j + rho_j P_{>j})``; the
 gradient of each term is written out by hand (scalar expressions in kx, ky, dL).

@@ -25,6 +25,7 @@ from jax.scipy.linalg import block_diag
 from ._dynamics import gravity_vector, stiffness_matrix
 from ._kinematics import check_chart, check_config, from_curvature, to_curvature
 from ._robot import Robot
+from ._segment import alpha_inv_numerator
 from ._special import sinc3_sq, sinc_sq
 from ._trig import sincos
 
@@ -120,78 +121,17 @@ def alpha(q_i, rest_length, *, chart: str = "paper"):
 
 
 def alpha_inv_paper(q_i, rest_length):
-    phi, th, dl = q_i[0], q_i[1], q_i[2]
-    L = rest_length + dl
-    zero = th == 0
-    S, A = sinc_sq(th * th), sinc3_sq(th * th)
-    th_safe = jnp.where(zero, 1.0, th)
-    S_safe = jnp.where(zero, 1.0, S)
-    inv_sth = 1.0 / (th_safe * S_safe)
-    e13 = L * th * A / S_safe  # L (th - sin th) / (th sin th)
-    s, c = sincos(phi)
-    z, o = jnp.zeros_like(th), jnp.ones_like(th)
-    return jnp.stack(
-        [
-            jnp.stack([jnp.where(zero, z, -c * inv_sth), -s, jnp.where(zero, z, s * e13)]),
-            jnp.stack([jnp.where(zero, z, -s * inv_sth), c, jnp.where(zero, z, -c * e13)]),
-            jnp.stack([z, z, jnp.where(zero, o, 1.0 / S_safe)]),
-        ]
-    )
+    """The paper's generalized inverse (eq. 7) of one segment, ``N / S``
+    (:func:`pccjax._segment.alpha_inv_numerator`)."""
+    N, S = alpha_inv_numerator(q_i, rest_length, "paper")
+    return N / S
 
 
 def alpha_inv_curvature(k_i, rest_length):
-    kx, ky, dl = k_i[0], k_i[1], k_i[2]
-    L = rest_length + dl
-    u = kx * kx + ky * ky
-    S, A = sinc_sq(u), sinc3_sq(u)
-    r = 1.0 / S
-    z = jnp.zeros_like(kx)
-    return jnp.stack(
-        [
-            jnp.stack([kx * ky * A * r, -(1 - ky * ky * A) * r, L * A * ky * r]),
-            jnp.stack([(1 - kx * kx * A) * r, -kx * ky * A * r, -L * A * kx * r]),
-            jnp.stack([z, z, r]),
-        ]
-    )
-
-
-def alpha_inv_numerator(x_i, rest_length, chart: str):
-    """``(N, S)`` with ``alpha^-1 = N / S`` for one segment: ``N`` (3, 3) finite at the
-    singular angles theta = pi, 2 pi, where ``S = sin(theta) / theta`` vanishes.
-
-    ``x_i``: (3,) the segment in ``chart`` (``"curvature"``: ``(kx, ky, dL)``;
-    ``"paper"``: ``(phi, theta, dL)``, with the paper's generalized inverse, and
-    ``S = 1``, at theta = 0).
-    """
-    dl = x_i[2]
-    L = rest_length + dl
-    if chart == "curvature":
-        kx, ky = x_i[0], x_i[1]
-        u = kx * kx + ky * ky
-        S, A = sinc_sq(u), sinc3_sq(u)
-        z, o = jnp.zeros_like(kx), jnp.ones_like(kx)
-        N = jnp.stack(
-            [
-                jnp.stack([kx * ky * A, -(1 - ky * ky * A), L * A * ky]),
-                jnp.stack([1 - kx * kx * A, -kx * ky * A, -L * A * kx]),
-                jnp.stack([z, z, o]),
-            ]
-        )
-        return N, S
-    phi, th = x_i[0], x_i[1]
-    zero = th == 0
-    S, A = sinc_sq(th * th), sinc3_sq(th * th)
-    inv_th = 1.0 / jnp.where(zero, 1.0, th)
-    s, c = sincos(phi)
-    z, o = jnp.zeros_like(th), jnp.ones_like(th)
-    N = jnp.stack(
-        [
-            jnp.stack([jnp.where(zero, z, -c * inv_th), -s * jnp.where(zero, o, S), jnp.where(zero, z, s * L * th * A)]),
-            jnp.stack([jnp.where(zero, z, -s * inv_th), c * jnp.where(zero, o, S), jnp.where(zero, z, -c * L * th * A)]),
-            jnp.stack([z, z, o]),
-        ]
-    )
-    return N, jnp.where(zero, o, S)
+    """The inverse of ``alpha_k`` of one segment, ``N / S``
+    (:func:`pccjax._segment.alpha_inv_numerator`)."""
+    N, S = alpha_inv_numerator(k_i, rest_length, "curvature")
+    return N / S
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))

@@ -21,9 +21,9 @@ frames at the stage's point (:func:`pccjax._chain.segments` and its derivative
 along the velocity). With :class:`pccjax.PDController` on the exact model the
 controller at ``x_i`` (eq. 17 and the allocation) shares the chain of stage 1, as in
 the forward step, so its cotangent joins stage 1's before the one chain reverse
-there; the allocation is differentiated through the branch it took (the closed form
-where the wrench is producible, else the one closest active set), which is what
-automatic differentiation computes with far less work. Everything else is
+there; the controller is :func:`pccjax._control.to_forces` itself, whose allocation
+is differentiated through the branch it took (the closed form where the wrench is
+producible, else the one closest active set). Everything else is
 ``jax.vjp`` of the model's own functions, so the gradient is the derivative of the
 same discrete map as the autodiff path's (equal to round-off).
 
@@ -34,7 +34,6 @@ available (a ``custom_vjp``): use ``gradient="autodiff"`` for those.
 
 from __future__ import annotations
 
-import math
 from typing import Any, Callable, NamedTuple
 
 import jax
@@ -43,20 +42,10 @@ import numpy as np
 from jax import lax
 
 from . import _chain
-from ._actuation import (
-    SINGULAR_MARGIN,
-    alpha_inv_curvature,
-    chamber_matrix,
-    default_singular_tol,
-    singular_curvature,
-)
-from ._allocation import admissible_margin, force_bounds
-# the allocation's own closed form and active-set helpers: the reverse pass below
-# differentiates the branch the allocation took, with the allocation's formulas
-from ._allocation import _KAPPA, _clip, _closed_form4, _codes_upto2, _eps, _fixed_values
-from ._control import ControlInfo, pd_torque
+from ._control import pd_torque, to_forces
 from ._dynamics import chain_accelerations, node_weights
 from ._robot import Robot
+
 
 class Problem(NamedTuple):
     """The rollout of :func:`pccjax.simulate` as seen by the reverse pass (static).
@@ -134,12 +123,13 @@ class _Split(NamedTuple):
 
 
 def _chain_at(robot: Robot, k, kd):
-    """``(segs, dsegs)``: the chain at ``k`` and its derivative along ``kd``, without the
-    derivative's centroid fields (the dynamics do not read them; as constants they
+    """``(segs, dsegs)``: the chain at ``k`` and its derivative along ``kd``, with only
+    the derivative's fields that the node accelerations read (as constants the others
     cost nothing in the reverse pass)."""
     s, _ = node_weights(robot, k.dtype)
     segs, dsegs = jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (k,), (kd,))
-    unused = dict(centroid=jnp.zeros(dsegs.centroid.shape, k.dtype), centroid_vel=jnp.zeros(dsegs.centroid_vel.shape, k.dtype))
+    read = ("omega", "v0", "nodes", "node_vel")
+    unused = {f: jnp.zeros(x.shape, k.dtype) for f, x in dsegs._asdict().items() if f not in read}
     return segs, dsegs._replace(**unused)
 
 
@@ -149,92 +139,13 @@ def _stage_acceleration(prob: Problem, robot: Robot, segs, dsegs, k, kd, wrench)
     return chain_accelerations("curvature", robot, segs, dsegs, mw, k, kd, prob.applied(robot, k, wrench))
 
 
-# ---------------------------------------------------------------------------
-# The allocation, differentiated through the branch it took
-# ---------------------------------------------------------------------------
-
-
-def _closest_candidates(tau, M, l, u, codes, oa, ob):
-    """The allocation's least-squares candidates (c, k) on at most two free chambers
-    (the formulas of :func:`pccjax._allocation._enumerate_closest`)."""
-    fixed, _, _ = _fixed_values(codes, l, u)
-    r = tau[None, :] - fixed @ M.T
-    a, b = oa @ M.T, ob @ M.T
-    ma, mb = jnp.any(oa > 0, axis=1), jnp.any(ob > 0, axis=1)
-    aa, ab, bb = jnp.sum(a * a, 1), jnp.sum(a * b, 1), jnp.sum(b * b, 1)
-    ar, br = jnp.sum(a * r, 1), jnp.sum(b * r, 1)
-    det = jnp.where(mb, aa * bb - ab * ab, 1.0)
-    det = jnp.where(det != 0, det, 1.0)
-    aa_s = jnp.where(ma, aa, 1.0)
-    aa_s = jnp.where(aa_s != 0, aa_s, 1.0)
-    x = jnp.where(mb, (bb * ar - ab * br) / det, jnp.where(ma, ar / aa_s, 0.0))
-    y = jnp.where(mb, (aa * br - ab * ar) / det, 0.0)
-    return fixed + x[:, None] * oa + y[:, None] * ob
-
-
-def _closest_index(tau, M, l, u):
-    """The candidate the allocation picks for a wrench it cannot produce (the choice of
-    :func:`pccjax._allocation._select`); not differentiated."""
-    codes, oa, ob = _codes_upto2(M.shape[1])
-    dtype = M.dtype
-    oa, ob = jnp.asarray(oa, dtype), jnp.asarray(ob, dtype)
-    f = _closest_candidates(tau, M, l, u, jnp.asarray(codes), oa, ob)
-    _, bad_fix, bscale = _fixed_values(codes, l, u)
-    k = M.shape[1]
-    eps = _eps(dtype)
-    free_b, at_lo = codes == 0, codes == 1
-    g = (f @ M.T - tau[None, :]) @ M
-    tiny = jnp.finfo(dtype).tiny
-    m_norm = jnp.sqrt(jnp.sum(M * M))
-    tau_norm = jnp.sqrt(jnp.sum(tau * tau))
-    fmax = jnp.max(jnp.abs(f), axis=1, keepdims=True)
-    tol_f = _KAPPA * eps * (fmax + bscale) + tiny
-    tol_g = _KAPPA * eps * m_norm * (m_norm * fmax * math.sqrt(k) + tau_norm) + tiny
-    g_viol = jnp.where(free_b, jnp.abs(g), jnp.where(at_lo, -g, g))
-    v = jnp.maximum(jnp.maximum(l[None, :] - f, f - u[None, :]) / tol_f, g_viol / tol_g)
-    viol = jnp.max(jnp.where(bad_fix, jnp.inf, v), axis=1)
-    valid = viol <= 1.0
-    i_best = jnp.argmin(jnp.where(valid, jnp.sum(f * f, axis=1), jnp.inf))
-    return jnp.where(valid[i_best], i_best, jnp.argmin(viol))
-
-
-def _allocate4_taken(tau, D, l, u, feasible):
-    """:func:`pccjax._allocation._allocate4` with only the branch taken differentiable."""
-    f_closed, _, _ = _closed_form4(tau, D, l, u)
-    M = chamber_matrix(D)
-    sg = lax.stop_gradient
-    idx = _closest_index(sg(tau), sg(M), sg(l), sg(u))
-    codes, oa, ob = _codes_upto2(M.shape[1])
-    one = lambda c: jnp.asarray(c)[idx][None]
-    f_far = _clip(_closest_candidates(tau, M, l, u, one(codes), one(oa).astype(M.dtype), one(ob).astype(M.dtype))[0], l, u)
-    return _clip(jnp.where(feasible, f_closed, f_far), l, u)
-
-
-def _to_forces(robot: Robot, k, tau):
-    """:func:`pccjax._control.to_forces` with the allocation of :func:`_allocate4_taken`."""
-    n = robot.n_segments
-    ks = k.reshape(n, 3)
-    singular = singular_curvature(ks, default_singular_tol(ks.dtype))
-    stand_in = ks.at[:, :2].set(0.0)
-    ainv = jax.vmap(alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
-    tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
-    tau_xyz = jnp.where(singular[:, None], 0.0, tau_xyz)
-    lower, upper = force_bounds(robot)
-    feasible = admissible_margin(robot, tau_xyz) >= 0
-    dtype = tau_xyz.dtype
-    f = jax.vmap(_allocate4_taken)(tau_xyz, robot.delta, lower.astype(dtype), upper.astype(dtype), feasible)
-    margin = admissible_margin(robot, tau_xyz)
-    margin = jnp.where(singular, jnp.asarray(SINGULAR_MARGIN, margin.dtype), margin)
-    return f.reshape(4 * n), ControlInfo(tau=tau, tau_xyz=tau_xyz, margin=margin, feasible=feasible & ~singular)
-
-
 def _pd_control(robot: Robot, gains, k, kd, r, segs, dsegs):
     """Eq. 17 and the allocation from the chain at ``(k, kd)`` (the controller of the
     fused PD step): ``(f, ControlInfo)``."""
     _, mw = node_weights(robot, k.dtype)
     compensation = _chain.inertial_gravity_force(robot, segs, dsegs, mw, r.kd, r.kdd)
     tau = pd_torque(robot, gains, k, kd, r.k, r.kd, compensation, "curvature")
-    return _to_forces(robot, k, tau)
+    return to_forces(robot, k, tau)
 
 
 # ---------------------------------------------------------------------------

@@ -293,9 +293,21 @@ def _closed_form4(tau, D, l, u):
 
 
 def _allocate4(tau, D, l, u, feasible):
+    """The closed form where the wrench is producible, else the closest admissible
+    force (:func:`closest_candidates` and :func:`select_index`). The active set is chosen on constants and only
+    its candidate is recomputed differentiably: the same values, and a derivative
+    through the branch taken only (not through the 72 candidates)."""
     f_closed, _, _ = _closed_form4(tau, D, l, u)
-    f_far, _ = _enumerate_closest(tau, chamber_matrix(D), l, u)
-    return _clip(jnp.where(feasible, f_closed, f_far), l, u)
+    M = chamber_matrix(D)
+    codes, oa, ob = _codes_upto2(M.shape[1])
+    sg = jax.lax.stop_gradient
+    tau_c, M_c, l_c, u_c = sg(tau), sg(M), sg(l), sg(u)
+    _, bad_fix, bscale = _fixed_values(codes, l_c, u_c)
+    oa, ob = jnp.asarray(oa, M.dtype), jnp.asarray(ob, M.dtype)
+    idx = select_index(tau_c, M_c, l_c, u_c, codes, closest_candidates(tau_c, M_c, l_c, u_c, codes, oa, ob), bad_fix, bscale)
+    one = lambda c: c[idx][None]
+    f_far = closest_candidates(tau, M, l, u, one(jnp.asarray(codes)), one(oa), one(ob))[0]
+    return _clip(jnp.where(feasible, f_closed, _clip(f_far, l, u)), l, u)
 
 
 def allocate_segment(tau_xyz, delta, lower, upper):
@@ -487,11 +499,12 @@ def _fixed_values(codes, l, u):
     return fixed, bad_fix, bscale
 
 
-def _select(tau, M, l, u, codes, f, bad_fix, bscale):
-    """Among the candidates ``f`` (c, k), the least-norm one that lies in the box
-    and satisfies the KKT conditions of ``min ||M f - tau||^2`` (gradient
-    ``g = M^T (M f - tau)`` zero on free chambers, ``>= 0`` at lower and ``<= 0`` at
-    upper bounds), within round-off tolerances; also the residual-based flag."""
+def select_index(tau, M, l, u, codes, f, bad_fix, bscale):
+    """Index of the candidate (among ``f`` (c, k)) that :func:`_select` picks: the
+    least-norm one that lies in the box and satisfies the KKT conditions of
+    ``min ||M f - tau||^2`` (gradient ``g = M^T (M f - tau)`` zero on free chambers,
+    ``>= 0`` at lower and ``<= 0`` at upper bounds), within round-off tolerances; if
+    round-off left no valid candidate, the least violating one."""
     dtype = M.dtype
     k = M.shape[1]
     eps = _eps(dtype)
@@ -511,13 +524,19 @@ def _select(tau, M, l, u, codes, f, bad_fix, bscale):
     valid = viol <= 1.0
     key = jnp.where(valid, jnp.sum(f * f, axis=1), jnp.inf)
     i_best = jnp.argmin(key)
-    # if round-off left no valid candidate, take the least violating one
-    idx = jnp.where(valid[i_best], i_best, jnp.argmin(viol))
+    return jnp.where(valid[i_best], i_best, jnp.argmin(viol))
+
+
+def _select(tau, M, l, u, codes, f, bad_fix, bscale):
+    """The candidate of :func:`select_index`, clipped to the box, and the
+    residual-based producibility flag."""
+    dtype = M.dtype
+    idx = select_index(tau, M, l, u, codes, f, bad_fix, bscale)
     f_best = _clip(f[idx], l, u)
     e_best = M @ f_best - tau
     res = jnp.sqrt(jnp.sum(e_best * e_best))
     f_norm = jnp.sqrt(jnp.sum(f_best * f_best))
-    feasible = res <= _KAPPA * eps * (m_norm * f_norm + tau_norm)
+    feasible = res <= _KAPPA * _eps(dtype) * (jnp.sqrt(jnp.sum(M * M)) * f_norm + jnp.sqrt(jnp.sum(tau * tau)))
     return f_best, feasible
 
 
@@ -558,20 +577,20 @@ def _codes_upto2(k):
     return codes, onehot_a, onehot_b
 
 
-def _enumerate_closest(tau, M, l, u):
-    """:func:`_enumerate` restricted to at most two free chambers.
+def closest_candidates(tau, M, l, u, codes, oa, ob):
+    """Least-squares candidates (c, k) of the active sets ``codes`` (c, k) with at
+    most two free chambers, marked by the one-hot rows ``oa``, ``ob`` (c, k): on each
+    face the residual ``||M f - tau||`` is minimized by a 2x2 (or 1x1) solve in
+    closed form.
 
-    At a wrench that cannot be produced the residual ``e != 0`` satisfies
-    ``M_S^T e = 0`` on the free set, so ``rank M_S <= 2``; when no three chambers are
-    collinear in the cross-section (the paper's layout: any three columns of eq. 4
-    are independent) the free set has at most two chambers, and the least-squares
-    problem on it is a 2x2 solve in closed form. Exact for the infeasible case only.
+    This is :func:`_enumerate` restricted to at most two free chambers: at a wrench
+    that cannot be produced the residual ``e != 0`` satisfies ``M_S^T e = 0`` on the
+    free set, so ``rank M_S <= 2``; when no three chambers are collinear in the
+    cross-section (the paper's layout: any three columns of eq. 4 are independent) the
+    free set has at most two chambers. Exact for the infeasible case only.
     """
-    codes, oa, ob = _codes_upto2(M.shape[1])
-    dtype = M.dtype
-    fixed, bad_fix, bscale = _fixed_values(codes, l, u)
+    fixed, _, _ = _fixed_values(codes, l, u)
     r = tau[None, :] - fixed @ M.T  # (c, 3)
-    oa, ob = jnp.asarray(oa, dtype), jnp.asarray(ob, dtype)
     a, b = oa @ M.T, ob @ M.T  # free columns (zero when absent), (c, 3)
     ma, mb = jnp.any(oa > 0, axis=1), jnp.any(ob > 0, axis=1)
     aa, ab, bb = jnp.sum(a * a, 1), jnp.sum(a * b, 1), jnp.sum(b * b, 1)
@@ -582,8 +601,7 @@ def _enumerate_closest(tau, M, l, u):
     aa_s = jnp.where(aa_s != 0, aa_s, 1.0)
     x = jnp.where(mb, (bb * ar - ab * br) / det, jnp.where(ma, ar / aa_s, 0.0))
     y = jnp.where(mb, (aa * br - ab * ar) / det, 0.0)
-    f = fixed + x[:, None] * oa + y[:, None] * ob
-    return _select(tau, M, l, u, codes, f, bad_fix, bscale)
+    return fixed + x[:, None] * oa + y[:, None] * ob
 
 
 def allocate_layout(tau_xyz, M, lower, upper):

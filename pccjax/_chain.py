@@ -25,40 +25,30 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from ._kinematics import as_curvature
+from ._charts import as_curvature
 from ._robot import Robot
-from ._special import sca
-from ._trig import sincos
+from ._segment import dk_dq, local
 
 
 class Segment(NamedTuple):
-    """Quantities of all n segments in the base frame, stacked along a leading
-    segment axis (c = a segment's 3 coordinates, m = quadrature nodes)."""
+    """Quantities of all n segments, stacked along a leading segment axis (c = a
+    segment's 3 coordinates in the chart asked for, m = nodes). World quantities are
+    in the base frame S_0; local ones in each segment's own base frame."""
 
     omega: jax.Array  # (n, 3, c) angular velocity of S_j per coordinate
     v0: jax.Array  # (n, 3, c) velocity of the point at the origin per coordinate
-    nodes: jax.Array  # (n, m, 3) quadrature node positions
+    nodes: jax.Array  # (n, m, 3) node positions
     node_vel: jax.Array  # (n, m, 3, c) node velocities per own coordinate
     centroid: jax.Array  # (n, 3) exact arc centroid
-    centroid_vel: jax.Array  # (n, 3, c) centroid velocity per own coordinate
-
-
-def arc_centroid(k_i, length):
-    """Exact centroid ``integral_0^1 t(s) ds = L (-kx A, -ky A, C)`` (3,) of one
-    segment's arc, in the segment's base frame."""
-    kx, ky, dl = k_i[0], k_i[1], k_i[2]
-    S, C, A = sca(kx * kx + ky * ky)[0]
-    return (length + dl) * jnp.stack([-kx * A, -ky * A, C])
-
-
-def dk_dq(q_i):
-    """E = dk/dq (3, 3) of one segment in the paper's chart."""
-    s, c = sincos(q_i[0])
-    th = q_i[1]
-    z, o = jnp.zeros_like(th), jnp.ones_like(th)
-    return jnp.stack(
-        [jnp.stack([-th * s, c, z]), jnp.stack([th * c, s, z]), jnp.stack([z, z, o])]
-    )
+    R: jax.Array  # (n, 3, 3) rotation of each segment's base frame
+    o: jax.Array  # (n, 3) origin of each segment's base frame
+    o_end: jax.Array  # (n, 3) origin of each segment's end frame
+    rho: jax.Array  # (n, 3, 3) local end rotation
+    t: jax.Array  # (n, 3) local end offset
+    dt: jax.Array  # (n, 3, c)
+    omega_local: jax.Array  # (n, 3, c) local angular velocity of the end frame
+    a: jax.Array  # (n, 3) local arc centroid
+    da: jax.Array  # (n, 3, c)
 
 
 def _mm(A, B):
@@ -75,74 +65,6 @@ def _mv(A, x):
     for i in range(1, A.shape[-1]):
         out = out + A[..., :, i] * x[..., i, None]
     return out
-
-
-def _local(k, rest_length, s):
-    """Closed-form local quantities of every segment, vectorized over segments.
-
-    Args:
-      k: (n, 3) curvature coordinates; rest_length (n,); s: (m,) node fractions.
-
-    Returns (all in each segment's base frame; the last axis of a Jacobian is the
-    segment's own curvature coordinate kx, ky, dL):
-      rho (n, 3, 3) end rotation, t (n, 3) end offset, dt (n, 3, 3),
-      p (n, m, 3) node offsets, dp (n, m, 3, 3), omega (n, 3, 3) angular velocity of
-      the end frame, a (n, 3) arc centroid, da (n, 3, 3).
-
-    With X = s kx, Y = s ky, l = s L and U = X^2 + Y^2, a point of the arc is
-    ``l (-X C(U), -Y C(U), S(U))``; the end rotation is ``exp([w]x)`` with
-    ``w = (ky, -kx, 0)``, so its angular velocity is ``J_l(w) dw`` with the left
-    Jacobian ``J_l = I + C [w]x + A [w]x^2``.
-    """
-    dtype = k.dtype
-    sp = jnp.concatenate([jnp.asarray(s, dtype).reshape(-1), jnp.ones(1, dtype)])  # (m+1,)
-    kx, ky, dl = k[:, 0], k[:, 1], k[:, 2]
-    L = rest_length + dl
-    u = kx * kx + ky * ky
-    us = (sp * sp)[None, :] * u[:, None]  # (n, m+1); the last column is u exactly
-    (S, C, A), (S1, C1, A1) = sca(us, 1)
-    X, Y = sp[None, :] * kx[:, None], sp[None, :] * ky[:, None]
-    ell = sp[None, :] * L[:, None]
-    shape = jnp.stack([-X * C, -Y * C, S], axis=-1)  # (n, m+1, 3)
-    P = ell[..., None] * shape
-    g = (sp[None, :] * ell)[..., None]
-    dP = jnp.stack(
-        [
-            g * jnp.stack([-C - 2 * X * X * C1, -2 * X * Y * C1, 2 * X * S1], axis=-1),
-            g * jnp.stack([-2 * X * Y * C1, -C - 2 * Y * Y * C1, 2 * Y * S1], axis=-1),
-            sp[None, :, None] * shape,
-        ],
-        axis=-1,
-    )  # (n, m+1, 3, 3)
-    Se, Ce, Ae, Ce1, Ae1 = S[:, -1], C[:, -1], A[:, -1], C1[:, -1], A1[:, -1]
-    z = jnp.zeros_like(kx)
-    rho = jnp.stack(
-        [
-            jnp.stack([1 - kx * kx * Ce, -kx * ky * Ce, -kx * Se], axis=-1),
-            jnp.stack([-kx * ky * Ce, 1 - ky * ky * Ce, -ky * Se], axis=-1),
-            jnp.stack([kx * Se, ky * Se, 1 - u * Ce], axis=-1),
-        ],
-        axis=-2,
-    )
-    omega = jnp.stack(
-        [
-            jnp.stack([Ae * kx * ky, 1 - Ae * kx * kx, z], axis=-1),
-            jnp.stack([Ae * ky * ky - 1, -Ae * kx * ky, z], axis=-1),
-            jnp.stack([-Ce * ky, Ce * kx, z], axis=-1),
-        ],
-        axis=-2,
-    )
-    a = L[:, None] * jnp.stack([-kx * Ae, -ky * Ae, Ce], axis=-1)
-    Ln = L[:, None]
-    da = jnp.stack(
-        [
-            Ln * jnp.stack([-Ae - 2 * kx * kx * Ae1, -2 * kx * ky * Ae1, 2 * kx * Ce1], axis=-1),
-            Ln * jnp.stack([-2 * kx * ky * Ae1, -Ae - 2 * ky * ky * Ae1, 2 * ky * Ce1], axis=-1),
-            jnp.stack([-kx * Ae, -ky * Ae, Ce], axis=-1),
-        ],
-        axis=-1,
-    )
-    return rho, P[:, -1], dP[:, -1], P[:, :-1], dP[:, :-1], omega, a, da
 
 
 def cross_cols(w, x):
@@ -177,45 +99,52 @@ def _rev_cumsum_exclusive(x):
     return jnp.stack(parts[::-1])
 
 
-def segments(robot: Robot, q, chart: str, s):
-    """Base-frame :class:`Segment` data of all segments, stacked along a leading
-    segment axis (each field has shape (n, ...)).
+def frames(rho, t):
+    """The chain of frames: local end rotations ``rho`` (n, 3, 3) and offsets ``t``
+    (n, 3) composed into the frames S_0 .. S_n of the base frame, as rotations
+    (n+1, 3, 3) and origins (n+1, 3) (entry 0 is the base: identity, origin)."""
+    n = rho.shape[0]
+    dtype = rho.dtype
+    Rs, os = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
+    for j in range(n):
+        os.append(os[j] + _mv(Rs[j], t[j]))
+        Rs.append(_mm(Rs[j], rho[j]))
+    return jnp.stack(Rs), jnp.stack(os)
 
-    The local (per-segment) work is closed-form and vectorized over segments and
-    nodes (:func:`_local`); only the chain of frames is sequential. ``s`` may be
-    empty (no nodes: gravity only).
+
+def segments(robot: Robot, q, chart: str, s, *, materialize: bool = True):
+    """:class:`Segment` data of all segments (each field has shape (n, ...)), with
+    nodes at the arc fractions ``s`` (m,) (may be empty).
+
+    The local work is the closed forms of :func:`pccjax._segment.local`, vectorized
+    over segments and nodes, mapped to ``chart`` by ``dk/dq``; only the chain of frames
+    (:func:`frames`) is sequential. ``materialize`` (static) computes the local
+    quantities once behind an optimization barrier: with many consumers (the
+    dynamics' node terms) XLA would otherwise recompute them in each; with few (the
+    margins: gravity and check points) the barrier costs more than it saves.
     """
     n = robot.n_segments
     k = as_curvature(robot, q, chart)
-    dtype = k.dtype
-    rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = _local(k, robot.rest_length, s)
+    loc = local(k, robot.rest_length, s)
+    rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = loc
     if chart == "paper":
         E = jax.vmap(dk_dq)(jnp.asarray(q).reshape(n, 3))  # (n, 3, 3)
         dt_end = _mm(dt_end, E)
         dt_nodes = _mm(dt_nodes, E[:, None])
         omega_local = _mm(omega_local, E)
         dcen = _mm(dcen, E)
-    if t_nodes.shape[1]:
-        # with nodes (the dynamics), materialise the local quantities once: each feeds
-        # many products downstream, and without the barrier XLA fuses (recomputes) them
-        # into their consumers. Without nodes (gravity only, the feasibility checks)
-        # there are few consumers and the barrier costs more than it saves, so none.
+    if materialize:
         rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
             (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
         )
-    Rws, ows = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
-    for j in range(n):  # frames S_0 .. S_n
-        ows.append(ows[j] + _mv(Rws[j], t_end[j]))
-        if j + 1 < n:
-            Rws.append(_mm(Rws[j], rho[j]))
-    Rw, ow, o_end = jnp.stack(Rws), jnp.stack(ows[:-1]), jnp.stack(ows[1:])
+    Rs, os = frames(rho, t_end)
+    Rw, ow, o_end = Rs[:-1], os[:-1], os[1:]
     omega = _mm(Rw, omega_local)
     v0 = _mm(Rw, dt_end) - cross_cols(omega, o_end)
     nodes = ow[:, None, :] + _mv(Rw[:, None], t_nodes)
     node_vel = _mm(Rw[:, None], dt_nodes)
     centroid = ow + _mv(Rw, cen)
-    centroid_vel = _mm(Rw, dcen)
-    return Segment(omega, v0, nodes, node_vel, centroid, centroid_vel)
+    return Segment(omega, v0, nodes, node_vel, centroid, Rw, ow, o_end, rho, t_end, dt_end, omega_local, cen, dcen)
 
 
 def mass_matrix(robot: Robot, segs: Segment, mw):
@@ -283,11 +212,29 @@ def generalized_force(robot: Robot, segs: Segment, forces, moments, own):
 
 
 def gravity(robot: Robot, segs: Segment):
-    """G (3n,) = dU/dq with U = -sum_i m_i g . centroid_i."""
-    forces = robot.mass[:, None] * robot.gravity[None, :]  # (n, 3)
-    moments = _cross(segs.centroid, forces)
-    own = _sum(segs.centroid_vel * forces[:, :, None], 1)
-    return -generalized_force(robot, segs, forces, moments, own)
+    """G (3n,) = dU/dq with U = -sum_i m_i g . centroid_i, by the composite-body
+    recursion in each segment's base frame (first derivatives of the local closed
+    forms only).
+
+    With ``g_j = R_j^T g``, the distal mass ``M_{>j}`` and its first moment ``P_{>j}``
+    in frame j+1, U depends on segment j's own coordinates through
+    ``-g_j . (m_j a_j + M_{>j} t_j + rho_j P_{>j})``, and
+    ``P_{>j-1} = m_j a_j + M_{>j} t_j + rho_j P_{>j}``; ``d(rho_j P)/dq_ja`` is
+    ``omega_ja x (rho_j P)`` (omega_local: the end frame's angular velocity).
+    """
+    n = robot.n_segments
+    m = robot.mass
+    gl = _mv(jnp.swapaxes(segs.R, -1, -2), robot.gravity[None])  # (n, 3) gravity in each base frame
+    P = jnp.zeros_like(segs.t[0])
+    M = jnp.zeros((), dtype=P.dtype)
+    G = [None] * n
+    for j in reversed(range(n)):
+        rP = _mv(segs.rho[j], P)
+        dW = m[j] * segs.da[j] + M * segs.dt[j] + cross_cols(segs.omega_local[j], rP)  # (3, c)
+        G[j] = -_sum(gl[j][:, None] * dW, 0)
+        P = m[j] * segs.a[j] + M * segs.t[j] + rP
+        M = M + m[j]
+    return jnp.concatenate(G)
 
 
 def coriolis_force(robot: Robot, segs: Segment, mw, acc):

@@ -1,7 +1,7 @@
 """Algorithm 2 (CheckInclusion, corrected): is a box feasible on N_check samples?
 
 :func:`check_inclusion` draws ``n_check`` samples of the box (:func:`pccjax._sampling.check_sample`)
-and evaluates every one with the fused margin kernel (:mod:`pccjax._margin_kernel`),
+and evaluates every one with the margin kernel (:func:`pccjax._margins.margins`),
 batched with ``vmap`` in chunks and sharded over the devices. The per-sample
 evaluator built here is shared with Algorithm 1 (:mod:`pccjax._find_box`), which
 evaluates the samples of many trial boxes at once.
@@ -18,8 +18,7 @@ import numpy as np
 
 from ._batching import batched, host_jit, host_threads, thread_map
 from ._box import as_box, box_and_count
-from ._margin_kernel import fast_margins
-from ._margins import VARIANTS, check_scenario, min_margin, targets_reached
+from ._margins import VARIANTS, check_scenario, margins, min_margin, targets_reached
 from ._robot import Robot
 from ._sampling import check_sample, check_sample_count, key_data
 from ._scenario import Scenario, padded_for_evaluation
@@ -53,7 +52,7 @@ class Inclusion(NamedTuple):
 def sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
     """(feasible bool, reached (n_t,) bool, min margin, max force) of sample j of a box."""
     q = check_sample(check_key, j, q_lb, q_ub)
-    m = fast_margins(robot, scenario, q, variant)
+    m = margins(robot, scenario, q, variant)
     worst = min_margin(m)
     return worst >= 0, targets_reached(m), worst, jnp.max(m.max_force)
 

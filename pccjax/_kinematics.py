@@ -1,10 +1,9 @@
 """PCC kinematics (paper Sec. II-A) in the paper's chart and the curvature chart.
 
-Paper chart, per segment: ``q_i = (phi_i, theta_i, dL_i)``.
-Curvature chart, per segment: ``k_i = (kx, ky, dL) = (theta cos phi, theta sin phi, dL)``.
-Every function of the shape is an entire function of
-``(kx, ky)``, so all kinematics is implemented once, in the curvature chart, and the
-paper's chart is reached through :func:`to_curvature` (which is smooth).
+The charts are those of :mod:`pccjax._charts` (re-exported here); a segment's frame
+is :func:`pccjax._segment.segment_rt` and the chain of frames
+:func:`pccjax._chain.frames`, the same functions the dynamics and the feasibility
+margins use.
 
 Functions that take a configuration accept ``chart="paper"`` (default) or
 ``chart="curvature"``; ``chart`` is a static Python string.
@@ -17,106 +16,16 @@ import functools
 import jax
 import jax.numpy as jnp
 
+from ._chain import frames
+from ._charts import CHARTS, as_curvature, check_chart, check_config, from_curvature, to_curvature
 from ._robot import Robot
-from ._special import sca
-from ._trig import sincos
+from ._segment import segment_rt
 
-CHARTS = ("paper", "curvature")
-
-
-def to_curvature(q):
-    """Paper chart -> curvature chart.
-
-    Args:
-      q: (..., 3n) ``[phi_1, theta_1, dL_1, ...]``.
-
-    Returns:
-      (..., 3n) ``[kx_1, ky_1, dL_1, ...]`` with ``kx = theta cos phi``,
-      ``ky = theta sin phi``.
-    """
-    q = jnp.asarray(q)
-    qs = q.reshape(q.shape[:-1] + (-1, 3))
-    phi, theta, dl = qs[..., 0], qs[..., 1], qs[..., 2]
-    s, c = sincos(phi)
-    k = jnp.stack([theta * c, theta * s, dl], axis=-1)
-    return k.reshape(q.shape)
-
-
-def from_curvature(k):
-    """Curvature chart -> paper chart, with ``theta >= 0`` and ``phi in [0, 2 pi)``.
-
-    At ``kx = ky = 0`` it returns ``phi = 0``, ``theta = 0``, with finite (zero)
-    derivatives there: the paper's chart is singular at the straight pose, so no
-    derivative of phi exists at that point.
-
-    Args:
-      k: (..., 3n) ``[kx_1, ky_1, dL_1, ...]``.
-
-    Returns:
-      (..., 3n) ``[phi_1, theta_1, dL_1, ...]``.
-    """
-    k = jnp.asarray(k)
-    ks = k.reshape(k.shape[:-1] + (-1, 3))
-    kx, ky, dl = ks[..., 0], ks[..., 1], ks[..., 2]
-    u = kx * kx + ky * ky
-    zero = u == 0
-    u_safe = jnp.where(zero, 1.0, u)
-    theta = jnp.where(zero, 0.0, jnp.sqrt(u_safe))
-    phi = jnp.arctan2(jnp.where(zero, 0.0, ky), jnp.where(zero, 1.0, kx))
-    phi = jnp.where(phi < 0, phi + 2 * jnp.pi, phi)
-    q = jnp.stack([phi, theta, dl], axis=-1)
-    return q.reshape(k.shape)
-
-
-def check_chart(chart: str):
-    if chart not in CHARTS:
-        raise ValueError(f"chart: must be one of {CHARTS}, got {chart!r}")
-
-
-def check_config(robot: Robot, q, chart: str, name: str = "q"):
-    """Validates the chart name and the shape (3n,) of a configuration."""
-    check_chart(chart)
-    q = jnp.asarray(q)
-    n = robot.n_segments
-    if q.shape != (3 * n,):
-        raise ValueError(f"{name}: expected shape ({3 * n},) for a {n}-segment robot, got {q.shape}")
-    return q
-
-
-def as_curvature(robot: Robot, q, chart: str):
-    """(3n,) config in ``chart`` -> (n, 3) curvature coordinates, shape-checked."""
-    q = check_config(robot, q, chart)
-    k = to_curvature(q) if chart == "paper" else q
-    return k.reshape(robot.n_segments, 3)
-
-
-def segment_rt(k_i, length, s):
-    """Rotation and translation of the frame at arc fraction ``s`` of one segment.
-
-    Args:
-      k_i: (3,) ``(kx, ky, dL)`` of the segment.
-      length: scalar rest length L0.
-      s: scalar or (m,) arc fractions in [0, 1].
-
-    Returns:
-      R: (*s.shape, 3, 3), t: (*s.shape, 3) in the segment's base frame.
-    """
-    s = jnp.asarray(s, dtype=k_i.dtype)
-    kx, ky = s * k_i[0], s * k_i[1]
-    ell = s * (length + k_i[2])
-    u = kx * kx + ky * ky
-    S, C, _ = sca(u)[0]
-    xs, ys = kx * S, ky * S  # cphi sin(th), sphi sin(th)
-    R = jnp.stack(
-        [
-            jnp.stack([1 - kx * kx * C, -kx * ky * C, -xs], axis=-1),
-            jnp.stack([-kx * ky * C, 1 - ky * ky * C, -ys], axis=-1),
-            jnp.stack([xs, ys, 1 - u * C], axis=-1),
-        ],
-        axis=-2,
-    )
-    t = ell[..., None] * jnp.stack([-kx * C, -ky * C, S], axis=-1)
-    return R, t
+__all__ = [
+    "CHARTS", "as_curvature", "check_chart", "check_config", "from_curvature", "to_curvature",
+    "segment_rt", "segment_transform", "base_frames", "points_on_segments", "forward_kinematics",
+    "tip_position", "check_points", "backbone",
+]
 
 
 def _homogeneous(R, t):
@@ -151,26 +60,17 @@ def _local_frames(robot: Robot, k):
     return jax.vmap(lambda ki, length: segment_rt(ki, length, 1.0))(k, robot.rest_length)
 
 
-def _chain_frames(R, t):
-    """Frames S_0..S_n from local frames, as lists of R (3, 3) and origin o (3,)."""
-    Rs = [jnp.eye(3, dtype=R.dtype)]
-    os = [jnp.zeros(3, dtype=R.dtype)]
-    for i in range(R.shape[0]):
-        os.append(os[-1] + Rs[-1] @ t[i])
-        Rs.append(Rs[-1] @ R[i])
-    return Rs, os
-
-
 def base_frames(robot: Robot, k):
-    """Frames S_0..S_n as lists of R (3, 3) and origin o (3,), base frame."""
-    return _chain_frames(*_local_frames(robot, k))
+    """Frames S_0..S_n of the curvature coordinates k (n, 3): rotations (n+1, 3, 3)
+    and origins (n+1, 3), base frame (:func:`pccjax._chain.frames`)."""
+    return frames(*_local_frames(robot, k))
 
 
 def points_on_segments(robot: Robot, k, s):
     """Points at arc fractions ``s`` (m,) of every segment: (n, m, 3), base frame."""
     Rs, os = base_frames(robot, k)
     _, t = jax.vmap(lambda ki, length: segment_rt(ki, length, s))(k, robot.rest_length)
-    Rw, ow = jnp.stack(Rs[:-1]), jnp.stack(os[:-1])
+    Rw, ow = Rs[:-1], os[:-1]
     return ow[:, None, :] + jnp.einsum("nmb,nab->nma", t, Rw)
 
 
@@ -186,8 +86,7 @@ def forward_kinematics(robot: Robot, q, *, chart: str = "paper"):
       (n+1, 4, 4) homogeneous transforms; entry 0 is the identity (base).
     """
     k = as_curvature(robot, q, chart)
-    Rs, os = base_frames(robot, k)
-    return _homogeneous(jnp.stack(Rs), jnp.stack(os))
+    return _homogeneous(*base_frames(robot, k))
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))
@@ -201,13 +100,7 @@ def tip_position(robot: Robot, q, *, chart: str = "paper"):
       (3,) position of the origin of S_n in the base frame.
     """
     k = as_curvature(robot, q, chart)
-    R, t = _local_frames(robot, k)
-    o, R_base = t[0], R[0]
-    for i in range(1, robot.n_segments):
-        o = o + R_base @ t[i]
-        if i + 1 < robot.n_segments:  # the tip's own rotation is not needed
-            R_base = R_base @ R[i]
-    return o
+    return base_frames(robot, k)[1][-1]
 
 
 @functools.partial(jax.jit, static_argnames=("chart",))

@@ -30,28 +30,26 @@ evaluated on the wrench scaled back to the band's edge, so it is continuous acro
 the edge, negative inside, ``-Delta F`` at theta = pi, 2 pi exactly, and no inf or NaN
 enters values or gradients.
 
-Two kernels compute the same margins: :func:`margins` here, differentiable and built
-on the model's kinematics (the gradient searches use it), and the fused sample kernel
-of :mod:`pccjax._margin_kernel` (the batched Alg. 2 checks), held equal to it by a
-test.
+One kernel, :func:`margins`, serves every verdict: the single configuration
+(:func:`config_margins`), the batched checks of Alg. 1 and 2, and the gradient
+searches; it is built from the segment closed forms and the chain of frames of the
+dynamics (:mod:`pccjax._segment`, :mod:`pccjax._chain`).
 """
 
 from __future__ import annotations
 
-import math
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
 from . import _chain
-from ._actuation import alpha_inv_curvature, alpha_inv_numerator, alpha_inv_paper
 from ._allocation import force_needed, margin_at_bound
+from ._charts import to_curvature
 from ._dynamics import stiffness_diag
-from ._kinematics import segment_rt, to_curvature
 from ._robot import Robot
 from ._scenario import Scenario, padded_for_evaluation, unpadded
-from ._special import sca
+from ._segment import alpha_inv_numerator, arc_coordinates
 
 VARIANTS = ("curvature", "paper")
 
@@ -176,106 +174,31 @@ def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
 
 
 def actuation_margin(robot: Robot, q, x, tau, variant: str, singular_force: float):
-    """Actuation margins (n,) and required forces (n,) of ``alpha^-1 tau`` per segment,
-    x and tau in the variant's chart."""
+    """Actuation margins (n,) and required forces (n,) of ``alpha^-1 tau`` per segment
+    (eq. 7, ``alpha^-1 = N / S``), x and tau (3n,) in the variant's chart."""
     n = robot.n_segments
-    qs = q.reshape(n, 3)
-    th = qs[:, 1]
-    xs = x.reshape(n, 3)
-    taus = tau.reshape(n, 3)
-    L0 = robot.rest_length
     chart = "curvature" if variant == "curvature" else "paper"
-    N, S = jax.vmap(lambda xi, length: alpha_inv_numerator(xi, length, chart))(xs, L0)
-    w_num = jnp.einsum("nab,nb->na", N, taus)
-    if variant == "curvature":
-        safe = jnp.stack([jnp.full_like(th, 0.5 * math.pi), jnp.zeros_like(th), xs[:, 2]], axis=-1)
-        inv = alpha_inv_curvature
-    else:
-        safe = jnp.stack([qs[:, 0], jnp.full_like(th, 0.5 * math.pi), qs[:, 2]], axis=-1)
-        inv = alpha_inv_paper
+    N, S = jax.vmap(lambda xi, length: alpha_inv_numerator(xi, length, chart))(x.reshape(n, 3), robot.rest_length)
+    taus = tau.reshape(n, 3)
+    w_num = N[:, :, 0] * taus[:, 0, None] + N[:, :, 1] * taus[:, 1, None] + N[:, :, 2] * taus[:, 2, None]
 
     def wrench(band):
-        xs_safe = jnp.where(band[:, None], safe, xs)
-        return jax.vmap(lambda xi, length, ti: inv(xi, length) @ ti)(xs_safe, L0, taus)
+        return w_num / jnp.where(band, 1.0, S)[:, None]
 
     return banded_actuation(robot, w_num, S, singular_force, wrench)
-
-
-def _potential_and_points(robot: Robot, k):
-    """Gravitational energy U (exact arc centroids), and as aux the check points
-    (2n, 3) and the base frames of the segments (rotations (n, 3, 3), origins (n, 3)).
-
-    k: (n, 3) curvature coordinates. One pass over the chain of frames serves all.
-    """
-    n = robot.n_segments
-    L0 = robot.rest_length
-    R, t_end = jax.vmap(lambda ki, length: segment_rt(ki, length, 1.0))(k, L0)
-    _, t_mid = jax.vmap(lambda ki, length: segment_rt(ki, length, 0.5))(k, L0)
-    cen = jax.vmap(_chain.arc_centroid)(k, L0)
-    Rw, ow = jnp.eye(3, dtype=k.dtype), jnp.zeros(3, dtype=k.dtype)
-    U = jnp.zeros((), dtype=k.dtype)
-    pts, Rs, os = [], [], []
-    for i in range(n):
-        Rs.append(Rw)
-        os.append(ow)
-        U = U - robot.mass[i] * jnp.dot(robot.gravity, ow + Rw @ cen[i])
-        pts.append(ow + Rw @ t_mid[i])
-        ow = ow + Rw @ t_end[i]
-        pts.append(ow)
-        if i + 1 < n:
-            Rw = Rw @ R[i]
-    return U, (jnp.stack(pts), (jnp.stack(Rs), jnp.stack(os)))
-
-
-def arc_points(k, rest_length, count: int):
-    """Backbone points (n, count, 3) at arc fractions ``j / (count - 1)`` of each
-    segment, in its base frame, and their spacing ``ds = L / (count - 1)`` (n,) [m]
-    (:func:`_arc_coordinates`)."""
-    xyz, ds = _arc_coordinates(k, rest_length, count)
-    return jnp.stack(xyz, axis=-1), ds
-
-
-def _arc_coordinates(k, rest_length, count: int):
-    """The x, y, z coordinates (each (n, count)) of :func:`arc_points`, and ds (n,).
-
-    k: (n, 3) curvature coordinates. With ``a = theta / (count - 1)`` the point j is
-    ``L [-kx, -ky, 0] (1 - cos j a) / theta^2 + L [0, 0, 1] sin(j a) / theta``; the
-    Chebyshev recurrences in ``cos a`` give ``(1 - cos j a) / a^2`` and ``sin(j a) / a``
-    from one ``sin a / a`` and ``(1 - cos a) / a^2``: no transcendental per point,
-    finite and smooth at theta = 0.
-    """
-    m = count - 1
-    kx, ky = k[:, 0], k[:, 1]
-    L = rest_length + k[:, 2]
-    S1, C1, _ = sca((kx * kx + ky * ky) / (m * m))[0]  # sin a / a, (1 - cos a) / a^2
-    d = (kx * kx + ky * ky) / (m * m) * C1  # 1 - cos a
-    zero, one = jnp.zeros_like(kx), jnp.ones_like(kx)
-
-    def step(carry, _):
-        v0, v1, u0, u1 = carry  # V = (1 - cos j a) / (1 - cos a), U = sin(j a) / sin(a)
-        v2, u2 = 2 * v1 - v0 + 2 - 2 * d * v1, 2 * u1 - u0 - 2 * d * u1
-        return (v1, v2, u1, u2), (v2, u2)
-
-    # a loop, not unrolled: XLA would recompute the chain in every point's consumer
-    _, (Vs, Us) = jax.lax.scan(step, (zero, one, zero, one), None, length=count - 2)
-    V = jnp.concatenate([jnp.stack([zero, one], axis=-1), Vs.T], axis=-1)  # (n, count)
-    U = jnp.concatenate([jnp.stack([zero, one], axis=-1), Us.T], axis=-1)
-    bend = (L * C1 / (m * m))[:, None] * V  # (1 - cos j a) L / theta^2
-    axial = (L * S1 / m)[:, None] * U  # L sin(j a) / theta
-    return (-kx[:, None] * bend, -ky[:, None] * bend, axial), L / m
 
 
 def body_clearance(robot: Robot, scenario: Scenario, k, bases):
     """Certified clearance (n_obs + n_sph, n) [m] of every segment's tube (design.md
     section 12): ``min_j sd(p_j) - ds / 2 - radius`` over ``scenario.body_points``
-    backbone points ``p_j`` (:func:`arc_points`), for boxes then spheres.
+    backbone points ``p_j`` (:func:`pccjax._segment.arc_coordinates`), for boxes then spheres.
 
     Every point of the arc is within ``ds / 2`` of some ``p_j`` and the signed distance
     to a convex set is 1-Lipschitz, so the tube is clear of an obstacle where the bound
     is >= 0. ``k``: (n, 3) curvature coordinates; ``bases``: the segments' base
     rotations (n, 3, 3) and origins (n, 3) in the world frame.
     """
-    (lx, ly, lz), ds = _arc_coordinates(k, robot.rest_length, scenario.body_points)
+    (lx, ly, lz), ds = arc_coordinates(k, robot.rest_length, scenario.body_points)
     R, o = bases
     # world points by multiply-adds per coordinate (a batched 3x3 matmul does not fuse),
     # computed once behind a barrier instead of inside each distance reduction
@@ -305,24 +228,25 @@ def body_clearance(robot: Robot, scenario: Scenario, k, bases):
 
 
 def margins(robot: Robot, scenario: Scenario, q, variant: str) -> Margins:
-    """Unchecked :func:`config_margins` for one configuration (no padding, no checks).
+    """Unchecked :func:`config_margins` for one configuration (no padding, no checks):
+    the kernel of every feasibility verdict, single and batched.
 
-    The gravity force ``G = dU/dk`` (reverse mode), the check points and the segment
-    frames come from one pass over the chain of frames, in the curvature chart; the
-    paper's variant maps ``G`` to its chart with ``(dk/dq)^T``.
+    One pass over the chain of frames (:func:`pccjax._chain.segments`, with the mid
+    points of the segments as its nodes) gives the gravity force by the composite-body
+    recursion (:func:`pccjax._chain.gravity`, in the variant's chart: first
+    derivatives of the segment closed forms, no derivative of an energy), the check
+    points and the segments' base frames.
     """
     n = robot.n_segments
-    k = to_curvature(q)
-    (G, (pts, bases)) = jax.grad(lambda x: _potential_and_points(robot, x.reshape(n, 3)), has_aux=True)(k)
-    if variant == "curvature":
-        x = k
-    else:
-        x = q
-        E = jax.vmap(_chain.dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq per segment
-        G = jnp.einsum("nab,na->nb", E, G.reshape(n, 3)).reshape(-1)
-    tau = G + stiffness_diag(robot, variant) * x
+    chart = "curvature" if variant == "curvature" else "paper"
+    k = to_curvature(q).reshape(n, 3)
+    x = k.reshape(-1) if chart == "curvature" else q
+    mid = jnp.full((1,), 0.5, dtype=q.dtype)
+    segs = _chain.segments(robot, x, chart, mid, materialize=False)
+    tau = _chain.gravity(robot, segs) + stiffness_diag(robot, variant) * x
     actuation, force = actuation_margin(robot, q, x, tau, variant, scenario.singular_force)
-    return assemble(robot, scenario, q, k.reshape(n, 3), actuation, force, pts, bases)
+    pts = jnp.stack([segs.nodes[:, 0], segs.o_end], axis=1).reshape(2 * n, 3)  # [mid_1, end_1, ...]
+    return assemble(robot, scenario, q, k, actuation, force, pts, (segs.R, segs.o))
 
 
 def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, bases) -> Margins:

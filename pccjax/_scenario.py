@@ -261,6 +261,10 @@ def unpadded(scenario: Scenario, clearance, target):
     boxes then spheres on the leading axis) and ``target`` (target boxes)."""
     n_obs, n_sph = scenario.n_obstacles, scenario.n_spheres
     b_obs = bucket_size(n_obs)
+    if not any(isinstance(x, jax.core.Tracer) for x in (clearance, target)):
+        # on the host: eager slices of these shapes would compile per scenario size
+        c, t = np.asarray(clearance), np.asarray(target)
+        return jnp.asarray(np.concatenate([c[:n_obs], c[b_obs:b_obs + n_sph]], axis=0)), jnp.asarray(t[: scenario.n_targets])
     clearance = jnp.concatenate([clearance[:n_obs], clearance[b_obs:b_obs + n_sph]], axis=0)
     return clearance, target[: scenario.n_targets]
 

@@ -12,8 +12,8 @@ import pytest
 import numpy_feasible as nf
 import numpy_reference as ref
 import pccjax as p
-from pccjax._margin_kernel import fast_margins
-from pccjax._margins import arc_points
+from pccjax._margins import margins as fast_margins
+from pccjax._segment import arc_points
 from pccjax._scenario import padded_for_evaluation
 
 ROBOT = p.paper_robot()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._chain import arc_centroid
+from pccjax._segment import arc_centroid
 from pccjax._kinematics import as_curvature, base_frames, points_on_segments
 
 ROBOTS = {

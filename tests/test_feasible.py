@@ -16,12 +16,13 @@ import pytest
 
 import numpy_feasible as nf
 import pccjax as p
-from pccjax._margin_kernel import fast_margins as _fast_margins
 from pccjax._margins import (
     Margins,
+    actuation_margin,
     box_signed_distance,
     config_margins,
     is_feasible,
+    margins,
     min_margin,
     targets_reached,
 )
@@ -63,8 +64,8 @@ _PAD = 64  # one batch shape for every call: one compile per variant
 
 @functools.partial(jax.jit, static_argnames=("variant",))
 def _batch_fast(q, variant):
-    # the fused kernel of the batched checks (Alg. 2), same quantities
-    return jax.vmap(lambda x: _fast_margins(ROBOT, SCENARIO, x, variant))(q)
+    # the kernel as the batched checks (Alg. 2) call it: unpadded scenario, no checks
+    return jax.vmap(lambda x: margins(ROBOT, SCENARIO, x, variant))(q)
 
 
 def _batch_margins(q, variant="curvature", scenario=SCENARIO):
@@ -111,20 +112,37 @@ def test_margins_match_numpy_reference_on_random_configurations(variant):
     assert got.actuation[0, 0] < -0.99 * 0.2 * 1e4 and got.actuation[2, 2] < -0.99 * 0.2 * 1e4
 
 
+@functools.partial(jax.jit, static_argnames=("variant",))
+def _energy_actuation(q, variant):
+    """Reference actuation margins: the held torque G + K q as reverse-mode autodiff
+    of the potential energy (pccjax.energy), not the kernel's recursion."""
+
+    def one(x):
+        y = p.to_curvature(x) if variant == "curvature" else x
+        chart = "curvature" if variant == "curvature" else "paper"
+        # the potential is gravity + elastic: its gradient is G + K y, the held torque
+        tau = jax.grad(lambda z: p.energy(ROBOT, z, jnp.zeros_like(z), chart=chart)[1])(y)
+        return actuation_margin(ROBOT, x, y, tau, variant, SCENARIO.singular_force)
+
+    return jax.vmap(one)(q)
+
+
 @pytest.mark.parametrize("variant", ["curvature", "paper"])
-def test_fused_kernel_equals_the_general_margins(variant):
-    """The fused kernel of the batched checks (its own gravity recursion) against the
-    general, differentiable kernel (gravity by autodiff of the energy), to 1e-12, also
-    at theta = 0 exactly, just off it, and across the series/closed-form switch."""
+def test_kernel_gravity_equals_the_energy_gradient(variant):
+    """The kernel's actuation margins and forces (gravity by the composite-body
+    recursion over the segment closed forms) against the same wrench with gravity from
+    reverse-mode autodiff of the potential energy, to 1e-12, also at theta = 0
+    exactly, just off it, and across the series/closed-form switch."""
     rng = np.random.default_rng(7)
     q = rng.uniform(ROBOT.q_lower, ROBOT.q_upper, (64, 9))
     q[:8, 1::3] = 0.0  # straight segments
     q[8:16, 1::3] = 1e-7
     q[16:24, 1::3] = rng.uniform(0.99, 1.01, (8, 3))  # u = theta^2 around the switch at 1
     q[24:28, 4] = 2 * rng.uniform(0.99, 1.01, 4)  # mid points: (theta/2)^2 around 1
-    got = Margins(*(np.asarray(x) for x in _batch_fast(jnp.asarray(q), variant)))
-    want = _batch_margins(q, variant)
-    _assert_margins_close(got, {f: np.asarray(getattr(want, f)) for f in Margins._fields}, tol=1e-12)
+    got = _batch_fast(jnp.asarray(q), variant)
+    act, force = _energy_actuation(jnp.asarray(q), variant)
+    np.testing.assert_allclose(got.actuation, act, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(got.max_force, force, rtol=1e-12, atol=1e-12)
 
 
 def test_margins_signs_on_hand_checked_cases():

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax import _adjoint, _control
+from pccjax import _control
 from pccjax import (
     ConstantForces,
     PDController,
@@ -127,11 +127,12 @@ def test_open_loop_one_segment_sampled_reference():
 
 
 def test_allocation_differentiated_through_its_branch():
-    """The fused PD step's reverse pass differentiates sub-map 1 and the allocation
-    through the branch taken (_adjoint._to_forces): the same values and the same VJP as
-    reverse mode through pccjax.control's to_forces, for producible wrenches (the
-    closed form), wrenches that are not (the closest active set), force bounds that
-    bind and a segment at theta = pi (released)."""
+    """Sub-map 1 and the allocation (pccjax.control's to_forces, which the fused PD
+    step's reverse pass uses) differentiated through the branch taken: its VJP against
+    central finite differences (h = 1e-6) of the forces along random directions, for
+    producible wrenches (the closed form), wrenches that are not (the closest active
+    set), force bounds that bind and a segment at theta = pi (released: no direction
+    moves it off the singular set)."""
     robot = p.make_robot(2, force_bound=[np.inf, 0.4])
     rng = np.random.default_rng(3)
     n = 48
@@ -139,23 +140,24 @@ def test_allocation_differentiated_through_its_branch():
     k[:8, :2] = [np.pi, 0.0]  # singular alpha on segment 1
     tau = rng.normal(scale=0.05, size=(n, 6)) + np.array([0.0, 0.0, -0.3, 0.0, 0.0, -0.3])
     tau[n // 2 :, 2::3] *= -1  # push: not producible by vacuum chambers
-    shapes = jax.eval_shape(jax.vmap(lambda a, b: _control.to_forces(robot, a, b)), jnp.asarray(k), jnp.asarray(tau))
-    ct = jax.tree.map(
-        lambda x: jnp.asarray(rng.normal(size=x.shape)) if x.dtype != bool else np.zeros(x.shape, jax.dtypes.float0), shapes
-    )
+    dk, dtau = rng.normal(size=(n, 6)), rng.normal(size=(n, 6))
+    dk[:8, :2] = 0.0  # stay on theta_1 = pi
+    ct = rng.normal(size=(n, 8))
+    forces = jax.jit(jax.vmap(lambda a, b: _control.to_forces(robot, a, b)[0]))
 
-    def vjp(fn):
-        def one(k, tau, ct):
-            out, back = jax.vjp(lambda rb, k_, t_: fn(rb, k_, t_), robot, k, tau)
-            return out, back(ct)
+    def vjp_one(k_, t_, c_):
+        return jax.vjp(lambda a, b: _control.to_forces(robot, a, b)[0], k_, t_)[1](c_)
 
-        return jax.jit(jax.vmap(one))(jnp.asarray(k), jnp.asarray(tau), ct)
-
-    (out_a, grads_a), (out_b, grads_b) = vjp(_control.to_forces), vjp(_adjoint._to_forces)
-    feasible = np.asarray(out_a[1].feasible)
+    gk, gt = jax.jit(jax.vmap(vjp_one))(jnp.asarray(k), jnp.asarray(tau), jnp.asarray(ct))
+    h = 1e-6
+    fd = (np.asarray(forces(jnp.asarray(k + h * dk), jnp.asarray(tau + h * dtau)))
+          - np.asarray(forces(jnp.asarray(k - h * dk), jnp.asarray(tau - h * dtau)))) / (2 * h)
+    want = np.sum(fd * ct, axis=1)
+    got = np.sum(np.asarray(gk) * dk, axis=1) + np.sum(np.asarray(gt) * dtau, axis=1)
+    info = jax.jit(jax.vmap(lambda a, b: _control.to_forces(robot, a, b)[1]))(jnp.asarray(k), jnp.asarray(tau))
+    feasible = np.asarray(info.feasible)
     assert feasible.any() and (~feasible).any() and (~feasible[:8, 0]).all()
-    _assert_close(out_b, out_a, rtol=1e-14)
-    _assert_close(grads_b, grads_a, rtol=1e-12)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6 * (1 + np.max(np.abs(want))))
 
 
 @pytest.mark.slow
