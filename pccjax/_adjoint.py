@@ -97,6 +97,17 @@ def _zeros(t):
     return jax.tree.map(jnp.zeros_like, t)
 
 
+def zeros_along(t, anchor):
+    """Zeros shaped like the pytree ``t`` that formally depend on the array ``anchor``
+    (a ``select`` that XLA folds away): under ``vmap`` they are batched when ``anchor``
+    is, and under ``jvp`` they carry a tangent, so a ``lax.scan`` whose carry they
+    initialise is batched (differentiated) in one pass instead of tracing its body
+    again in the fixpoint of the scan's batching (JVP) rule. The values are zeros."""
+    a = jnp.ravel(anchor)[0]
+    ones = lambda x: jnp.ones(jnp.shape(x), bool)
+    return jax.tree.map(lambda x: lax.select(ones(x), jnp.zeros_like(x), jnp.broadcast_to(a.astype(x.dtype), jnp.shape(x))), t)
+
+
 class _Split(NamedTuple):
     """A pytree's leaves split into the floating ones (differentiated) and the rest."""
 
@@ -224,8 +235,8 @@ def _step_backward(prob: Problem, split: _Split, pf, pn, x, i, sample, f, stages
         cXv_s = d_v + cKk + r_v + c_kd
         return (cXk_s, cXv_s, _add(g_pf, d_pf), g_w, g_xk + cXk_s, g_xv + cXv_s, _add(g_r, c_r), g_t + c_t), None
 
-    z = jnp.zeros_like(x.k)
-    init = (z, z, _zeros(pf), jnp.zeros_like(wrench), lk, lv, _zeros(r), jnp.zeros_like(t))
+    z = zeros_along(x.k, lk)
+    init = (z, z, zeros_along(pf, lk), zeros_along(wrench, lk), lk, lv, zeros_along(r, lk), zeros_along(t, lk))
     (_, _, g_pf, _, g_xk, g_xv, g_r, g_t), _ = lax.scan(stage, init, (ks, vs, a_next, b, first), reverse=True)
     d_pf, d_sample = ref_vjp((_add(g_r, ct_r), g_t))
     return _add(g_pf, d_pf), type(x)(g_xk, g_xv), d_sample
@@ -292,7 +303,7 @@ def rollout(prob: Problem, params, state0, samples):
 
         idx = jnp.arange(steps, dtype=jnp.int32)
         (lam, g_pf), d_samples = lax.scan(
-            body, (_zeros(state0), _zeros(pf)), (idx, before, samples, f, stages, ct_nxt, ct_f, ct_r, ct_info),
+            body, zeros_along((state0, pf), ct_nxt.k), (idx, before, samples, f, stages, ct_nxt, ct_f, ct_r, ct_info),
             reverse=True,
         )
         zero_pn = [np.zeros(jnp.shape(x), jax.dtypes.float0) for x in pn]

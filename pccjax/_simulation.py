@@ -166,7 +166,7 @@ def _rk4(robot: Robot, state: State, f, dt, stages: bool = False):
         dk, dv = _derivative(robot, ks, vs, wrench)
         return (acc_k + b * dk, acc_v + b * dv, dk, dv), ((ks, vs) if stages else None)
 
-    z = jnp.zeros_like(k)
+    z = _adjoint.zeros_along(k, k)
     (acc_k, acc_v, _, _), seen = jax.lax.scan(stage, (z, z, z, z), coef)
     nxt = State(k + dt * acc_k, kd + dt * acc_v)
     return (nxt, State(seen[0][1:], seen[1][1:])) if stages else nxt
@@ -213,7 +213,7 @@ def _pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference
         seen = (k_next, v_next) if stages else None
         return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), seen
 
-    z = jnp.zeros_like(k)
+    z = _adjoint.zeros_along(k, k)
     xs = (jnp.asarray(_RK4_A[1:] + (0.0,), dtype), jnp.asarray(_RK4_B, dtype))
     (acc_k, acc_v, *_), seen = jax.lax.scan(stage, (z, z, k, kd, segs, dsegs), xs)
     nxt = State(k + dt * acc_k, kd + dt * acc_v)
