@@ -112,7 +112,7 @@ def _potential_gravity(robot: Robot, q, chart: str):
     """Gravitational energy ``U = -sum_i m_i g . c_i`` [J] with ``c_i`` the exact arc
     centroids (n, 3) of :func:`pccjax._chain.segments`, the same chain whose
     generalized force :func:`pccjax._chain.gravity` is ``G = dU/dq``."""
-    centroids = _chain.segments(robot, q, chart, jnp.zeros((0,), dtype=q.dtype)).centroid
+    centroids = _chain.segments(robot, q, chart, jnp.zeros((0,), dtype=q.dtype), materialize=False).centroid
     return -jnp.dot(robot.mass, centroids @ robot.gravity)
 
 
@@ -128,7 +128,7 @@ def gravity_vector(robot: Robot, q, *, chart: str = "paper"):
     """
     q = check_config(robot, q, chart)
     no_nodes = jnp.zeros((0,), dtype=q.dtype)  # the exact centroids need no quadrature
-    return _chain.gravity(robot, _chain.segments(robot, q, chart, no_nodes))
+    return _chain.gravity(robot, _chain.segments(robot, q, chart, no_nodes, materialize=False))
 
 
 def _curvature_sq(robot: Robot, q, chart: str):
