@@ -9,9 +9,10 @@ whole body, in the scenario's ``"body"`` clearance mode) — on
 1. every corner (``2^(3n)``; 512 for three segments), every face centre (``2 * 3n``),
    the centre of the box and the ``2 * 16`` points of :func:`aligned_points` (all
    segments bent in one plane, theta at its upper bound);
-2. ``n_samples`` fresh uniform samples (:func:`pccjax._sampling.uniform_in_box`), in
-   fixed-size device blocks (``vmap`` in chunks, sharded over the devices), reduced on
-   the device, so memory does not grow with ``n_samples``;
+2. ``n_samples`` fresh uniform samples (:func:`pccjax._sampling.uniform_in_box`), drawn
+   and evaluated on the device in fixed-size blocks of the rows executable that the box
+   growth shares (:func:`pccjax._point_search.rows_fn`: ``vmap`` in chunks, sharded over
+   the devices), reduced there, so memory does not grow with ``n_samples``;
 3. a projected-gradient search (:mod:`pccjax._point_search`) for the worst margin
    inside the box from the ``n_starts`` worst points of each constraint family.
 
@@ -24,19 +25,18 @@ worst points so far, violation count, targets reached) through the three phases.
 
 from __future__ import annotations
 
-import functools
 from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._batching import batched, host_jit, host_threads, thread_map
+from ._batching import host_threads, thread_map
 from ._box import as_box, box_and_count, positive_int
 from ._margins import check_scenario
-from ._point_search import eval_points, pgd_search, point_eval
+from ._point_search import CHUNK, TOP_K, eval_points, pgd_search, rows_calls
 from ._robot import Robot
-from ._sampling import aligned_points, box_points, draw_block, key_data
+from ._sampling import aligned_points, box_points, key_data
 from ._scenario import Scenario, padded_for_evaluation
 from ._status import Status
 
@@ -119,44 +119,6 @@ def singular_point(robot: Robot, box, pad: float = 1e-6):
     return None
 
 
-# --------------------------------------------------------------------------- device kernels
-
-
-@functools.lru_cache(maxsize=32)
-def _evaluator(chunk_size: int, devices: tuple | None):
-    """Batched ``(robot, scenario, q (B, 3n)) -> (act (B,), clear (B,), reached (B, n_t + 1), force (B,))``."""
-    return batched(point_eval, in_axes=(None, None, 0), chunk_size=chunk_size, devices=devices)
-
-
-def _reduce(act, clear, reached, force, qs, valid, k: int):
-    """Device-side reduction of one block (``valid`` (B,) masks padding): per family
-    the k worst values and their configurations, the violation count, the per-target
-    reached flags and the largest required force."""
-    act, clear = jnp.where(valid, act, jnp.inf), jnp.where(valid, clear, jnp.inf)
-    out = []
-    for v in (act, clear):
-        kk = min(k, v.shape[0])
-        neg, idx = jax.lax.top_k(-v, kk)
-        out.append((-neg, qs[idx]))
-    n_bad = jnp.sum(jnp.minimum(act, clear) < 0)
-    return out, n_bad, jnp.any(reached & valid[:, None], axis=0), jnp.max(jnp.where(valid, force, 0.0))
-
-
-@functools.lru_cache(maxsize=32)
-def _block_fn(k: int, chunk_size: int, devices: tuple | None):
-    """Jitted ``(robot, scenario, qs (B, 3n)) ->`` :func:`_reduce` of the block (one
-    compilation per block shape, shared by the samples and the corner/face points)."""
-    evaluate = _evaluator(chunk_size, devices)
-
-    @host_jit
-    def run(robot, scenario, qs, valid):
-        act, clear, reached, force = evaluate(robot, scenario, qs)
-        return _reduce(act, clear, reached, force, qs, valid, k)
-
-    return run
-
-
-
 # --------------------------------------------------------------------------- the phases
 
 
@@ -201,45 +163,49 @@ class _Setup(NamedTuple):
 
     robot: Robot
     scenario: Scenario  # padded, in the robot's dtype
-    key: jax.Array
+    key: np.ndarray  # raw (2,) uint32
     lb: np.ndarray  # (3n,) float64
     ub: np.ndarray
-    q_lb: jax.Array  # (3n,) in the robot's dtype
-    q_ub: jax.Array
+    q_lb: np.ndarray  # (3n,) in the robot's dtype
+    q_ub: np.ndarray
     k: int  # worst points kept per family
-    block_size: int
-    run: object  # _block_fn
-    threads: int  # host threads for the sample blocks
+    rows: dict  # rows_calls' options: the rows executable's chunk and k, the worst rows wanted, devices
+    threads: int  # host threads for the sample calls
+
+
+def _add(tally: _Tally, k: int, o) -> _Tally:
+    """The tally with one rows call's reduction (:class:`pccjax._point_search.Rows`) merged in."""
+    values, points = np.asarray(o.low_values), np.asarray(o.low_points)
+    return tally.add([(values[f], points[f]) for f in (0, 1)], k, int(o.n_bad), np.asarray(o.reached_any),
+                     float(o.max_force))
 
 
 def _tally_points(setup: _Setup, tally: _Tally, pts) -> _Tally:
-    """Evaluates the fixed points (P, 3n), padded to whole blocks (one compilation)."""
-    dtype, B = setup.robot.dtype, setup.block_size
-    for p0 in range(0, pts.shape[0], B):
-        chunk = pts[p0:p0 + B]
-        pad = B - chunk.shape[0]
-        padded = np.concatenate([chunk, np.repeat(chunk[-1:], pad, axis=0)]) if pad else chunk
-        valid = np.arange(B) < chunk.shape[0]
-        fams, nv, rch, frc = setup.run(setup.robot, setup.scenario, jnp.asarray(padded, dtype=dtype), jnp.asarray(valid))
-        tally = tally.add(fams, setup.k, nv, rch, frc)
+    """Evaluates the fixed points (P, 3n) by the rows executable (one call per block of
+    rows, the last one masked)."""
+    run, calls = rows_calls(setup.robot, setup.scenario, pts.shape[0], pts=pts, **setup.rows)
+    for a in calls:
+        tally = _add(tally, setup.k, run(*a))
     return tally
 
 
-def _tally_samples(setup: _Setup, tally: _Tally, n_blocks: int) -> _Tally:
-    """Evaluates ``n_blocks`` blocks of fresh uniform samples of the box (with one CPU
-    device, :func:`pccjax._batching.host_threads` blocks at a time from host threads;
-    merged in block order, so the tally does not depend on the thread count)."""
-    all_valid = jnp.ones((setup.block_size,), bool)
+def _tally_samples(setup: _Setup, tally: _Tally, n_samples: int) -> _Tally:
+    """Evaluates the fresh uniform samples ``0 .. n_samples - 1`` of the box, a block of
+    the rows executable per call (with one CPU device,
+    :func:`pccjax._batching.host_threads` calls at a time from host threads; merged in
+    sample order, so the tally does not depend on the thread count or the block size)."""
+    if not n_samples:
+        return tally
+    run, calls = rows_calls(setup.robot, setup.scenario, n_samples, key=setup.key, lo=setup.q_lb, hi=setup.q_ub,
+                            **setup.rows)
 
-    def block(b):
-        qs = draw_block(setup.key, setup.q_lb, setup.q_ub, jnp.asarray(b * setup.block_size, dtype=jnp.uint32),
-                        block=setup.block_size)
-        return jax.block_until_ready(setup.run(setup.robot, setup.scenario, qs, all_valid))
+    def call(a):
+        return jax.block_until_ready(run(*a))
 
-    threads = min(setup.threads, n_blocks)
-    for b0 in range(0, n_blocks, max(threads, 1)):
-        for fams, nv, rch, frc in thread_map(block, list(range(b0, min(b0 + threads, n_blocks))), threads):
-            tally = tally.add(fams, setup.k, nv, rch, frc)
+    threads = max(1, min(setup.threads, len(calls)))
+    for c0 in range(0, len(calls), threads):
+        for o in thread_map(call, calls[c0:c0 + threads], threads):
+            tally = _add(tally, setup.k, o)
     return tally
 
 
@@ -256,9 +222,8 @@ def _gradient_phase(setup: _Setup, tally: _Tally, n_starts: int, pgd_steps: int,
     starts = np.concatenate(starts)
     if not starts.shape[0]:
         return tally, 0
-    dtype = setup.robot.dtype
-    v, q, _ = pgd_search(setup.robot, setup.scenario, setup.q_lb, setup.q_ub, jnp.asarray(starts, dtype=dtype),
-                         jnp.asarray(families, dtype=jnp.int32), eta[0], eta[1], pgd_steps)
+    v, q, _ = pgd_search(setup.robot, setup.scenario, setup.q_lb, setup.q_ub, starts,
+                         np.asarray(families, dtype=np.int32), eta[0], eta[1], pgd_steps)
     fam = np.asarray(families)
     force = np.max(eval_points(setup.robot, setup.scenario, np.asarray(q))[3])  # at the search's end points
     return (tally.add([(v[fam == f], q[fam == f]) for f in (0, 1)], setup.k, force=force),
@@ -311,7 +276,7 @@ def certify_box(
     box,
     *,
     n_samples: int = 10**6,
-    chunk_size: int = 1024,
+    chunk_size: int | None = None,
     block_size: int = 2**16,
     n_starts: int = 8,
     pgd_steps: int = 100,
@@ -328,10 +293,16 @@ def certify_box(
       robot, scenario: the robot and the scenario.
       box: a :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result with
         ``q_lb``/``q_ub``; (3n,) each, paper chart.
-      n_samples: fresh uniform samples (rounded up to whole blocks; all counted).
-      chunk_size: samples per ``vmap`` chunk on each device.
-      block_size: samples per device call (one compiled shape; memory is flat in
-        ``n_samples``).
+      n_samples: fresh uniform samples (rounded up to whole blocks of
+        ``block_size``; all counted).
+      chunk_size: samples per ``vmap`` chunk on each device (default None: the rows
+        executable's :data:`pccjax._point_search.CHUNK`, shared with
+        :func:`pccjax.grow_box`; another value compiles an executable of its own; the
+        margins do not depend on it).
+      block_size: the block ``n_samples`` is rounded up to. The samples are evaluated
+        by the rows executable (:func:`pccjax._point_search.rows_fn`), one block of
+        :data:`pccjax._point_search.BLOCK` rows per device call whatever
+        ``block_size`` is (one compiled shape; memory is flat in ``n_samples``).
       n_starts: gradient-search starts per constraint family (the worst points).
       pgd_steps: projected-gradient steps per start.
       eta: first and last step, as fractions of the box's widths.
@@ -349,20 +320,20 @@ def certify_box(
     block_size = positive_int("block_size", block_size)
     n_starts = positive_int("n_starts", n_starts, 0)
     pgd_steps = positive_int("pgd_steps", pgd_steps, 0)
-    chunk_size = positive_int("chunk_size", chunk_size)
+    chunk_size = CHUNK if chunk_size is None else positive_int("chunk_size", chunk_size)
     if corners and 3 * robot.n_segments > 18:
         raise ValueError(f"certify_box: 2^(3n) corners are too many for n = {robot.n_segments} segments")
     eta0, eta1 = (float(e) for e in eta)
     if not (0 < eta1 <= eta0 <= 1):
         raise ValueError(f"eta: expected 0 < last <= first <= 1, got {eta}")
-    dtype = robot.dtype
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(robot.dtype))
     k = max(n_starts, 1)
+    devs = None if devices is None else tuple(devices)
     setup = _Setup(
         robot=robot, scenario=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)),
-        key=key_data(key), lb=lb, ub=ub, q_lb=jnp.asarray(lb, dtype=dtype), q_ub=jnp.asarray(ub, dtype=dtype), k=k,
-        block_size=block_size,
-        run=_block_fn(max(k, 16), chunk_size, None if devices is None else tuple(devices)),  # one executable for n_starts <= 16
-        threads=host_threads(None if devices is None else tuple(devices)),
+        key=key_data(key), lb=lb, ub=ub, q_lb=lb.astype(dtype), q_ub=ub.astype(dtype), k=k,
+        rows=dict(chunk=chunk_size, k=max(k, TOP_K), n_low=k, devices=devs),  # one executable for n_starts <= TOP_K
+        threads=host_threads(devs),
     )
     m = lb.size
     pts = box_points(lb, ub)
@@ -370,6 +341,6 @@ def certify_box(
     n_blocks = -(-n_samples // block_size) if n_samples else 0
     tally = _Tally.empty(m, setup.scenario.n_targets)
     tally = _tally_points(setup, tally, pts)
-    tally = _tally_samples(setup, tally, n_blocks)
+    tally = _tally_samples(setup, tally, n_blocks * block_size)
     tally, n_gradient = _gradient_phase(setup, tally, n_starts, pgd_steps, (eta0, eta1))
     return _verdict(setup, scenario, tally, n_blocks * block_size, pts.shape[0], n_gradient)

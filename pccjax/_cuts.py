@@ -23,9 +23,7 @@ def _cut(robot, scenario, lb, ub, a_lb, a_ub, q, frac=0.1):
     ``frac`` of the width."""
     act, clear, _, _ = eval_points(robot, scenario, q[None, :])
     fam = 0 if act[0] <= clear[0] else 1  # the smaller family margin's gradient at q
-    dtype = robot.dtype
-    g = pgd_search(robot, scenario, jnp.asarray(lb, dtype=dtype), jnp.asarray(ub, dtype=dtype),
-                   jnp.asarray(q[None, :], dtype=dtype), jnp.array([fam], dtype=jnp.int32), 0.5, 1e-3, 0)[2][0]
+    g = pgd_search(robot, scenario, lb, ub, q[None, :], np.array([fam], dtype=np.int32), 0.5, 1e-3, 0)[2][0]
     w = ub - lb
     order = np.argsort(-np.abs(g) * w)
     for i in order:

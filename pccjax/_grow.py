@@ -27,6 +27,14 @@ The driver passes one explicit state (:class:`_Search`: the box, the counters, t
 index of the next random draw and the :class:`Budget`) through named phases:
 anchors (:func:`_ik_anchors`, :func:`_anchor_box`), growth (:func:`_grow_rounds` or
 :func:`_grow_greedy`) and the final repair (:func:`_repair`).
+
+Compile budget (issue 22): a search compiles four executables per scenario shape, the
+IK (:func:`pccjax.constrained_ik`), the tips of its starts, the rows executable of
+every margin evaluation (:func:`pccjax._point_search.rows_fn`: IK candidates, anchors,
+slab samples, final checks, cuts; :func:`pccjax.certify_box` after it reuses it) and the
+gradient search (:func:`pccjax._point_search.pgd`). Counts, sample indices and keys
+are traced arguments or host values (the keys are folded on the host,
+:func:`pccjax._sampling.host_fold_in`), so no phase compiles its own.
 """
 
 from __future__ import annotations
@@ -43,9 +51,9 @@ from ._certify import certify_box, singular_point
 from ._kinematics import tip_position
 from ._planning import constrained_ik
 from ._cuts import cut_violations
-from ._point_search import eval_points, slab_test
+from ._point_search import eval_points, sample_points, slab_test
 from ._robot import Robot
-from ._sampling import draw_block, ALIGNED_PHI, key_data
+from ._sampling import ALIGNED_PHI, host_fold_in, host_uniform, key_data
 from ._scenario import Scenario, padded_for_evaluation
 from ._status import Status
 
@@ -85,10 +93,13 @@ class GrowResult(NamedTuple):
         the last, count as one more step), ``"samples"`` (margin evaluations outside the
         final checks: anchor samples, IK solutions, anchors, slab samples and the last
         point of each gradient search), ``"gradient_steps"`` (value-and-gradient
-        evaluations of the slab tests' gradient searches: ``steps + 1`` per start),
-        ``"final_samples"`` (margin evaluations of the final checks: samples, corners,
-        face centres, aligned points and the gradient searches' last points, twice) and
-        ``"final_gradient_steps"`` (their value-and-gradient evaluations).
+        evaluations of the slab tests' gradient searches: ``steps + 1`` per start, as
+        the search's earlier form evaluated them; it now makes ``steps``, the start
+        once, :func:`pccjax._point_search.pgd`, and the count is kept so that a budget
+        gives the same box), ``"final_samples"`` (margin evaluations of the final
+        checks: samples, corners, face centres, aligned points and the gradient
+        searches' last points, twice) and ``"final_gradient_steps"`` (their
+        value-and-gradient evaluations, counted alike).
     """
 
     q_lb: np.ndarray
@@ -247,9 +258,9 @@ def _charge(setup: _Setup, st: _Search, checks: dict | None = None, **work) -> _
 def _test(setup: _Setup, st: _Search, t_lo, t_hi):
     """One slab test of the box ``[t_lo, t_hi]``: (passed, worst margin, where,
     reached (n_t,), state)."""
-    dtype = setup.robot.dtype
-    k = jax.random.fold_in(setup.key, st.draws)
-    w, q, rch = slab_test(setup.robot, setup.padded, k, jnp.asarray(t_lo, dtype=dtype), jnp.asarray(t_hi, dtype=dtype),
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(setup.robot.dtype))
+    k = host_fold_in(setup.key, st.draws)
+    w, q, rch = slab_test(setup.robot, setup.padded, k, np.asarray(t_lo, dtype=dtype), np.asarray(t_hi, dtype=dtype),
                            setup.n_slab, setup.n_pgd)
     ok = w >= 0
     st = _charge(setup, st, checks=dict(samples=setup.n_slab, gradient=2 * setup.n_pgd), **setup.test_work)
@@ -264,7 +275,7 @@ def _passes(c) -> bool:
 
 def _final_check(setup: _Setup, st: _Search, b_lb, b_ub):
     """A small :func:`certify_box` of ``[b_lb, b_ub]``: (certificate, state)."""
-    c = certify_box(jax.random.fold_in(setup.key, st.draws), setup.robot, setup.scenario, (b_lb, b_ub),
+    c = certify_box(host_fold_in(setup.key, st.draws), setup.robot, setup.scenario, (b_lb, b_ub),
                     n_samples=setup.n_final, block_size=setup.n_final, n_starts=setup.final_starts,
                     pgd_steps=setup.final_pgd_steps, corners=setup.final_corners)
     starts = c.n_gradient // (setup.final_pgd_steps + 1)  # certify_box counts steps + 1 per start
@@ -288,11 +299,12 @@ def _ik_candidates(robot, scenario, key, t, bases, n_starts, steps: int):
     directions phi) and random ones: (k, 3n), only those that reached it."""
     lo, hi = np.asarray(scenario.q_lower, dtype=np.float64), np.asarray(scenario.q_upper, dtype=np.float64)
     m = lo.size
-    box = np.asarray(scenario.targets[t], dtype=np.float64)
+    box = np.asarray(scenario.targets, dtype=np.float64)[t]
     x = 0.5 * (box[0] + box[1])
-    # JAX's default float (float64 with x64, float32 without: no truncation warning)
-    u = np.asarray(jax.random.uniform(jax.random.fold_in(key, t), (n_starts, m), dtype=jnp.zeros(()).dtype),
-                   dtype=np.float64)
+    # jax.random.uniform(fold_in(key, t), ...) in JAX's default float (float64 with x64,
+    # float32 without: no truncation warning), drawn on the host
+    default = np.dtype(jnp.result_type(float))
+    u = np.asarray(host_uniform(host_fold_in(key, t), (n_starts, m), default), dtype=np.float64)
     q0 = lo[None, :] + (hi - lo)[None, :] * (0.1 + 0.8 * u)  # away from theta = 0 and the limits
     nudge = np.tile([0.0, 0.05, 0.0], m // 3)
     for j, b in enumerate(bases[: n_starts // 2]):
@@ -302,7 +314,10 @@ def _ik_candidates(robot, scenario, key, t, bases, n_starts, steps: int):
                               c[:, 0::3])
         tips = np.asarray(_tips_jit(robot, jnp.asarray(c, dtype=robot.dtype)))
         q0[j] = c[np.argmin(np.sum((tips - x) ** 2, axis=1))]
-    res = constrained_ik(robot, (lo, hi), np.repeat(x[None, :], n_starts, axis=0), q0, steps=steps, tol=1e-6)
+    # device arrays in JAX's default float: constrained_ik takes them as they are (NumPy
+    # ones it would stage into an executable each)
+    x_ref, q0 = (jax.device_put(np.asarray(a, dtype=default)) for a in (np.repeat(x[None, :], n_starts, axis=0), q0))
+    res = constrained_ik(robot, (lo, hi), x_ref, q0, steps=steps, tol=1e-6)
     return np.asarray(res.q, dtype=np.float64)[np.asarray(res.reached)]
 
 
@@ -312,7 +327,7 @@ def _ik_anchors(setup: _Setup, st: _Search, anchors: list, n_ik_starts: int, max
     evaluation counted, the IK's ``n_ik_starts * (ik_steps + 1)`` steps included):
     (anchors, state)."""
     anchors = list(anchors)
-    ik_key = jax.random.fold_in(setup.key, 2**31 - 1)
+    ik_key = host_fold_in(setup.key, 2**31 - 1)
     for t in range(setup.scenario.n_targets):
         cands = _ik_candidates(setup.robot, setup.scenario, ik_key, t, anchors, n_ik_starts, setup.ik_steps)
         st = _charge(setup, st, ik_steps=n_ik_starts * (setup.ik_steps + 1))
@@ -517,11 +532,9 @@ def _sampled_anchor(setup: _Setup, st: _Search):
     force it needs (at most 4; the raw margin in N m grows without bound towards
     theta = pi and would pick a near-singular pose) and the clearance relative to the
     robot's length."""
-    key = jax.random.fold_in(setup.key, 2**31 - 2)
-    dtype = setup.robot.dtype
-    qs = np.asarray(draw_block(key, jnp.asarray(setup.lo, dtype=dtype), jnp.asarray(setup.hi, dtype=dtype),
-                               jnp.asarray(0, dtype=jnp.uint32), block=ANCHOR_SAMPLES), dtype=np.float64)
-    act, clear, _, force = eval_points(setup.robot, setup.padded, qs)
+    key = host_fold_in(setup.key, 2**31 - 2)
+    qs, act, clear, _, force = sample_points(setup.robot, setup.padded, key, setup.lo, setup.hi, ANCHOR_SAMPLES)
+    qs = np.asarray(qs, dtype=np.float64)
     st = _charge(setup, st, samples=ANCHOR_SAMPLES)
     feasible = np.minimum(act, clear) >= 0
     if not np.any(feasible):

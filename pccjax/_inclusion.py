@@ -146,9 +146,9 @@ def check_inclusion(
     part = _inclusion_part(variant, int(chunk_size), devs)
     size = -(-int(n_check) // threads)
     k = key_data(key)
-    parts = thread_map(lambda j0: part(robot, scenario, padded, k, q_lb, q_ub, jnp.uint32(j0), jnp.uint32(n_check),
+    parts = thread_map(lambda j0: part(robot, scenario, padded, k, q_lb, q_ub, np.uint32(j0), np.uint32(n_check),
                                        size=size), [t * size for t in range(threads)], threads)
-    return _combine(*(jnp.stack(x) for x in zip(*parts)))
+    return _combine(*zip(*parts))
 
 
 THREADED_MIN = 8192  # fewer samples: one call (the threads would cost more than they save)
@@ -176,7 +176,9 @@ def _inclusion_part(variant: str, chunk_size: int, devices: tuple | None):
 
 @jax.jit
 def _combine(included, all_feasible, reached, contains, within, worst, force):
-    """One Inclusion from the parts' (stacked on a leading axis)."""
+    """One Inclusion from the parts' (each field a tuple of the parts', stacked here: eager
+    stacks would compile an executable each)."""
+    all_feasible, reached, worst, force = (jnp.stack(x) for x in (all_feasible, reached, worst, force))
     all_f, reached_any = jnp.all(all_feasible), jnp.any(reached, axis=0)
     return Inclusion(all_f & jnp.all(reached_any) & contains[0] & within[0], all_f, reached_any, contains[0],
                      within[0], jnp.min(worst), jnp.max(force))
@@ -199,13 +201,29 @@ def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
     return check
 
 
-# The bookkeeping around the sample evaluator as one executable: run eagerly, each
-# dtype conversion and pad compiles a tiny executable of its own on the first call.
-@functools.partial(jax.jit, static_argnames=("dtype",))
 def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
-    scenario = jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)
-    q_lb, q_ub = jnp.asarray(q_lb, dtype=dtype), jnp.asarray(q_ub, dtype=dtype)
-    return scenario, padded_for_evaluation(scenario), q_lb, q_ub
+    """The inputs of the executables, in ``dtype``: the verdict's scenario
+    (:func:`_verdict_scenario`), the evaluator's (:func:`padded_for_evaluation`), q_lb,
+    q_ub. In NumPy on the host (eager jnp conversions and pads would each compile a
+    tiny executable, and a jit of them one per scenario shape), in jnp under a
+    transformation."""
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((scenario, q_lb, q_ub)))
+    xp = jnp if traced else np
+    scenario = jax.tree.map(lambda x: xp.asarray(x, dtype=dtype), scenario)
+    return _verdict_scenario(scenario), padded_for_evaluation(scenario), xp.asarray(q_lb, dtype=dtype), \
+        xp.asarray(q_ub, dtype=dtype)
+
+
+_UNREAD = ("obstacles", "sphere_centers", "sphere_radii")  # the verdict reads the limits and targets only
+
+
+def _verdict_scenario(scenario):
+    """The scenario without its obstacles and spheres (empty), which the verdict
+    (:func:`_inclusion_verdict`) does not read: scenarios whose obstacle counts fall in
+    one bucket of :func:`padded_for_evaluation` share the executables."""
+    paths, treedef = jax.tree_util.tree_flatten_with_path(scenario)
+    leaves = [x[:0] if getattr(path[-1], "name", None) in _UNREAD else x for path, x in paths]
+    return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
 def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force):

@@ -10,7 +10,10 @@ samples can be evaluated in any order, on any device:
   (``m2`` = 3n rounded up to even; 32 random bits per coordinate, float32 keeps the top
   24), so ``n_check * m2`` must stay below 2^32 (:func:`check_sample_count`);
 - :func:`uniform_in_box`, the certification's and the growth's sample ``j``:
-  ``jax.random.uniform(jax.random.fold_in(key, j), (3n,))`` bit for bit.
+  ``jax.random.uniform(jax.random.fold_in(key, j), (3n,))`` bit for bit;
+- :func:`host_fold_in` and :func:`host_uniform`, the same rounds on NumPy arrays, for
+  the few draws made on the host (the keys of the growth's tests and checks, its IK
+  starts): no executable to compile per call site.
 
 Deterministic points: :func:`box_points` (corners, face centres, centre) and
 :func:`aligned_points` (every segment bent in one plane), and :func:`aligned_sample`,
@@ -19,7 +22,6 @@ which moves a sample onto that plane set.
 
 from __future__ import annotations
 
-import functools
 import itertools
 
 import jax
@@ -32,11 +34,50 @@ from ._robot import Robot
 
 
 def key_data(key):
-    """The raw (2,) uint32 data of a PRNG key (a new-style typed key or a raw one)."""
-    key = jnp.asarray(key) if not isinstance(key, jax.Array) else key
-    if jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
-        return jax.random.key_data(key)
-    return key
+    """The raw (2,) uint32 data of a PRNG key (a new-style typed key or a raw one): a
+    NumPy array for a concrete key (it goes to the executables as an input, and
+    the host-side draws below take it), the traced data under a transformation."""
+    if isinstance(key, jax.core.Tracer):
+        return jax.random.key_data(key) if jnp.issubdtype(key.dtype, jax.dtypes.prng_key) else key
+    if isinstance(key, jax.Array) and jnp.issubdtype(key.dtype, jax.dtypes.prng_key):
+        key = jax.random.key_data(key)
+    return np.asarray(key, dtype=np.uint32)
+
+
+# --------------------------------------------------------------------------- host-side draws
+# The same Threefry rounds (pccjax._threefry) on NumPy uint32 arrays, for the few draws
+# the searches make on the host (keys of the slab tests and final checks, the IK
+# starts): bit for bit jax.random's, without compiling an executable per call site.
+
+
+def _np_words(x):
+    return np.atleast_1d(np.asarray(x, dtype=np.uint32))
+
+
+def host_fold_in(key, data: int) -> np.ndarray:
+    """``jax.random.fold_in(key, data)`` of a raw key (2,) uint32 on the host: (2,) uint32."""
+    k = _np_words(key)
+    a, b = _threefry._rounds(k[0:1], k[1:2], np.zeros(1, np.uint32), _np_words(int(data) % 2**32))
+    return np.concatenate([a, b])
+
+
+def host_uniform(key, shape, dtype) -> np.ndarray:
+    """``jax.random.uniform(key, shape, dtype)`` on [0, 1) of a raw key (2,) uint32 on the
+    host (:func:`pccjax._threefry.uniform`'s arithmetic): float32 or float64."""
+    k = _np_words(key)
+    dtype = np.dtype(dtype)
+    size = int(np.prod(shape))
+    a, b = _threefry._rounds(k[0:1], k[1:2], np.zeros(size, np.uint32), np.arange(size, dtype=np.uint32))
+    if dtype == np.float64:
+        bits, uint = (a.astype(np.uint64) << np.uint64(32)) | b.astype(np.uint64), np.uint64
+    elif dtype == np.float32:
+        bits, uint = a ^ b, np.uint32
+    else:
+        raise ValueError(f"host_uniform: float32 or float64, got {dtype}")
+    nbits, nmant = np.finfo(dtype).bits, np.finfo(dtype).nmant
+    one = np.array(1.0, dtype).view(uint)
+    floats = ((bits >> uint(nbits - nmant)) | one).view(dtype) - dtype.type(1.0)
+    return np.maximum(dtype.type(0.0), floats).reshape(shape)
 
 
 def bits_to_uniform(bits, dtype):
@@ -73,14 +114,6 @@ def uniform_in_box(key, j, q_lb, q_ub):
     bit, by the unrolled Threefry of :mod:`pccjax._threefry` (faster to compile and run)."""
     u = _threefry.uniform(_threefry.fold_in(key, j), q_lb.shape, q_lb.dtype)
     return q_lb + (q_ub - q_lb) * u
-
-
-
-@functools.partial(jax.jit, static_argnames=("block",))
-def draw_block(key, q_lb, q_ub, j0, *, block: int):
-    """Samples ``j0 .. j0 + block - 1`` of the box: (block, 3n)."""
-    j = j0 + jnp.arange(block, dtype=jnp.uint32)
-    return jax.vmap(lambda jj: uniform_in_box(key, jj, q_lb, q_ub))(j)
 
 
 
@@ -141,5 +174,6 @@ def aligned_sample(q, lo, hi):
     u = jnp.where(w0 > 0, (q[0] - lo[0]) / jnp.where(w0 > 0, w0, 1.0), 0.0)
     phi = jnp.clip(jnp.pi / 4 + (jnp.pi / 2) * jnp.minimum(jnp.floor(4 * u), 3), lo[0::3], hi[0::3])
     upper = (q[1] - lo[1]) >= 0.5 * w1
-    return q.at[0::3].set(phi).at[1::3].set(hi[1::3]).at[2::3].set(jnp.where(upper, hi[2::3], lo[2::3]))
+    # assembled by a stack, not by scatters (``.at[].set``: slow in a batched kernel)
+    return jnp.stack([phi, hi[1::3], jnp.where(upper, hi[2::3], lo[2::3])], axis=-1).reshape(q.shape)
 

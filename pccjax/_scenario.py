@@ -264,7 +264,9 @@ def unpadded(scenario: Scenario, clearance, target):
     if not any(isinstance(x, jax.core.Tracer) for x in (clearance, target)):
         # on the host: eager slices of these shapes would compile per scenario size
         c, t = np.asarray(clearance), np.asarray(target)
-        return jnp.asarray(np.concatenate([c[:n_obs], c[b_obs:b_obs + n_sph]], axis=0)), jnp.asarray(t[: scenario.n_targets])
+        # (device_put, not jnp.asarray: that stages a NumPy array through an executable per shape)
+        return jax.device_put(np.concatenate([c[:n_obs], c[b_obs:b_obs + n_sph]], axis=0)), jax.device_put(
+            t[: scenario.n_targets])
     clearance = jnp.concatenate([clearance[:n_obs], clearance[b_obs:b_obs + n_sph]], axis=0)
     return clearance, target[: scenario.n_targets]
 

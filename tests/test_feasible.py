@@ -545,3 +545,20 @@ def test_unrolled_threefry_uniform_is_jax_uniform_bit_for_bit():
         for shape in ((9,), (4, 6)):
             got = jax.vmap(lambda k: _threefry.uniform(k, shape, dtype))(keys)
             np.testing.assert_array_equal(got, jax.vmap(lambda k: jax.random.uniform(k, shape, dtype=dtype))(keys))
+
+
+def test_host_draws_are_jax_draws_bit_for_bit():
+    """The searches' host-side draws (pccjax._sampling.host_fold_in, host_uniform: NumPy,
+    no executable) equal jax.random.fold_in and jax.random.uniform on raw threefry keys,
+    float64 and float32, for data past 2^31 too (the growth's IK and anchor keys)."""
+    from pccjax._sampling import host_fold_in, host_uniform
+
+    keys = np.random.default_rng(7).integers(0, 2**32, size=(6, 2), dtype=np.uint64).astype(np.uint32)
+    for key in keys:
+        for data in (0, 1, 12345, 2**31 - 2, 2**31 - 1, 2**32 - 1):
+            np.testing.assert_array_equal(host_fold_in(key, data), np.asarray(jax.random.fold_in(key, data)))
+        for dtype in (np.float64, np.float32):
+            for shape in ((9,), (16, 9), (1, 3)):
+                got = host_uniform(key, shape, dtype)
+                assert got.dtype == dtype and got.shape == shape
+                np.testing.assert_array_equal(got, np.asarray(jax.random.uniform(key, shape, dtype=dtype)))

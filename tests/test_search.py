@@ -363,3 +363,103 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
     cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
     assert cert.all_feasible, cert
+
+
+def test_rows_executable_draws_masks_and_reduces_like_its_parts():
+    """The one executable of the searches' margin evaluations (issue 22): its rows are
+    uniform_in_box's samples j0 + r bit for bit (the slab's tail moved onto the aligned
+    set), given rows and drawn rows evaluate alike, rows past n are masked, the reduction
+    is the stable k worst of the rows, and calls of other counts, offsets, keys and modes
+    compile nothing new."""
+    from pccjax._point_search import TOP_K, eval_points, rows_calls
+    from pccjax._sampling import aligned_sample, host_fold_in, key_data, uniform_in_box
+    from pccjax._scenario import padded_for_evaluation
+
+    scen = padded_for_evaluation(SCEN)
+    key = key_data(jax.random.key(5))
+    lb, ub = np.array([0.0, 0.1, -0.2]), np.array([6.0, 2.5, 0.0])
+    n, j0, n_plain = 150, 7, 120
+    run, calls = rows_calls(ONE, scen, n, key=key, lo=lb, hi=ub, j0=j0, n_plain=n_plain, n_low=TOP_K)
+    assert len(calls) == 1
+    o = run(*calls[0])
+    want = np.array(jax.jit(jax.vmap(lambda j: uniform_in_box(key, j, lb, ub)))(np.arange(j0, j0 + n, dtype=np.uint32)))
+    want[n_plain:] = np.asarray(jax.jit(jax.vmap(lambda q: aligned_sample(q, lb, ub)))(want[n_plain:]))
+    qs, act, clear = np.asarray(o.qs)[:n], np.asarray(o.act), np.asarray(o.clear)
+    np.testing.assert_array_equal(qs, want)
+    np.testing.assert_allclose(np.minimum(act, clear)[:n], np.asarray(_batch_feasible(ONE, SCEN, want)), rtol=0,
+                               atol=1e-12)
+    assert np.all(np.isinf(act[n:])) and np.all(np.isinf(clear[n:])) and not np.asarray(o.reached)[n:].any()
+    for f, v in enumerate((act, clear)):
+        order = np.argsort(v, kind="stable")[:TOP_K]
+        np.testing.assert_array_equal(np.asarray(o.low_values)[f], v[order])
+        np.testing.assert_array_equal(np.asarray(o.low_points)[f], np.asarray(o.qs)[order])
+    ties = run(*calls[0][:-1], np.int32(3))  # the same rows, 3 worst: the first 3 of the order, inf after
+    np.testing.assert_array_equal(np.asarray(ties.low_values)[:, :3], np.asarray(o.low_values)[:, :3])
+    assert np.all(np.isinf(np.asarray(ties.low_values)[:, 3:]))
+    worst = np.minimum(act, clear)
+    assert int(o.n_bad) == int(np.sum(worst < 0)) and float(o.worst) == worst.min()
+    np.testing.assert_array_equal(np.asarray(o.worst_q), qs[np.argmin(worst)])
+    compiles = []
+
+    def listen(event, secs, **kw):
+        if event == "/jax/core/compile/backend_compile_duration":
+            compiles.append(secs)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
+    try:
+        given = eval_points(ONE, scen, qs[:5])  # given rows: the same executable, the same margins
+        np.testing.assert_array_equal(given[0], act[:5])
+        np.testing.assert_array_equal(given[1], clear[:5])
+        # more rows than a block: two calls, the second's samples continue the first's
+        run2, calls2 = rows_calls(ONE, scen, run.block + 9, key=host_fold_in(key, 3), lo=lb, hi=ub, j0=11)
+        assert run2 is run and len(calls2) == 2
+        tail = np.asarray(run(*calls2[1]).qs)[:9]
+        np.testing.assert_array_equal(tail, np.asarray(jax.jit(jax.vmap(lambda j: uniform_in_box(
+            host_fold_in(key, 3), j, lb, ub)))(np.arange(11 + run.block, 20 + run.block, dtype=np.uint32))))
+    finally:
+        jax.monitoring.unregister_event_duration_listener(listen)
+    assert len(compiles) <= 1  # the reference draws' jit only
+
+
+@pytest.mark.slow
+def test_grow_box_and_certify_box_compile_budget():
+    """grow_box compiles at most 8 executables (the IK, its starts' tips, the rows
+    executable, the gradient search), certify_box after it none, and a scenario of
+    another obstacle count in the same bucket none at all (fresh process, cache off)."""
+    code = textwrap.dedent(
+        """
+        import json, jax, numpy as np
+        jax.config.update("jax_enable_x64", True)
+        jax.config.update("jax_enable_compilation_cache", False)
+        import pccjax as p
+        from pccjax._scenario import make_scenario
+        compiles = []
+        jax.monitoring.register_event_duration_secs_listener(
+            lambda e, s, **kw: compiles.append(s) if e == "/jax/core/compile/backend_compile_duration" else None)
+        r = p.make_robot(1)
+        tip = np.asarray(p.tip_position(r, np.array([np.pi, 0.6, -0.2])))
+        def scen(k):
+            walls = [([0.25 + i, -0.3, 0.0], [0.45 + i, 0.3, 1.0]) for i in range(k)]
+            return make_scenario(r, obstacles=walls, targets=[(tip - 0.05, tip + 0.05)],
+                                 target_configurations=np.array([0.0, 0.0, -0.2]))
+        out = {}
+        for k in (3, 4):
+            s, keys = scen(k), (jax.random.key(0), jax.random.key(1))
+            n0 = len(compiles)
+            g = p.grow_box(keys[0], r, s, n_check_budget=60000, n_final=2**11)
+            n1 = len(compiles)
+            c = p.certify_box(keys[1], r, s, g, n_samples=2**15)
+            out[k] = [n1 - n0, len(compiles) - n1, str(g.status), bool(c.certified)]
+        print("COUNTS", json.dumps(out))
+        """
+    )
+    env = dict(os.environ, PCCJAX_NO_CACHE="1")
+    env.pop("JAX_COMPILATION_CACHE_DIR", None)
+    r = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=1800)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+
+    out = json.loads(r.stdout.split("COUNTS", 1)[1])
+    assert out["3"][0] <= 8 and out["3"][1] == 0, out
+    assert out["4"][:2] == [0, 0], out
+    assert out["3"][2] == out["4"][2] == "found", out

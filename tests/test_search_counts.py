@@ -37,7 +37,7 @@ class _Recount:
     def __init__(self, monkeypatch):
         self.work = dict.fromkeys(WORK, 0)
         self.ik_calls = 0
-        for name in ("constrained_ik", "eval_points", "slab_test", "certify_box"):
+        for name in ("constrained_ik", "eval_points", "sample_points", "slab_test", "certify_box"):
             monkeypatch.setattr(_grow, name, getattr(self, "_" + name)(getattr(_grow, name)))
 
     def _constrained_ik(self, f):
@@ -51,6 +51,12 @@ class _Recount:
         def wrapped(robot, scenario, qs):
             self.work["samples"] += np.shape(qs)[0]
             return f(robot, scenario, qs)
+        return wrapped
+
+    def _sample_points(self, f):  # the anchor samples of the limits (no anchor, no target)
+        def wrapped(robot, scenario, key, lo, hi, n):
+            self.work["samples"] += n
+            return f(robot, scenario, key, lo, hi, n)
         return wrapped
 
     def _slab_test(self, f):
