@@ -137,11 +137,15 @@ def admissible_margin(robot: Robot, tau_xyz):
     Returns:
       (n,) margins.
     """
-    tau = jnp.asarray(tau_xyz)
     n = robot.n_segments
-    if tau.shape != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {tau.shape}")
-    return margin_at_bound(robot.actuation, robot.delta, robot.force_bound, tau)
+    if np.shape(tau_xyz) != (n, 3):
+        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    return _admissible_margin_jit(robot, tau_xyz)
+
+
+@jax.jit
+def _admissible_margin_jit(robot: Robot, tau_xyz):
+    return margin_at_bound(robot.actuation, robot.delta, robot.force_bound, jnp.asarray(tau_xyz))
 
 
 def margin_at_bound(actuation: str, delta, force_bound, tau):
@@ -184,11 +188,15 @@ def required_force(robot: Robot, tau_xyz):
     Returns:
       (n,) [N], >= 0.
     """
-    tau = jnp.asarray(tau_xyz)
     n = robot.n_segments
-    if tau.shape != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {tau.shape}")
-    return force_needed(robot.actuation, robot.delta, tau)
+    if np.shape(tau_xyz) != (n, 3):
+        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    return _required_force_jit(robot, tau_xyz)
+
+
+@jax.jit
+def _required_force_jit(robot: Robot, tau_xyz):
+    return force_needed(robot.actuation, robot.delta, jnp.asarray(tau_xyz))
 
 
 def force_needed(actuation: str, delta, tau):
@@ -200,18 +208,25 @@ def force_needed(actuation: str, delta, tau):
     return jnp.maximum(jnp.maximum(ax, ay), axial) / D
 
 
-def _broadcast_bounds(lower, upper, k, dtype):
-    lower = jnp.asarray(lower, dtype=dtype)
-    upper = jnp.asarray(upper, dtype=dtype)
+def _check_bounds(lower, upper, k):
     for name, b in (("lower", lower), ("upper", upper)):
-        if b.shape not in ((), (k,)):
-            raise ValueError(f"{name}: expected shape () or ({k},), got {b.shape}")
-    return jnp.broadcast_to(lower, (k,)), jnp.broadcast_to(upper, (k,))
+        if np.shape(b) not in ((), (k,)):
+            raise ValueError(f"{name}: expected shape () or ({k},), got {np.shape(b)}")
+
+
+def _broadcast_bounds(lower, upper, k, dtype):
+    return (jnp.broadcast_to(jnp.asarray(lower, dtype=dtype), (k,)),
+            jnp.broadcast_to(jnp.asarray(upper, dtype=dtype), (k,)))
 
 
 def _check_tau(tau):
-    if tau.shape != (3,):
-        raise ValueError(f"tau_xyz: expected shape (3,), got {tau.shape}")
+    if np.shape(tau) != (3,):
+        raise ValueError(f"tau_xyz: expected shape (3,), got {np.shape(tau)}")
+
+
+# The public functions check shapes on the inputs' metadata, then call one jitted core:
+# run eagerly, their few hundred small operations would each compile an executable of
+# their own on a first call (seconds) and dispatch one by one after it.
 
 
 # The twelve facets of M [l, u] (4 chambers), from z_lo <= z_hi: with p = 2 D f0, the
@@ -267,10 +282,15 @@ def segment_margin(tau_xyz, delta, lower, upper):
       scalar margin.
     """
     dtype = _float_dtype(tau_xyz, delta, lower, upper)
-    tau = jnp.asarray(tau_xyz, dtype=dtype)
-    _check_tau(tau)
+    _check_tau(tau_xyz)
+    _check_bounds(lower, upper, 4)
+    return _segment_margin_jit(tau_xyz, delta, lower, upper, dtype=dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _segment_margin_jit(tau_xyz, delta, lower, upper, *, dtype):
     l, u = _broadcast_bounds(lower, upper, 4, dtype)
-    return _segment_margin(tau, jnp.asarray(delta, dtype=dtype), l, u)
+    return _segment_margin(jnp.asarray(tau_xyz, dtype=dtype), jnp.asarray(delta, dtype=dtype), l, u)
 
 
 # ---------------------------------------------------------------------------
@@ -336,11 +356,16 @@ def allocate_segment(tau_xyz, delta, lower, upper):
       round-off).
     """
     dtype = _float_dtype(tau_xyz, delta, lower, upper)
-    tau = jnp.asarray(tau_xyz, dtype=dtype)
-    _check_tau(tau)
-    D = jnp.asarray(delta, dtype=dtype)
-    if D.shape != ():
-        raise ValueError(f"delta: expected a scalar, got shape {D.shape}")
+    _check_tau(tau_xyz)
+    if np.shape(delta) != ():
+        raise ValueError(f"delta: expected a scalar, got shape {np.shape(delta)}")
+    _check_bounds(lower, upper, 4)
+    return _allocate_segment_jit(tau_xyz, delta, lower, upper, dtype=dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _allocate_segment_jit(tau_xyz, delta, lower, upper, *, dtype):
+    tau, D = jnp.asarray(tau_xyz, dtype=dtype), jnp.asarray(delta, dtype=dtype)
     l, u = _broadcast_bounds(lower, upper, 4, dtype)
     feasible = _segment_margin(tau, D, l, u) >= 0
     return _allocate4(tau, D, l, u, feasible), feasible
@@ -363,10 +388,15 @@ def allocate(robot: Robot, tau_xyz):
       Infeasible segments get the admissible force closest in wrench.
     """
     n = robot.n_segments
-    dtype = _float_dtype(tau_xyz, robot.delta)
+    if np.shape(tau_xyz) != (n, 3):
+        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    return _allocate_jit(robot, tau_xyz, dtype=_float_dtype(tau_xyz, robot.delta))
+
+
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _allocate_jit(robot: Robot, tau_xyz, *, dtype):
+    n = robot.n_segments
     tau = jnp.asarray(tau_xyz, dtype=dtype)
-    if tau.shape != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {tau.shape}")
     lower, upper = force_bounds(robot)
     feasible = admissible_margin(robot, tau) >= 0
     f = jax.vmap(_allocate4)(
@@ -630,13 +660,19 @@ def allocate_layout(tau_xyz, M, lower, upper):
       the residual ``||M f - tau||`` is zero up to round-off).
     """
     dtype = _float_dtype(tau_xyz, M, lower, upper)
-    tau = jnp.asarray(tau_xyz, dtype=dtype)
-    _check_tau(tau)
-    M = jnp.asarray(M, dtype=dtype)
-    if M.ndim != 2 or M.shape[0] != 3:
-        raise ValueError(f"M: expected shape (3, k), got {M.shape}")
-    k = M.shape[1]
+    _check_tau(tau_xyz)
+    shape = np.shape(M)
+    if len(shape) != 2 or shape[0] != 3:
+        raise ValueError(f"M: expected shape (3, k), got {shape}")
+    k = shape[1]
     if not 3 <= k <= MAX_LAYOUT_CHAMBERS:
         raise ValueError(f"M: expected 3 <= k <= {MAX_LAYOUT_CHAMBERS} chambers, got {k}")
-    l, u = _broadcast_bounds(lower, upper, k, dtype)
-    return _enumerate(tau, M, l, u)
+    _check_bounds(lower, upper, k)
+    return _allocate_layout_jit(tau_xyz, M, lower, upper, dtype=dtype)
+
+
+@functools.partial(jax.jit, static_argnames=("dtype",))
+def _allocate_layout_jit(tau_xyz, M, lower, upper, *, dtype):
+    M = jnp.asarray(M, dtype=dtype)
+    l, u = _broadcast_bounds(lower, upper, M.shape[1], dtype)
+    return _enumerate(jnp.asarray(tau_xyz, dtype=dtype), M, l, u)

@@ -10,6 +10,7 @@ and the paper's chart is reached through :func:`to_curvature` (which is smooth).
 
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 
 from ._robot import Robot
@@ -18,6 +19,7 @@ from ._trig import sincos
 CHARTS = ("paper", "curvature")
 
 
+@jax.jit
 def to_curvature(q):
     """Paper chart -> curvature chart.
 
@@ -36,6 +38,7 @@ def to_curvature(q):
     return k.reshape(q.shape)
 
 
+@jax.jit
 def from_curvature(k):
     """Curvature chart -> paper chart, with ``theta >= 0`` and ``phi in [0, 2 pi)``.
 

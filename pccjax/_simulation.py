@@ -80,6 +80,7 @@ class Trajectory(NamedTuple):
     finite: jax.Array
 
 
+@jax.jit  # eagerly, each op (and the scan's body, per call) would compile on its own
 def applied_forces(robot: Robot, k, f):
     """Generalized forces ``tau = g(k) f`` in the curvature chart.
 
@@ -112,6 +113,7 @@ def _applied(robot: Robot, k, wrench):
     return jnp.einsum("iab,ib->ia", a, wrench).reshape(3 * n)
 
 
+@jax.jit  # eagerly, each op (and the scan's body, per call) would compile on its own
 def plant_derivative(robot: Robot, state: State, f) -> State:
     """Time derivative of the state under chamber forces ``f`` (eq. 1, curvature chart).
 
@@ -132,6 +134,7 @@ def _derivative(robot, k, kd, wrench):
     return State(kd, forward_dynamics(robot, k, kd, tau, chart="curvature"))
 
 
+@jax.jit  # eagerly, each op (and the scan's body, per call) would compile on its own
 def rk4_step(robot: Robot, state: State, f, dt) -> State:
     """One classical RK4 step of the plant with ``f`` held constant (zero-order hold).
 

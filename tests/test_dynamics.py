@@ -37,6 +37,9 @@ ROBOTS = {
         segment_lower=(0.0, 0.0, -0.2),
         quad_order=6,
     ),
+    # one segment with damping on both coordinates: the implicit derivatives' default case
+    "one": p.make_robot(1, rest_length=0.6, mass=0.35, bend_stiffness=0.12, axial_stiffness=70.0, bend_damping=0.02,
+                        axial_damping=0.15, segment_lower=(0.0, 0.0, -0.2), quad_order=6),
 }
 
 
@@ -389,7 +392,8 @@ def _explicit_forward_dynamics(robot, q, qd, tau, chart):
 
 
 IMPLICIT_CASES = [
-    ("two", "curvature"),  # at a random state and at the straight pose, k = 0 exactly
+    ("one", "curvature"),  # at a random state and at the straight pose, k = 0 exactly
+    pytest.param("two", "curvature", marks=pytest.mark.slow),  # ~40 s to compile both sides
     # D(q) depends on q here, and dk/dq enters the chain; against finite differences in
     # the default tier (test_forward_dynamics_implicit_paper_chart_finite_differences)
     pytest.param("two", "paper", marks=pytest.mark.slow),

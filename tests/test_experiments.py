@@ -405,7 +405,14 @@ NOTEBOOK_CHECKS = {"model_tour": _check_model_tour, "feasible_set": _check_feasi
                    "tracking": _check_tracking, "identify": _check_identify}
 
 
-@pytest.mark.parametrize("path", NOTEBOOKS, ids=[p.stem for p in NOTEBOOKS])
+# the default tier runs one notebook at the small size (the feasibility walk-through,
+# the cheapest, ~20 s); the other three, ~30 s each, run at the small size and every
+# notebook at the full size in the slow tier
+SMALL_DEFAULT = {"feasible_set"}
+
+
+@pytest.mark.parametrize("path", [p if p.stem in SMALL_DEFAULT else pytest.param(p, marks=pytest.mark.slow)
+                                  for p in NOTEBOOKS], ids=[p.stem for p in NOTEBOOKS])
 def test_notebook_executes_small(path, request):
     NOTEBOOK_CHECKS[path.stem](execute(path, "small"), "small", request)
 
