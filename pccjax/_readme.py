@@ -524,8 +524,31 @@ def _bench_search(d: dict) -> list[str]:
     return rows
 
 
+def _bench_compile(d: dict) -> list[str]:
+    fig, rat = d.get("figures", {}), d.get("ratios", {})
+    val = lambda table, key: (table.get(key) or {}).get("value")  # noqa: E731
+    entries = list(dict.fromkeys(k.split(".")[0] for k in fig))
+    pair = lambda e, f: f"{_num(val(fig, e + '.baseline.' + f))} -> {_num(val(fig, e + '.current.' + f))}"  # noqa: E731
+    rows = ["| entry point | XLA compilations | seconds compiling (ratio, yardstick-normalised) | trace + lower s | "
+            "run s (ratio) |", "|---|---|---|---|---|"]
+    for e in entries:
+        tl = [None if val(fig, f"{e}.{s}.trace_s") is None else val(fig, f"{e}.{s}.trace_s") + val(fig, f"{e}.{s}.lower_s")
+              for s in ("baseline", "current")]
+        rows.append(f"| {e} | {pair(e, 'compilations')} | {pair(e, 'compile_s')} ({_g(val(rat, e + '.compile_over_yard'))}x)"
+                    f" | {_g(tl[0])} -> {_g(tl[1])} | {pair(e, 'run_s')} ({_g(val(rat, e + '.run_s'))}x) |")
+    checks = d.get("checks", {})
+    rows += ["", f"Baseline: commit {str(checks.get('baseline_commit', '-'))[:10]}, measured in the same run "
+             "(fresh process per entry point and side, cache off). Targets: "
+             + "; ".join(f"{k[len('target: '):]}: " + (f"{v.get('verdict')} ({v.get('detail')})" if isinstance(v, dict)
+                                                          else _check_text(v))
+                         for k, v in checks.items() if k.startswith("target: "))
+             + "."]
+    return rows
+
+
 PERF_ORDER = ("bench_model", "bench_model.float32", "bench_feasible", "bench_search", "bench_sim", "bench_identify")
-PERF_RENDER = {"bench_model": _bench_model, "bench_model.float32": _bench_model, "bench_search": _bench_search}
+PERF_RENDER = {"bench_model": _bench_model, "bench_model.float32": _bench_model, "bench_search": _bench_search,
+               "bench_compile": _bench_compile}
 PERF_EXPECTED = ("bench_model", "bench_feasible", "bench_search", "bench_sim")
 
 
