@@ -119,6 +119,13 @@ def _lowest(v, rows, count, size: int, vary=lambda x: x):
     return jax.lax.fori_loop(0, count, pick, tuple(vary(x) for x in init))[1:]
 
 
+def _pick(rows: "_Found", count, size: int, vary):
+    """The ``count`` (<= size) worst per family of a chunk's rows (values, rows, points)."""
+    values, picked, where = jax.vmap(functools.partial(_lowest, size=size, vary=vary), in_axes=(0, 0, None))(
+        rows.values, rows.rows, count)
+    return values, picked, jnp.take_along_axis(rows.points, where[:, :, None], axis=1)
+
+
 class _Found(NamedTuple):
     """What the rows so far found: per family the worst values (2, k), their rows and
     configurations, the violations, targets reached, the largest force, the worst
@@ -135,16 +142,27 @@ class _Found(NamedTuple):
     worst_q: jax.Array
 
 
-def _merge(a: _Found, b: _Found, count, k: int, vary=lambda x: x) -> _Found:
-    """The worst of the rows of ``a`` and ``b`` (the ``count`` worst per family, by
-    (value, row)), and their other reductions."""
+def _merge_low(a: _Found, b, count, k: int, vary=lambda x: x):
+    """The ``count`` worst per family of the rows of ``a`` and ``b`` (values, rows, points
+    of each), by (value, row)."""
     values, rows, points = (jnp.concatenate([x, y], axis=1) for x, y in zip(a[:3], b[:3]))
     low, picked, where = jax.vmap(functools.partial(_lowest, size=k, vary=vary), in_axes=(0, 0, None))(
         values, rows, count)
+    return low, picked, jnp.take_along_axis(points, where[:, :, None], axis=1)
+
+
+def _merge_rest(a: _Found, b: _Found):
+    """The reductions of the rows of ``a`` and ``b`` other than the worst per family."""
     better = (b.worst < a.worst) | ((b.worst == a.worst) & (b.worst_row < a.worst_row))
-    return _Found(low, picked, jnp.take_along_axis(points, where[:, :, None], axis=1), a.n_bad + b.n_bad,
-                  a.reached | b.reached, jnp.maximum(a.force, b.force), jnp.where(better, b.worst, a.worst),
-                  jnp.where(better, b.worst_row, a.worst_row), jnp.where(better, b.worst_q, a.worst_q))
+    return (a.n_bad + b.n_bad, a.reached | b.reached, jnp.maximum(a.force, b.force),
+            jnp.where(better, b.worst, a.worst), jnp.where(better, b.worst_row, a.worst_row),
+            jnp.where(better, b.worst_q, a.worst_q))
+
+
+def _merge(a: _Found, b: _Found, count, k: int, vary=lambda x: x) -> _Found:
+    """The worst of the rows of ``a`` and ``b`` (the ``count`` worst per family, by
+    (value, row)), and their other reductions."""
+    return _Found(*_merge_low(a, b, count, k, vary), *_merge_rest(a, b))
 
 
 @functools.lru_cache(maxsize=16)
@@ -189,26 +207,31 @@ def rows_fn(chunk: int = CHUNK, k: int = TOP_K, devices: tuple | None = None):
             aligned = (g >= n_plain) & valid
             q = jax.lax.cond(jnp.any(aligned), lambda x: jnp.where(
                 aligned[:, None], jax.vmap(lambda y: aligned_sample(y, lo, hi))(x), x), lambda x: x, q)
-            act, clear, reached, force = jax.vmap(lambda x: point_eval(robot, scenario, x))(q)
+            # evaluated in a branch of its own, so materialised once: every consumer (the
+            # rows, the reductions, the selection) reads the same values; inline, XLA
+            # fuses the margins into several consumers and recomputes them in each, not
+            # always rounded alike (an optimization barrier does not stop it on CPU)
+            evaluate = jax.vmap(lambda x: point_eval(robot, scenario, x))
+            act, clear, reached, force = jax.lax.cond(n > 0, evaluate, lambda x: jax.tree.map(
+                lambda o: vary(jnp.zeros(o.shape, o.dtype)), jax.eval_shape(evaluate, x)), q)
             act, clear = jnp.where(valid, act, jnp.inf), jnp.where(valid, clear, jnp.inf)
             reached, force = reached & valid[:, None], jnp.where(valid, force, 0.0)
-            lowest = functools.partial(_lowest, size=kc, vary=vary)
-            values, rows, where = jax.vmap(lowest, in_axes=(0, None, None))(jnp.stack([act, clear]), g,
-                                                                            jnp.clip(n_low, 0, kc))
             worst = jnp.minimum(act, clear)
             w = jnp.argmin(worst)
-            found = _Found(values, rows, q[where], jnp.sum(worst < 0), jnp.any(reached, axis=0), jnp.max(force),
-                           worst[w], g[w], q[w])
+            # the rows themselves in the places of the worst per family: body picks those
+            found = _Found(jnp.stack([act, clear]), jnp.stack([g, g]), jnp.stack([q, q]), jnp.sum(worst < 0),
+                           jnp.any(reached, axis=0), jnp.max(force), worst[w], g[w], q[w])
             return (act, clear, reached, force, q), found
 
         row_shapes, found_shapes = jax.eval_shape(compute, 0, pts[:chunk])
         Cp = P // chunk
+        count = jnp.clip(n_low, 0, k)
         # the first P rows' results start masked, with one slot more that later chunks'
         # rows go to; nothing found yet
         rows0 = tuple(vary(jnp.full((Cp + 1,) + o.shape, f, o.dtype))
                       for o, f in zip(row_shapes, (jnp.inf, jnp.inf, False, 0.0, 0.0)))
         fs, m = found_shapes, pts.shape[1]
-        shapes = ((2, k), (2, k), (2, k, m)) + tuple(o.shape for o in fs[3:])  # k worst, not a chunk's kc
+        shapes = ((2, k), (2, k), (2, k, m)) + tuple(o.shape for o in fs[3:])  # k worst, not a chunk's rows
         none = _Found(*(vary(jnp.full(sh, f, o.dtype)) for sh, o, f in
                         zip(shapes, fs, (jnp.inf, _LAST, 0.0, 0, False, 0.0, jnp.inf, _LAST, 0.0))))
 
@@ -217,7 +240,15 @@ def rows_fn(chunk: int = CHUNK, k: int = TOP_K, devices: tuple | None = None):
             # given rows exist for the first P rows (a call that gives rows asks for no more)
             new_rows, new = compute(i, jax.lax.dynamic_slice_in_dim(pts, jnp.minimum(i * chunk, P - chunk), chunk))
             rows = tuple(jax.lax.dynamic_update_index_in_dim(o, v, jnp.minimum(i, Cp), 0) for o, v in zip(rows, new_rows))
-            return rows, _merge(found, new, jnp.clip(n_low, 0, k), k, vary)
+            # a row of the chunk enters a family's worst only if it comes before the
+            # last one kept, by (value, row); the chunk's rows come after every row kept,
+            # so after the first chunks most skip the selection (the same result)
+            last = jnp.maximum(count - 1, 0)
+            v_last, r_last = found.values[:, last][:, None], found.rows[:, last][:, None]
+            enters = (new.values < v_last) | ((new.values == v_last) & (new.rows < r_last))
+            low = jax.lax.cond((count > 0) & jnp.any(enters), lambda: _merge_low(
+                found, _pick(new, jnp.clip(n_low, 0, kc), kc, vary), count, k, vary), lambda: tuple(found[:3]))
+            return rows, _Found(*low, *_merge_rest(found, new))
 
         rows, found = jax.lax.fori_loop(0, (todo + chunk - 1) // chunk, body, (rows0, none))
         return tuple(o[:Cp].reshape((P,) + o.shape[2:]) for o in rows), jax.tree.map(lambda x: x[None], found)
