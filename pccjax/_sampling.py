@@ -57,7 +57,7 @@ def _np_words(x):
 def host_fold_in(key, data: int) -> np.ndarray:
     """``jax.random.fold_in(key, data)`` of a raw key (2,) uint32 on the host: (2,) uint32."""
     k = _np_words(key)
-    a, b = _threefry._rounds(k[0:1], k[1:2], np.zeros(1, np.uint32), _np_words(int(data) % 2**32))
+    a, b = _threefry.rounds(k[0:1], k[1:2], np.zeros(1, np.uint32), _np_words(int(data) % 2**32))
     return np.concatenate([a, b])
 
 
@@ -65,19 +65,9 @@ def host_uniform(key, shape, dtype) -> np.ndarray:
     """``jax.random.uniform(key, shape, dtype)`` on [0, 1) of a raw key (2,) uint32 on the
     host (:func:`pccjax._threefry.uniform`'s arithmetic): float32 or float64."""
     k = _np_words(key)
-    dtype = np.dtype(dtype)
     size = int(np.prod(shape))
-    a, b = _threefry._rounds(k[0:1], k[1:2], np.zeros(size, np.uint32), np.arange(size, dtype=np.uint32))
-    if dtype == np.float64:
-        bits, uint = (a.astype(np.uint64) << np.uint64(32)) | b.astype(np.uint64), np.uint64
-    elif dtype == np.float32:
-        bits, uint = a ^ b, np.uint32
-    else:
-        raise ValueError(f"host_uniform: float32 or float64, got {dtype}")
-    nbits, nmant = np.finfo(dtype).bits, np.finfo(dtype).nmant
-    one = np.array(1.0, dtype).view(uint)
-    floats = ((bits >> uint(nbits - nmant)) | one).view(dtype) - dtype.type(1.0)
-    return np.maximum(dtype.type(0.0), floats).reshape(shape)
+    a, b = _threefry.rounds(k[0:1], k[1:2], np.zeros(size, np.uint32), np.arange(size, dtype=np.uint32))
+    return _threefry.unit_floats(a, b, dtype, np).reshape(shape)
 
 
 def bits_to_uniform(bits, dtype):

@@ -23,7 +23,7 @@ _ROTATIONS = ((13, 15, 26, 6), (17, 29, 16, 24))
 _PARITY = np.uint32(0x1BD11BDA)
 
 
-def _rounds(k0, k1, x0, x1):
+def rounds(k0, k1, x0, x1):
     """The 20-round Threefry-2x32 block function on uint32 words (broadcasting)."""
     ks = (k0, k1, k0 ^ k1 ^ _PARITY)
     x0 = x0 + ks[0]
@@ -47,7 +47,7 @@ def threefry_2x32(key, count):
     if odd:
         flat = jnp.concatenate([flat, jnp.zeros(1, jnp.uint32)])
     half = flat.shape[0] // 2
-    a, b = _rounds(key[0], key[1], flat[:half], flat[half:])
+    a, b = rounds(key[0], key[1], flat[:half], flat[half:])
     out = jnp.concatenate([a, b])
     return (out[:-1] if odd else out).reshape(jnp.shape(count))
 
@@ -55,14 +55,14 @@ def threefry_2x32(key, count):
 def fold_in(key, data):
     """``jax.random.fold_in`` of a raw key (2,) uint32 and a uint32 scalar -> (2,)."""
     key = jnp.asarray(key, jnp.uint32)
-    a, b = _rounds(key[0], key[1], jnp.uint32(0), jnp.asarray(data, jnp.uint32))
+    a, b = rounds(key[0], key[1], jnp.uint32(0), jnp.asarray(data, jnp.uint32))
     return jnp.stack([a, b])
 
 
 def split2(key):
     """``jax.random.split(key)`` (two keys) of a raw key (2,) uint32 -> (2, 2)."""
     key = jnp.asarray(key, jnp.uint32)
-    a, b = _rounds(key[0], key[1], jnp.zeros(2, jnp.uint32), jnp.arange(2, dtype=jnp.uint32))
+    a, b = rounds(key[0], key[1], jnp.zeros(2, jnp.uint32), jnp.arange(2, dtype=jnp.uint32))
     return jnp.stack([a, b], axis=-1)
 
 
@@ -73,7 +73,7 @@ def bits(key, shape):
     size = int(np.prod(shape))
     if size >= 2**32:
         raise ValueError(f"bits: at most 2^32 - 1 words, got shape {shape}")
-    a, b = _rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
+    a, b = rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
     return (a ^ b).reshape(shape)
 
 
@@ -82,17 +82,23 @@ def uniform(key, shape, dtype):
     the top mantissa bits of 64 (float64) or 32 (float32) random bits under an
     exponent of 1, minus 1."""
     key = jnp.asarray(key, jnp.uint32)
-    dtype = np.dtype(dtype)
     size = int(np.prod(shape))
-    a, b = _rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
+    a, b = rounds(key[0], key[1], jnp.zeros(size, jnp.uint32), jnp.arange(size, dtype=jnp.uint32))
+    return unit_floats(a, b, dtype, jnp).reshape(shape)
+
+
+def unit_floats(a, b, dtype, xp):
+    """:func:`uniform`'s floats on [0, 1) from the two words ``a``, ``b`` (size,) uint32
+    of each draw, in ``xp`` (``jax.numpy``, or ``numpy`` for draws on the host)."""
+    dtype = np.dtype(dtype)
     if dtype == np.float64:
-        bits = (a.astype(jnp.uint64) << np.uint64(32)) | b.astype(jnp.uint64)
-        uint = np.uint64
+        bits, uint = (a.astype(np.uint64) << np.uint64(32)) | b.astype(np.uint64), np.uint64
     elif dtype == np.float32:
         bits, uint = a ^ b, np.uint32
     else:
         raise ValueError(f"uniform: float32 or float64, got {dtype}")
     nbits, nmant = np.finfo(dtype).bits, np.finfo(dtype).nmant
     one = np.array(1.0, dtype).view(uint)
-    floats = jax.lax.bitcast_convert_type((bits >> uint(nbits - nmant)) | one, dtype) - dtype.type(1.0)
-    return jnp.maximum(dtype.type(0.0), floats).reshape(shape)
+    raw = (bits >> uint(nbits - nmant)) | one
+    floats = (raw.view(dtype) if xp is np else jax.lax.bitcast_convert_type(raw, dtype)) - dtype.type(1.0)
+    return xp.maximum(dtype.type(0.0), floats)
