@@ -86,8 +86,8 @@ def _mm(x) -> str:
     return "-" if x is None else f"{_g(x * 1e3)} mm"
 
 
-def _duration(s: float) -> str:
-    return f"{int(s // 60)} min {round(s % 60):02d} s" if s >= 60 else f"{s:.0f} s"
+def _duration(s: float) -> str:  # whole seconds first: 299.6 s is 5 min 00 s, not 4 min 60 s
+    return f"{round(s) // 60} min {round(s) % 60:02d} s" if round(s) >= 60 else f"{s:.0f} s"
 
 
 def _range(values, fmt=_g, unit="") -> str:

@@ -247,3 +247,12 @@ def test_reproduce_readme_at_the_small_size_refreshes_the_small_table(tmp_path, 
     new = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(after)}
     assert [n for n in old if old[n] != new[n]] == ["results-small"]  # its wall times
     assert cli.main(["readme", "--check"]) == 0
+
+
+def test_durations_round_to_whole_seconds_before_minutes():
+    from pccjax._readme import _duration
+
+    assert _duration(299.6) == "5 min 00 s"
+    assert _duration(59.6) == "1 min 00 s"
+    assert _duration(59.4) == "59 s"
+    assert _duration(125.2) == "2 min 05 s"
