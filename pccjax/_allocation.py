@@ -137,9 +137,7 @@ def admissible_margin(robot: Robot, tau_xyz):
     Returns:
       (n,) margins.
     """
-    n = robot.n_segments
-    if np.shape(tau_xyz) != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    _check_wrenches(robot, tau_xyz)
     return _admissible_margin_jit(robot, tau_xyz)
 
 
@@ -188,9 +186,7 @@ def required_force(robot: Robot, tau_xyz):
     Returns:
       (n,) [N], >= 0.
     """
-    n = robot.n_segments
-    if np.shape(tau_xyz) != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    _check_wrenches(robot, tau_xyz)
     return _required_force_jit(robot, tau_xyz)
 
 
@@ -222,6 +218,12 @@ def _broadcast_bounds(lower, upper, k, dtype):
 def _check_tau(tau):
     if np.shape(tau) != (3,):
         raise ValueError(f"tau_xyz: expected shape (3,), got {np.shape(tau)}")
+
+
+def _check_wrenches(robot: Robot, tau_xyz):
+    n = robot.n_segments
+    if np.shape(tau_xyz) != (n, 3):
+        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
 
 
 # The public functions check shapes on the inputs' metadata, then call one jitted core:
@@ -387,9 +389,7 @@ def allocate(robot: Robot, tau_xyz):
       (n,) bools, ``feasible == (admissible_margin(robot, tau_xyz) >= 0)``.
       Infeasible segments get the admissible force closest in wrench.
     """
-    n = robot.n_segments
-    if np.shape(tau_xyz) != (n, 3):
-        raise ValueError(f"tau_xyz: expected shape ({n}, 3), got {np.shape(tau_xyz)}")
+    _check_wrenches(robot, tau_xyz)
     return _allocate_jit(robot, tau_xyz, dtype=_float_dtype(tau_xyz, robot.delta))
 
 
