@@ -1,4 +1,4 @@
-"""Compile budget benchmark (design.md section 16): XLA compilations and seconds spent
+"""Compile budget benchmark (docs/performance.md §4): XLA compilations and seconds spent
 compiling per public entry point, in a fresh process with the compilation cache off,
 beside the run time, current tree against a baseline commit measured in the same run.
 
@@ -204,10 +204,17 @@ def build(name: str, size: str, tree: str, box):
     if name in ("grow_box", "certify_box", "check_inclusion", "alg1_anchored", "constrained_ik"):
         robot, scenario = p.load_scenario(os.path.join(tree, "experiments", "scenarios", "fig7_b.toml"))
         lb, ub = (jnp.asarray(np.asarray(b, dtype=np.float64)) for b in (box or FALLBACK_BOX))
+    # the options types and n_steps where the tree has them (the baseline may predate them)
+    new_api = hasattr(p, "GrowOptions")
+    n_steps = "n_steps" if new_api else "steps"
     if name == "grow_box":
-        return lambda: p.grow_box(key, robot, scenario, n_check_budget=S["grow_budget"]), None
+        kw = dict(options=p.GrowOptions(n_check_budget=S["grow_budget"])) if new_api else \
+            dict(n_check_budget=S["grow_budget"])
+        return lambda: p.grow_box(key, robot, scenario, **kw), None
     if name == "certify_box":
-        return lambda: p.certify_box(key, robot, scenario, (lb, ub), n_samples=S["certify_samples"]), None
+        kw = dict(options=p.CertifyOptions(n_samples=S["certify_samples"])) if new_api else \
+            dict(n_samples=S["certify_samples"])
+        return lambda: p.certify_box(key, robot, scenario, (lb, ub), **kw), None
     if name == "check_inclusion":
         return lambda: p.check_inclusion(key, robot, scenario, (lb, ub), n_check=S["inclusion_samples"]), None
     if name == "alg1_anchored":
@@ -227,13 +234,13 @@ def build(name: str, size: str, tree: str, box):
         k0 = jnp.asarray(0.3 * np.asarray(ref.k) + rng.normal(scale=0.02, size=(S["robots"], 9)))
         if name == "simulate":
             x0 = p.State(k0[0], jnp.zeros(9))
-            return lambda: p.simulate(robot, ctrl, x0, dt=1e-3, steps=S["sim_steps"], reference=ref), None
+            return lambda: p.simulate(robot, ctrl, x0, dt=1e-3, reference=ref, **{n_steps: S["sim_steps"]}), None
         masses = np.asarray(robot.mass) * rng.uniform(0.8, 1.2, size=(S["robots"], 3))  # bench_sim's batch
         robots = jax.tree.map(lambda *a: jnp.stack(a), *[robot.replace(mass=m) for m in masses])
         xs = p.State(k0, jnp.zeros_like(k0))
 
         def loss(rs, gradient):
-            roll = lambda r, x: p.simulate(r, ctrl, x, dt=1e-3, steps=S["grad_steps"], reference=ref,  # noqa: E731
+            roll = lambda r, x: p.simulate(r, ctrl, x, dt=1e-3, **{n_steps: S["grad_steps"]}, reference=ref,  # noqa: E731
                                            gradient=gradient)
             traj = jax.vmap(roll)(rs, xs)
             e = traj.k - ref.k
@@ -243,7 +250,13 @@ def build(name: str, size: str, tree: str, box):
         fwd = jax.jit(functools.partial(loss, gradient="autodiff"))  # the same forward for both
         return lambda: grad(robots), lambda: fwd(robots)
     if name in ("fit_equation_error", "fit_rollout"):
+        import pccjax.identification as pi
         from pccjax.identification import DEFAULT_PARAMETERS, MotionData, fit_parameters, motion_data_from_trajectory
+
+        def fit_kw(**kw):  # FitOptions where the tree has it (the baseline may predate it)
+            if hasattr(pi, "FitOptions"):
+                return dict(options=pi.FitOptions(**{("n_steps" if k == "steps" else k): v for k, v in kw.items()}))
+            return kw
 
         nominal = p.make_robot(1, mass=0.4, bend_stiffness=0.1, axial_stiffness=100.0, bend_damping=0.02,
                                axial_damping=0.2)
@@ -256,16 +269,18 @@ def build(name: str, size: str, tree: str, box):
         ts = jnp.arange(S["record"]) * 1e-3
         ref = p.Reference(*jax.vmap(p.trajectory_reference(ref_fn, chart="curvature"))(ts))
         ctrl = p.PDController(p.default_gains(nominal, bandwidth=8.0), model=nominal)
-        traj = p.simulate(true, ctrl, p.State(ref.k[0], jnp.zeros(3)), dt=1e-3, steps=S["record"], reference=ref)
+        traj = p.simulate(true, ctrl, p.State(ref.k[0], jnp.zeros(3)), dt=1e-3, reference=ref, **{n_steps: S["record"]})
         data = motion_data_from_trajectory(traj)
         q = np.asarray(data.q) + 1e-3 * np.random.default_rng(0).normal(size=np.shape(data.q))
         m = S["record"] + 1 if name == "fit_equation_error" else S["ro_samples"]
         rec = MotionData(t=np.asarray(data.t)[:m], q=q[:m], f=np.asarray(data.f)[:m])
         if name == "fit_equation_error":
-            return lambda: fit_parameters(nominal, rec, method="equation_error", optimizer="levenberg_marquardt",
-                                          steps=S["ee_steps"], formulation="momentum", kernel_window=200), None
-        return lambda: fit_parameters(nominal, rec, method="rollout", optimizer="levenberg_marquardt",
-                                      steps=S["ro_steps"], window=100, free_initial_states=True, q_scale=1e-3), None
+            kw = fit_kw(method="equation_error", optimizer="levenberg_marquardt", steps=S["ee_steps"],
+                        formulation="momentum", kernel_window=200)
+            return lambda: fit_parameters(nominal, rec, **kw), None
+        kw = fit_kw(method="rollout", optimizer="levenberg_marquardt", steps=S["ro_steps"], window=100,
+                    free_initial_states=True, q_scale=1e-3)
+        return lambda: fit_parameters(nominal, rec, **kw), None
     raise ValueError(f"unknown entry point {name!r}")
 
 

@@ -1,9 +1,8 @@
 """Feasible-box benchmark: Algorithm 2 throughput against a NumPy check written for
-speed, Algorithm 1 at the paper's size, compile time, peak memory (issue 4 item 8,
-issue 17 item 1).
+speed, Algorithm 1 at the paper's size, compile time, peak memory.
 
 Every throughput counts only configurations actually evaluated, and every ratio
-compares the same configurations and the same outputs (design.md section 14).
+compares the same configurations and the same outputs (docs/performance.md §3).
 Float64 unless stated. Measured:
 
 - Alg. 2 (:func:`check_inclusion`): configurations per second over ``--checks``
@@ -31,8 +30,7 @@ Float64 unless stated. Measured:
   model: complex-step gravity over 24 nodes per segment, written for accuracy, not
   speed) on the first ``--numpy-batch`` of the same samples, vectorized and as a
   per-sample loop; a labelled figure, not the baseline of the headline ratios;
-- Alg. 2 with the whole-body clearance (``Scenario.clearance = "body"``, design.md
-  section 12, ``--body-points`` backbone points per segment) beside the paper's check
+- Alg. 2 with the whole-body clearance (``Scenario.clearance = "body"``, docs/feasibility.md §6, ``--body-points`` backbone points per segment) beside the paper's check
   points: the same ``--checks`` samples of the same box, the same scenario (four
   obstacle boxes and a sphere near the robot, a tube of radius 0.1 m), the two modes
   timed alternately (best of ``--repeats``), wall time and process CPU time per check,
@@ -88,8 +86,8 @@ from _report import Report, machine, machine_line  # noqa: E402
 
 from pccjax import (Box, check_inclusion, config_margins, find_feasible_box, is_feasible, make_scenario,  # noqa: E402
                     paper_robot)
-from pccjax._sampling import check_sample, key_data  # noqa: E402
-from pccjax._scenario import load_scenario  # noqa: E402
+from pccjax._src.feasibility.sampling import check_sample, key_data  # noqa: E402
+from pccjax._src.feasibility.scenario_file import load_scenario  # noqa: E402
 
 PAPER_FIGURE = 'MATLAB 2018b, standard laptop: "from few seconds to ten minutes depending on the scenario"'
 # a box where most samples are feasible, so Alg. 2 has to evaluate everything anyway
@@ -212,7 +210,7 @@ ALG2_CODE = PEAK + """
 import os, json, time
 import jax, numpy as np
 jax.config.update("jax_enable_x64", {x64})
-from pccjax._scenario import load_scenario
+from pccjax._src.feasibility.scenario_file import load_scenario
 from pccjax import Box, check_inclusion
 robot, sc = load_scenario({path!r})
 box = Box(np.array({lb}), np.array({ub}))
@@ -226,7 +224,7 @@ r, first, _ = call()
 times = [call()[1:] for _ in range({repeats})]
 best, cpu = min(t[0] for t in times), min(t[1] for t in times)
 try:
-    from pccjax._batching import host_threads
+    from pccjax._src.common.batching import host_threads
     threads = host_threads() if n >= 8192 else 1
 except ImportError:
     threads = 1
@@ -238,7 +236,7 @@ ALG1_MEM_CODE = PEAK + """
 import json
 import jax
 jax.config.update("jax_enable_x64", True)
-from pccjax._scenario import load_scenario
+from pccjax._src.feasibility.scenario_file import load_scenario
 from pccjax import find_feasible_box
 robot, sc = load_scenario("experiments/scenarios/free_straight.toml")
 r = find_feasible_box(jax.random.PRNGKey(0), robot, sc, n_trials={n_trials}, n_check={n_check}, mode="anchored", progress=False)
@@ -482,7 +480,7 @@ def main(argv=None):
     # ---------------------------------------------------------------- targets
     fig = {k_: v["value"] for k_, v in rep.data["figures"].items()}
     targets = {}
-    print("\nTargets (issue 4 item 8; float64, this machine):")
+    print("\nTargets (float64, this machine):")
     targets["alg1_paper_size_wall_le_0.7s"] = worst_wall <= 0.7
     print(f"  Alg. 1 at paper size <= 0.7 s wall after compile: worst {worst_wall:.3f} s -> {verdict(worst_wall <= 0.7)}")
     for lab, key_ in (("plain process default", "alg2_jax_plain_default"), ("one thread", "alg2_jax_one_thread"),

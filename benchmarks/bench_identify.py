@@ -57,14 +57,14 @@ import numpy as np  # noqa: E402
 import optax  # noqa: E402
 
 import pccjax as pj  # noqa: E402
-from pccjax._control import PDController, Reference, State, default_gains  # noqa: E402
-from pccjax._simulation import simulate, trajectory_reference  # noqa: E402
+from pccjax._src.control.controller import PDController, Reference, State, default_gains  # noqa: E402
+from pccjax._src.control.simulation import simulate, trajectory_reference  # noqa: E402
 from pccjax.identification import (  # noqa: E402
     DEFAULT_PARAMETERS,
     equation_error_lstsq,
     fit_parameters,
     make_loss,
-    motion_data_from_trajectory,
+    motion_data_from_trajectory, FitOptions,
 )
 
 DT = 1e-3
@@ -91,7 +91,7 @@ def scenario(n: int, steps: int):
     ts = jnp.arange(steps) * DT
     ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
     controller = PDController(default_gains(nominal, bandwidth=8.0), model=nominal)
-    traj = simulate(true, controller, State(ref.k[0], jnp.zeros(3 * n)), dt=DT, steps=steps,
+    traj = simulate(true, controller, State(ref.k[0], jnp.zeros(3 * n)), dt=DT, n_steps=steps,
                     reference=ref)
     assert bool(traj.finite)
     return nominal, true, motion_data_from_trajectory(traj)
@@ -102,12 +102,12 @@ def max_rel_err(robot, true):
                for n in DEFAULT_PARAMETERS)
 
 
-def timed_fit(nominal, true, data, **kw):
+def timed_fit(nominal, true, data, options):
     t0 = time.perf_counter()
-    fit_parameters(nominal, data, **kw)  # compiles
+    fit_parameters(nominal, data, options=options)  # compiles
     first = time.perf_counter() - t0
     t0 = time.perf_counter()
-    res = fit_parameters(nominal, data, **kw)
+    res = fit_parameters(nominal, data, options=options)
     wall = time.perf_counter() - t0
     return dict(compile=first - wall, wall=wall, evals=res.status.grad_evals, steps=res.status.steps,
                 converged=res.status.converged, err=max_rel_err(res.robot, true))
@@ -139,30 +139,28 @@ def main(argv=None) -> int:
     nominal, true, data = scenario(args.segments, args.steps)
     print(f"data (closed-loop simulation incl. compile): {time.perf_counter() - t0:.1f} s")
 
-    ee = dict(method="equation_error", filter_window=9, filter_order=6)
+    ee = FitOptions(method="equation_error", filter_window=9, filter_order=6)
     print("equation error")
-    row("Levenberg-Marquardt", timed_fit(nominal, true, data, optimizer="levenberg_marquardt",
-                                         steps=100, **ee))
-    lb = timed_fit(nominal, true, data, optimizer=optax.lbfgs(), steps=300, **ee)
+    row("Levenberg-Marquardt", timed_fit(nominal, true, data, ee._replace(optimizer="levenberg_marquardt", n_steps=100)))
+    lb = timed_fit(nominal, true, data, ee._replace(optimizer=optax.lbfgs(), n_steps=300))
     row("L-BFGS", lb)
     if not args.no_adam:
-        row("Adam (default)", timed_fit(nominal, true, data, steps=args.adam_steps, **ee))
-    equation_error_lstsq(nominal, data, filter_window=9, filter_order=6)  # compile
+        row("Adam (default)", timed_fit(nominal, true, data, ee._replace(n_steps=args.adam_steps)))
+    equation_error_lstsq(nominal, data, options=FitOptions(filter_window=9, filter_order=6))  # compile
     t0 = time.perf_counter()
-    ls = equation_error_lstsq(nominal, data, filter_window=9, filter_order=6)
+    ls = equation_error_lstsq(nominal, data, options=FitOptions(filter_window=9, filter_order=6))
     t_ls = time.perf_counter() - t0
     print(f"  {'baseline: NumPy linear lstsq':34s} wall {t_ls:8.3f} s  max rel err {max_rel_err(ls, true):.1e}"
           f"  -> L-BFGS / lstsq wall ratio {lb['wall'] / t_ls:.2f}")
 
-    ro = dict(method="rollout", window=args.window)
+    ro = FitOptions(method="rollout", window=args.window)
     print(f"rollout (windows of {args.window} steps)")
-    row("Levenberg-Marquardt", timed_fit(nominal, true, data, optimizer="levenberg_marquardt",
-                                         steps=100, **ro))
+    row("Levenberg-Marquardt", timed_fit(nominal, true, data, ro._replace(optimizer="levenberg_marquardt", n_steps=100)))
     if not args.no_lbfgs_rollout:
-        row("L-BFGS", timed_fit(nominal, true, data, optimizer=optax.lbfgs(), steps=300, **ro))
+        row("L-BFGS", timed_fit(nominal, true, data, ro._replace(optimizer=optax.lbfgs(), n_steps=300)))
     if not args.no_adam:
-        row("Adam (default)", timed_fit(nominal, true, data, steps=args.adam_steps, **ro))
-    loss = make_loss(nominal, data, **ro)
+        row("Adam (default)", timed_fit(nominal, true, data, ro._replace(n_steps=args.adam_steps)))
+    loss = make_loss(nominal, data, options=ro)
     vg, v0, aux = loss.value_and_grad, loss.variables, loss.aux
     value = jax.jit(loss.fn)
     jax.block_until_ready(vg(v0, aux))

@@ -25,7 +25,7 @@ exponentials, complex-step gravity) is timed for tip, gravity and mass matrix on
 first ``--validation-batch`` configurations, as a labelled figure; it has no
 Coriolis term, so it is not timed for the forward dynamics.
 
-Targets (issue 2; float64, 2-core machine, 1e5 configurations, all cores):
+Targets (float64, 2-core machine, 1e5 configurations, all cores):
 tip_position <= 0.3 us, gravity_vector <= 1 us, mass_matrix <= 5 us,
 forward_dynamics <= 15 us per configuration; each compiles in <= 5 s.
 

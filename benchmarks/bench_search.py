@@ -1,5 +1,5 @@
 """Box search benchmark: Algorithm 1 against the face-by-face growth at equal cost, every
-model evaluation counted (issue 17 item 2, design.md sections 8 and 14).
+model evaluation counted (docs/feasibility.md §1 and docs/performance.md §3).
 
 The unit of cost is one *evaluation equivalent*: the compute time of one margin
 evaluation of one configuration (:func:`pccjax.config_margins`). Counted:
@@ -10,7 +10,7 @@ evaluation of one configuration (:func:`pccjax.config_margins`). Counted:
   its first infeasible round; the nominal ``trials x checks`` is not work). Each is one
   margin evaluation of Alg. 1's fused kernel, whose time per configuration is measured
   beside ``config_margins``' (``alg1_kernel``) but charged as 1;
-- the growth (:func:`pccjax.grow_box` with ``costs=pccjax._grow.EVALUATION_COSTS``):
+- the growth (:func:`pccjax.grow_box` with ``costs=pccjax._src.feasibility.grow.EVALUATION_COSTS``):
   its IK (per step and start), point evaluations, slab samples, gradient steps and final
   checks, at the costs in ``EVALUATION_COSTS``; ``GrowResult.counts`` gives them by kind
   and ``n_evaluated`` their total, which never exceeds the budget. The costs are
@@ -76,9 +76,12 @@ import numpy as np  # noqa: E402
 from _report import Report, machine, machine_line  # noqa: E402
 
 import pccjax as p  # noqa: E402
-from pccjax import certify_box, find_feasible_box, grow_box, tip_workspace, voxel_volume  # noqa: E402
-from pccjax._grow import EVALUATION_COSTS, grow_prices  # noqa: E402
-from pccjax._scenario import load_scenario, make_scenario, padded_for_evaluation  # noqa: E402
+from pccjax import CertifyOptions, IKOptions, certify_box, find_feasible_box, grow_box, tip_workspace, voxel_volume  # noqa: E402
+from pccjax._src.feasibility.budget import EVALUATION_COSTS  # noqa: E402
+from pccjax._src.feasibility.grow import grow_prices  # noqa: E402
+from pccjax._src.feasibility.grow_options import GrowOptions  # noqa: E402
+from pccjax._src.feasibility.scenario_file import load_scenario  # noqa: E402
+from pccjax._src.feasibility.scenario import make_scenario, padded_for_evaluation
 
 VOXEL = 0.05
 FIG6 = (("fig6_nominal", dict(mass_scale=1.0, length_scale=1.0), -0.3),
@@ -86,18 +89,19 @@ FIG6 = (("fig6_nominal", dict(mass_scale=1.0, length_scale=1.0), -0.3),
         ("fig6_half_length", dict(mass_scale=1.0, length_scale=0.5), -0.15))
 
 
-def _full(budget: int) -> dict:
+def _full(budget: int) -> GrowOptions:
     """grow_box's defaults with final checks sized to the budget (1/20 of it, 64 to
     2048 samples) and 2 x 2 gradient searches of 30 steps."""
-    return dict(n_final=int(np.clip(budget // 20, 64, 2048)), final_starts=2, final_pgd_steps=30)
+    return GrowOptions(final=CertifyOptions(n_samples=int(np.clip(budget // 20, 64, 2048)), n_starts=2, n_pgd_steps=30),
+                       **GROW_FIXED)
 
 
 # small budgets: 16-sample slab tests with 8 gradient steps, final checks of 32
 # samples without the corners, 4 IK starts of 30 steps
-LEAN = dict(n_slab=16, n_pgd=8, n_final=32, final_corners=False, final_starts=2, final_pgd_steps=10,
-            final_reserve=2, n_ik_starts=4, ik_steps=30)
-TIERS = (("full", _full), ("lean", lambda budget: dict(LEAN)))
 GROW_FIXED = dict(schedule="rounds", n_bisect=10, costs=EVALUATION_COSTS)
+LEAN = GrowOptions(n_slab=16, n_pgd=8, final=CertifyOptions(n_samples=32, corners=False, n_starts=2, n_pgd_steps=10),
+                   final_reserve=2, n_ik_starts=4, ik=IKOptions(n_steps=30), **GROW_FIXED)
+TIERS = (("full", _full), ("lean", lambda budget: LEAN))
 MIN_GROWTH_TESTS = 20
 
 
@@ -130,13 +134,13 @@ def _best(fns: dict, repeats: int) -> dict:
 
 def measure_costs(robot, scenario, batch: int = 1024, repeats: int = 5, ik_steps: int = 20) -> dict:
     """Per-configuration compute time of the growth's kinds of work against one margin
-    evaluation (the vmapped :func:`pccjax._point_search.point_eval`), same batch, same
+    evaluation (the vmapped :func:`pccjax._src.feasibility.point_search.point_eval`), same batch, same
     process: ratios (evaluation equivalents) and the margin evaluation's time."""
     import functools
 
-    from pccjax._inclusion import sample_evaluator
-    from pccjax._point_search import _family_min, pgd, point_eval, slab_samples
-    from pccjax._sampling import key_data
+    from pccjax._src.feasibility.inclusion import sample_evaluator
+    from pccjax._src.feasibility.point_search import _family_min, pgd, point_eval, slab_samples
+    from pccjax._src.feasibility.sampling import key_data
 
     ps = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
     lo, hi = np.asarray(scenario.q_lower, np.float64), np.asarray(scenario.q_upper, np.float64)
@@ -150,7 +154,7 @@ def measure_costs(robot, scenario, batch: int = 1024, repeats: int = 5, ik_steps
     vg_fam = [jax.jit(jax.vmap(v)) for v in vg]
     tips = np.asarray(jax.vmap(lambda x: p.tip_position(robot, x))(q)) + 0.05
     box = (lo, hi)
-    ik = {s: (lambda s=s: p.constrained_ik(robot, box, tips, q, steps=s)) for s in (1, 1 + ik_steps)}
+    ik = {s: (lambda s=s: p.constrained_ik(robot, box, tips, q, options=p.IKOptions(n_steps=s))) for s in (1, 1 + ik_steps)}
     alg1 = sample_evaluator("curvature", 1024, None)
     keys = jnp.asarray(np.repeat(np.asarray(key_data(jax.random.key(0)))[None], batch, 0))
     js = jnp.arange(batch, dtype=jnp.uint32)
@@ -194,12 +198,19 @@ def _timed(fn, warm: bool):
     return r2, cold, second
 
 
+def _options_record(o: GrowOptions) -> dict:
+    """The options a row records (JSON): GrowOptions' fields but the costs, with the
+    final checks' and the IK's as dicts."""
+    d = {k: v for k, v in o._asdict().items() if k != "costs"}
+    return {**d, "final": o.final._asdict(), "ik": o.ik._asdict()}
+
+
 def grow_options(robot, scenario, budget: int):
     """(tier, options, need) of the richest tier the budget pays for (module
     docstring), or (None, None, the lean tier's need)."""
     for tier, make in TIERS:
-        opts = {**make(budget), **GROW_FIXED}
-        pr = grow_prices(robot, scenario, **opts)
+        opts = make(budget)
+        pr = grow_prices(robot, scenario, options=opts)
         if pr["need"] + MIN_GROWTH_TESTS * pr["test"] <= budget:
             return tier, opts, pr["need"]
     return ("lean", opts, pr["need"]) if pr["need"] <= budget else (None, None, pr["need"])
@@ -213,7 +224,13 @@ def _phi_objective(lb, ub) -> float:
 def assess(key, robot, scenario, row: dict, lb, ub, args):
     """Certification and tip-workspace volume of a found box, into ``row``."""
     t = time.perf_counter()
-    c = certify_box(jax.random.fold_in(key, 99), robot, scenario, (lb, ub), n_samples=args.samples)
+    c = certify_box(
+        jax.random.fold_in(key, 99),
+        robot,
+        scenario,
+        (lb, ub),
+        options=CertifyOptions(n_samples=args.samples),
+    )
     tips = np.asarray(tip_workspace(jax.random.fold_in(key, 100), robot, (lb, ub), n_samples=args.workspace))
     row.update(certified=bool(c.certified), min_margin=float(c.min_margin), n_violating=int(c.n_violating),
                singular_inside=bool(c.singular_inside), volume_m3=voxel_volume(tips, VOXEL),
@@ -239,13 +256,13 @@ def run_grow(key, robot, scenario, budget, args):
         row.update(status="budget too small", found=False, objective=float("nan"), n_evaluated=0, counts={},
                    need=int(need), wall_s=0.0, cold_s=0.0)
         return row
-    fn = lambda: grow_box(jax.random.fold_in(key, 1), robot, scenario, n_check_budget=int(budget), **opts)
+    fn = lambda: grow_box(jax.random.fold_in(key, 1), robot, scenario, options=opts._replace(n_check_budget=int(budget)))
     g, cold, warm = _timed(fn, args.warm)
     assert g.n_evaluated <= budget and g.n_evaluated == sum(g.counts.values())
     row.update(status=str(g.status), found=g.status == "found", objective=float(g.objective),
                n_evaluated=int(g.n_evaluated), counts=dict(g.counts), work=dict(g.work), need=int(need),
                n_tests=int(g.n_checked), n_repairs=int(g.n_repairs), wall_s=warm if warm is not None else cold,
-               cold_s=cold, options={k: v for k, v in opts.items() if k != "costs"})
+               cold_s=cold, options=_options_record(opts))
     if row["found"]:
         assess(key, robot, scenario, row, g.q_lb, g.q_ub, args)
     return row

@@ -16,7 +16,7 @@ a feasible constant reference. Float64. Measured in one run:
   robot's parameters, by both reverse passes of :func:`pccjax.simulate`:
   ``gradient="autodiff"`` (JAX's reverse mode through the ``jax.checkpoint``-ed scan,
   the default and the reference) and ``gradient="adjoint"`` (the reverse pass per RK4
-  stage of ``pccjax/_adjoint.py``), their agreement (largest difference over the
+  stage of ``pccjax/_src/control/adjoint.py``), their agreement (largest difference over the
   largest magnitude, per parameter array), each timed over ``--grad-seconds``
   (default 0.2 s) and compared per step with the forward rollout (both costs are
   linear in the horizon; ``--grad-seconds 2`` measures the full 2 s gradients);
@@ -62,27 +62,27 @@ import numpy as np  # noqa: E402
 from jax.sharding import NamedSharding, PartitionSpec  # noqa: E402
 
 import pccjax as pj  # noqa: E402
-from pccjax._control import (  # noqa: E402
+from pccjax._src.control.controller import (  # noqa: E402
     ConstantForces,
     PDController,
     State,
     default_gains,
     reference_from_paper,
 )
-from pccjax._simulation import simulate  # noqa: E402
+from pccjax._src.control.simulation import simulate  # noqa: E402
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "tests"))
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 import numpy_reference as npr  # noqa: E402
 from _report import Report, machine, machine_line  # noqa: E402
 
-# issue 3: 100 robots x 2 s, gradient / forward, compile of each executable
+# targets: 100 robots x 2 s, gradient / forward, compile of each executable
 TARGET_BATCH_S = 8.0
 TARGET_GRAD_RATIO = 5.0
 TARGET_COMPILE_S = 10.0
-# issue 18 item 3: the gradient of the closed-loop rollout
-TARGET_GRAD_RATIO_18 = 4.0
-TARGET_GRAD_COMPILE_18_S = 15.0
+# targets of the closed-loop rollout's gradient (the adjoint's)
+TARGET_ROLLOUT_GRAD_RATIO = 4.0
+TARGET_ROLLOUT_GRAD_COMPILE_S = 15.0
 GRADIENTS = ("autodiff", "adjoint")
 
 Q_REF = np.array([0.3, 0.2, -0.3, 1.0, 0.3, -0.3, 2.0, 0.4, -0.3])  # feasible (test_simulation)
@@ -245,12 +245,12 @@ def main():
     x0 = State(k0[0], jnp.zeros(9))
 
     def rollout(r, x):
-        return simulate(r, controller, x, dt=args.dt, steps=steps, reference=ref)
+        return simulate(r, controller, x, dt=args.dt, n_steps=steps, reference=ref)
 
     grad_steps = int(round(args.grad_seconds / args.dt))
 
     def loss(rs, xs, gradient):
-        roll = lambda r, x: simulate(r, controller, x, dt=args.dt, steps=grad_steps, reference=ref, gradient=gradient)
+        roll = lambda r, x: simulate(r, controller, x, dt=args.dt, n_steps=grad_steps, reference=ref, gradient=gradient)
         traj = jax.vmap(roll)(rs, xs)
         e = traj.k - ref.k
         return jnp.mean(jnp.sum(e * e, axis=-1)) + 1e-4 * jnp.mean(traj.f**2)
@@ -355,7 +355,7 @@ def main():
     t = time.perf_counter()
     k_np, kd_np = plant.rk4(k_np0, kd_np0, np.asarray(f_hold), args.dt, ns)
     t_np = time.perf_counter() - t
-    open_loop = lambda r, x, f: simulate(r, ConstantForces(f), x, dt=args.dt, steps=ns)
+    open_loop = lambda r, x, f: simulate(r, ConstantForces(f), x, dt=args.dt, n_steps=ns)
     exen, cn, _ = compiled(open_loop, robot, x0, f_hold)
     trajn, t_jx = timed(exen, robot, x0, f_hold)
     diff = max(float(np.abs(np.asarray(trajn.k[-1]) - k_np).max()), float(np.abs(np.asarray(trajn.kd[-1]) - kd_np).max()))
@@ -370,19 +370,19 @@ def main():
 
     print("\ntargets (float64, this machine, XLA defaults):")
     ok = lambda c: "met" if c else "NOT met"
-    print(f"  issue 3: {nb} robots x {args.seconds} s <= {TARGET_BATCH_S} s wall: {results['batch']:.2f} s -> "
+    print(f"  batch: {nb} robots x {args.seconds} s <= {TARGET_BATCH_S} s wall: {results['batch']:.2f} s -> "
           f"{ok(results['batch'] <= TARGET_BATCH_S)}")
     for g in gradients if not args.no_grad else ():
         r = results[f"grad_ratio_{g}"]
-        print(f"  issue 3: gradient ({g}) <= {TARGET_GRAD_RATIO}x forward: {r:.2f}x -> {ok(r <= TARGET_GRAD_RATIO)}")
-    print(f"  issue 3: compile <= {TARGET_COMPILE_S} s (each executable): worst {results['compile']:.1f} s -> "
+        print(f"  gradient ({g}) <= {TARGET_GRAD_RATIO}x forward: {r:.2f}x -> {ok(r <= TARGET_GRAD_RATIO)}")
+    print(f"  compile <= {TARGET_COMPILE_S} s (each executable): worst {results['compile']:.1f} s -> "
           f"{ok(results['compile'] <= TARGET_COMPILE_S)}")
     for g in gradients if not args.no_grad else ():
         r, c = results[f"grad_ratio_{g}"], results[f"grad_compile_{g}"]
-        print(f"  issue 18: gradient ({g}) <= {TARGET_GRAD_RATIO_18}x forward: {r:.2f}x -> {ok(r <= TARGET_GRAD_RATIO_18)}; "
-              f"its compile <= {TARGET_GRAD_COMPILE_18_S} s: {c:.1f} s -> {ok(c <= TARGET_GRAD_COMPILE_18_S)}")
-        rep.check(f"issue18_grad_{g}_ratio_met", r <= TARGET_GRAD_RATIO_18)
-        rep.check(f"issue18_grad_{g}_compile_met", c <= TARGET_GRAD_COMPILE_18_S)
+        print(f"  rollout gradient ({g}) <= {TARGET_ROLLOUT_GRAD_RATIO}x forward: {r:.2f}x -> {ok(r <= TARGET_ROLLOUT_GRAD_RATIO)}; "
+              f"its compile <= {TARGET_ROLLOUT_GRAD_COMPILE_S} s: {c:.1f} s -> {ok(c <= TARGET_ROLLOUT_GRAD_COMPILE_S)}")
+        rep.check(f"rollout_grad_{g}_ratio_met", r <= TARGET_ROLLOUT_GRAD_RATIO)
+        rep.check(f"rollout_grad_{g}_compile_met", c <= TARGET_ROLLOUT_GRAD_COMPILE_S)
     print(f"\nfigures written to {rep.write(args.json)}")
 
 

@@ -1,5 +1,5 @@
 """NumPy baselines written for speed: the benchmarks' reference for "the same work in
-plain NumPy" (design.md section 14).
+plain NumPy" (docs/performance.md §3).
 
 Everything is vectorized over a leading batch axis (evaluated in cache-sized chunks),
 in float64, with closed-form (analytic) derivatives: no complex step, no automatic
@@ -14,7 +14,7 @@ clearance mode: the actuation margin of every segment's steady-state wrench
 unbounded chambers at ``scenario.singular_force``, the signed distances of the check
 points (middle and end of every segment) to the obstacle boxes and spheres, the tip's
 depth in the target boxes, and the limits. Gravity is the chain recursion over exact
-arc centroids (as ``pccjax._chain.gravity``): with the base frame ``(R_j, o_j)`` of
+arc centroids (as ``pccjax._src.model.chain.gravity``): with the base frame ``(R_j, o_j)`` of
 segment j, its end rotation ``rho_j``, end offset ``t_j``, centroid ``a_j`` and
 ``g_j = R_j^T g``, ``U_j(k_j) = -g_j . (m_j a_j + M_{>j} t_j + rho_j P_{>j})``; the
 gradient of each term is written out by hand (scalar expressions in kx, ky, dL).
@@ -29,7 +29,7 @@ dropped, its acceleration 0).
 
 The functions ``S(u) = sin(t)/t``, ``C(u) = (1 - cos t)/t^2``, ``A(u) = (t - sin t)/t^3``
 of ``u = t^2`` and their u-derivatives use the Maclaurin series below ``u = 1`` and
-the closed forms above (as ``pccjax._special``); a chunk that lies on one side only
+the closed forms above (as ``pccjax._src.model.special``); a chunk that lies on one side only
 evaluates that side.
 """
 
@@ -285,7 +285,7 @@ def _verdict(m):
 
 
 def verdicts(q, mdl: FeasibleModel, chunk: int = CHUNK):
-    """Per sample what Alg. 2 computes (``pccjax._inclusion.sample_verdict``):
+    """Per sample what Alg. 2 computes (``pccjax._src.feasibility.inclusion.sample_verdict``):
     (feasible (B,) bool, reached (B, n_t) bool, worst margin (B,), max force (B,))."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     parts = [_verdict(_margins_chunk(q[s], mdl)) for s in _chunks(q.shape[0], chunk)]

@@ -27,19 +27,22 @@ SIZES = ("small", "full")
 # nominal one at the full size (10^3 trials x 10^3 checks); at the small size it is
 # what the anchors (IK for up to four target boxes) and five final checks need
 # (~8700) plus about 60 slab tests
-GROW = {"small": dict(schedule="rounds", n_bisect=10, final_starts=4, final_pgd_steps=40),
-        "full": dict(schedule="rounds", n_bisect=10)}
+GROW = {"small": dict(schedule="rounds", n_bisect=10), "full": dict(schedule="rounds", n_bisect=10)}
+GROW_FINAL = {"small": dict(n_starts=4, n_pgd_steps=40), "full": {}}  # the final checks' gradient search
 CERTIFY_BLOCK = {"small": 2**9, "full": 2**12}
 # in evaluation equivalents (grow_box's default accounting: IK and gradient steps at
 # their measured cost); the small size pays for the anchors, five final checks and some growth
 GROW_BUDGET = {"small": 40_000, "full": 100_000}
 
 
-def grow_options(size: str) -> dict:
-    """grow_box's keyword arguments at a size: GROW, the budget and the final check's
-    sample count (certify_box's block size)."""
+def grow_options(size: str):
+    """grow_box's options at a size (a :class:`pccjax.GrowOptions`): GROW, the budget
+    and the final checks (as many samples as certify_box's block, GROW_FINAL)."""
+    from pccjax import CertifyOptions, GrowOptions
+
     size = check_size(size)
-    return {**GROW[size], "n_check_budget": GROW_BUDGET[size], "n_final": CERTIFY_BLOCK[size]}
+    final = CertifyOptions(n_samples=CERTIFY_BLOCK[size], **GROW_FINAL[size])
+    return GrowOptions(**GROW[size], n_check_budget=GROW_BUDGET[size], final=final)
 
 
 @functools.lru_cache(maxsize=None)

@@ -42,7 +42,7 @@ def find_box(robot, scenario, key, size):
     Alg. 1 finds no box for these scenarios at the paper's budget: see fig6)."""
     from pccjax import grow_box
 
-    return grow_box(key, robot, scenario, **_common.grow_options(size))
+    return grow_box(key, robot, scenario, options=_common.grow_options(size))
 
 
 def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.0):
@@ -54,10 +54,10 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
     import jax.numpy as jnp
 
     import pccjax as p
-    from pccjax._control import PDController, State, default_gains, reference_from_paper
+    from pccjax import PDController, State, default_gains, reference_from_paper
     from pccjax import config_margins
-    from pccjax._planning import plan_waypoints
-    from pccjax._simulation import simulate
+    from pccjax import plan_waypoints
+    from pccjax import simulate
 
     b = SIZES[size]
     lb, ub = (jnp.asarray(x) for x in box)
@@ -74,7 +74,7 @@ def track(robot, scenario, box, targets, q_start, *, profile, size, bandwidth=5.
     ref = reference_from_paper(q_ref, qd_ref, qdd_ref)
     controller = PDController(default_gains(robot, bandwidth=bandwidth))
     x0 = State(ref.k[0], ref.kd[0])
-    traj = simulate(robot, controller, x0, dt=dt, steps=steps, reference=ref)
+    traj = simulate(robot, controller, x0, dt=dt, n_steps=steps, reference=ref)
     k = np.asarray(traj.k[:-1])
     q = np.asarray(jax.vmap(p.from_curvature)(traj.k[:-1]))
     tip = np.asarray(jax.vmap(lambda x: p.tip_position(robot, x, chart="curvature"))(traj.k[:-1]))
@@ -119,7 +119,7 @@ def task_box(name: str, size: str, seed: int, clearance: str = "points"):
     :func:`_common.body_robot`'s radius, on the same key."""
     import jax
 
-    from pccjax._scenario import load_scenario
+    from pccjax import load_scenario
 
     _common.check_size(size)
     robot, scenario = load_scenario(SCENARIOS / f"{name}.toml")

@@ -39,7 +39,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     from pccjax import plotting
     from pccjax import find_feasible_box
     from pccjax import cut_violations, grow_box
-    from pccjax._workspace import tip_workspace, voxel_volume
+    from pccjax import tip_workspace, voxel_volume
 
     b = BUDGETS[_common.check_size(size)]
     mode = "anchored" if np.asarray(scenario.target_configurations).shape[0] else "paper"
@@ -47,9 +47,9 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     with _common.Stopwatch() as sw:
         alg1 = find_feasible_box(k_box, robot, scenario, n_trials=b["n_trials"], n_check=b["n_check"], mode=mode)
     grow_options = _common.grow_options(size)
-    budget = grow_options["n_check_budget"]
+    budget = grow_options.n_check_budget
     with _common.Stopwatch() as sw_grow:
-        grown = grow_box(k_grow, robot, scenario, **grow_options)
+        grown = grow_box(k_grow, robot, scenario, options=grow_options)
     m = {"budget": {k: b[k] for k in ("n_trials", "n_check")},
          "alg1": {"mode": mode, "status": alg1.status, "objective": float(alg1.objective),
                   "n_checked": int(alg1.n_checked), "n_evaluated": int(getattr(alg1, "n_evaluated", -1)),
@@ -99,7 +99,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
         m.update(q_lb=np.asarray(res.q_lb).tolist(), q_ub=np.asarray(res.q_ub).tolist(),
                  objective=float(res.objective))
         m["certification"] = cert
-        tips = np.asarray(tip_workspace(k_ws, robot, res.q_lb, res.q_ub, b["n_workspace"]))
+        tips = np.asarray(tip_workspace(k_ws, robot, (res.q_lb, res.q_ub), n_samples=b["n_workspace"]))
         m["workspace_volume_m3"] = voxel_volume(tips)
         plotting.draw_points(ax, tips, s=0.5, alpha=0.1)
         pts.append(tips)
@@ -120,11 +120,16 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
 
 def certify(robot, scenario, box, key, n_samples, block_size=2**16):
     """certify_box on ``box``; a dict for metrics.json."""
-    from pccjax import certify_box
+    from pccjax import certify_box, CertifyOptions
 
     with _common.Stopwatch() as sw:
-        c = certify_box(key, robot, scenario, (np.asarray(box[0]), np.asarray(box[1])), n_samples=n_samples,
-                        block_size=min(block_size, n_samples))
+        c = certify_box(
+            key,
+            robot,
+            scenario,
+            (np.asarray(box[0]), np.asarray(box[1])),
+            options=CertifyOptions(n_samples=n_samples, block_size=min(block_size, n_samples)),
+        )
     bad = np.asarray(c.violating_q)
     return {
         "certified": bool(c.certified),
@@ -145,7 +150,7 @@ def certify(robot, scenario, box, key, n_samples, block_size=2**16):
 def run_file(path: Path, out: Path, *, seed: int = 0, size: str = "full") -> dict:
     import jax
 
-    from pccjax._scenario import load_scenario
+    from pccjax import load_scenario
 
     robot, scenario = load_scenario(path)
     m = solve(robot, scenario, jax.random.PRNGKey(seed), size, title=Path(path).stem, out=Path(out),
@@ -158,7 +163,7 @@ def run_file(path: Path, out: Path, *, seed: int = 0, size: str = "full") -> dic
 def certify_file(path: Path, box_file: Path, out: Path, *, seed: int = 0, n_samples: int = 10**6) -> dict:
     import jax
 
-    from pccjax._scenario import load_scenario
+    from pccjax import load_scenario
 
     robot, scenario = load_scenario(path)
     try:

@@ -28,7 +28,7 @@ PROFILES = ("linear", "quintic")
 def _plot(res, label, path):
     from pccjax import plotting
 
-    plt = plotting._plt()
+    plt = plotting.pyplot()
     t = res["t"]
     fig, axes = plt.subplots(3, 1, figsize=(9, 9), sharex=True)
     n3 = res["q"].shape[1]

@@ -1,8 +1,8 @@
 """Paper Fig. 6: the feasible box I_ref (Alg. 1) and its tip workspace h([I_ref]).
 
-Three robots (design.md section 10): (a) nominal, (b) every mass x10, (c) half the
+Three robots (docs/robot.md §1): (a) nominal, (b) every mass x10, (c) half the
 rest length. Free space; the box must contain the straight configuration
-(the paper's target T_1 = {theta_i = 0}; design.md section 8 explains why it is a
+(the paper's target T_1 = {theta_i = 0}; docs/feasibility.md §1 explains why it is a
 *target configuration* here, with dL = -0.3 m, -0.2 m for the heavy robot, half
 for the short one). Alg. 1 runs in both modes on the same budget: ``"paper"``
 (boxes drawn as on Alg. 1 lines 4-5; they essentially never contain a set of
@@ -12,7 +12,7 @@ tenth of that budget at the full size, final checks included (``_common.GROW_BUD
 The largest box found is drawn. Workspace volume: voxel count (edge 5 cm) of the tips of 10^5
 uniform samples of the box (10^4 at the small size).
 
-Forces (design.md section 13): every box reports ``max_force_N``, the largest chamber
+Forces (docs/actuation.md §5): every box reports ``max_force_N``, the largest chamber
 force its evaluated points need (the paper's vacuum is unbounded), and each case
 ``at_force_bound``: the same robot with every chamber force bounded by ``CLAIM_BOUND``
 (30 N), its feasible fraction and certified box from ``experiments/force_budget.py``'s
@@ -35,7 +35,7 @@ import force_budget  # noqa: E402
 NAME = "fig6_workspace"
 VOXEL = 0.05
 # the finite chamber force bound [N] at which the x10-mass claim is judged too (the
-# paper's vacuum is unbounded; design.md section 13): the boxes and fractions of
+# paper's vacuum is unbounded; docs/actuation.md §5): the boxes and fractions of
 # experiments/force_budget.py at this bound (same samples, keys and budgets)
 CLAIM_BOUND = 30.0
 BUDGETS = {"small": dict(n_trials=100, n_check=100, n_workspace=10_000),
@@ -92,9 +92,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
     import pccjax as p
     from pccjax import plotting
     from pccjax import config_margins, find_feasible_box
-    from pccjax._scenario import make_scenario
+    from pccjax import make_scenario
     from pccjax import grow_box
-    from pccjax._workspace import tip_workspace, voxel_volume
+    from pccjax import tip_workspace, voxel_volume
 
     _common.check_size(size)
     budget = BUDGETS[size]
@@ -125,9 +125,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
             case[mode] = {**_box_dict(res), "wall_time_s": sw.seconds}
             _common.progress(f"  {label} {mode}: {res.status}, objective {case[mode]['objective']}, {sw.seconds:.1f} s")
         grow_options = _common.grow_options(size)
-        budget_grow = grow_options["n_check_budget"]
+        budget_grow = grow_options.n_check_budget
         with _common.Stopwatch() as sw:
-            res = grow_box(jax.random.fold_in(key, 50 + i), robot, scenario, **grow_options)
+            res = grow_box(jax.random.fold_in(key, 50 + i), robot, scenario, options=grow_options)
         case["grow"] = {**_box_dict(res), "n_evaluated": int(res.n_evaluated), "budget": budget_grow,
                         "wall_time_s": sw.seconds}
         _common.progress(f"  {label} grow: {res.status}, objective {case['grow']['objective']}, {sw.seconds:.1f} s")
@@ -135,7 +135,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
             # the target configuration cannot be held: grow instead from the most feasible
             # sample of the limits, without the target configuration (reported separately)
             free = make_scenario(robot)
-            res = grow_box(jax.random.fold_in(key, 300 + i), robot, free, q_best, **grow_options)
+            res = grow_box(jax.random.fold_in(key, 300 + i), robot, free, q_best, options=grow_options)
             case["grow_without_target_configuration"] = {**_box_dict(res), "anchor": q_best.tolist(),
                                                          "n_evaluated": int(res.n_evaluated)}
             _common.progress(f"  {label} grow from a feasible sample: {res.status}, objective "
@@ -146,8 +146,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         case["best"] = next(k for k in ("grow", "anchored", "paper", "grow_without_target_configuration")
                             if case.get(k) is best)
         if best["status"] == "found":
-            tips = np.asarray(tip_workspace(jax.random.fold_in(key, 100 + i), robot, jnp.asarray(best["q_lb"]),
-                                            jnp.asarray(best["q_ub"]), budget["n_workspace"]))
+            tips = np.asarray(tip_workspace(jax.random.fold_in(key, 100 + i), robot, (jnp.asarray(best["q_lb"]), jnp.asarray(best["q_ub"])), n_samples=budget["n_workspace"]))
             case["workspace_volume_m3"] = voxel_volume(tips, VOXEL)
             case["workspace_extent_m"] = {"min": tips.min(0).tolist(), "max": tips.max(0).tolist()}
             case["theta_range_rad"] = np.stack([best["q_lb"], best["q_ub"]]).reshape(2, -1, 3)[:, :, 1].T.tolist()
@@ -177,7 +176,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
     metrics["status"] = "ok" if all(metrics["cases"][c]["grow"]["status"] == "found" for c, _, _ in CASES) \
         else "some case found no box"
 
-    plt = plotting._plt()
+    plt = plotting.pyplot()
     fig = plt.figure(figsize=(15, 5))
     for j, (label, robot, q_t, best, tips) in enumerate(panels):
         ax = fig.add_subplot(1, 3, j + 1, projection="3d")

@@ -3,7 +3,7 @@ paper gives no coordinates; ``experiments/scenarios/fig7_{a,b,c}.toml``). For ea
 the feasible box (Alg. 1, anchored at the straight pose), its certification, and the
 tip workspace (blue) among target boxes (green) and obstacles (red), with the robot.
 
-Both clearance modes (design.md section 12), on the same keys: ``"points"`` (the
+Both clearance modes (docs/feasibility.md §6), on the same keys: ``"points"`` (the
 paper's check points, the scenario files' default: ``scenarios``) and ``"body"`` (the
 certified bound on a tube of radius ``BODY_RADIUS`` around each segment, from the
 scenario's ``body_points`` per segment: ``body_mode``). For every returned box,
@@ -39,7 +39,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full", body: bool | None = Non
     ``_common.BODY_SIZES``) also in the body clearance mode."""
     import jax
 
-    from pccjax._scenario import load_scenario
+    from pccjax import load_scenario
 
     out = Path(out)
     metrics = {"experiment": NAME, "size": _common.check_size(size), "seed": seed, "scenarios": {}}

@@ -5,7 +5,7 @@ The robot's whole body must keep clear of the walls: the metric is the smallest
 signed distance of every check point (middle and end of each segment) to every wall
 over the simulated motion, and also of a dense backbone (20 points per segment).
 
-Both clearance modes (design.md section 12): the paper's check points (the main
+Both clearance modes (docs/feasibility.md §6): the paper's check points (the main
 result) and ``body_mode``: the box searched with the certified tube bound of radius
 Delta = 0.2 m (``_common.body_robot``) on the same key, tracked the same way. For each
 mode's box, ``box_dense_clearance``: the dense-backbone clearance

@@ -1,9 +1,8 @@
 """How much force does the workspace need? The feasible set and the certified box of the
-nominal and the x10-mass paper robots against the chambers' force bound (design.md
-section 13; beyond the paper, whose vacuum chambers are unbounded).
+nominal and the x10-mass paper robots against the chambers' force bound (docs/actuation.md §5; beyond the paper, whose vacuum chambers are unbounded).
 
 For each robot and each bound in ``BOUNDS`` (3, 10, 30, 100 N and unbounded, where the
-scenario's singular band at ``pccjax._scenario.SINGULAR_FORCE`` = 1e4 N applies):
+scenario's singular band at ``pccjax.SINGULAR_FORCE`` = 1e4 N applies):
 
 - the feasible fraction of the limits ``I_q``: the same uniform samples for every bound
   and both robots (free space), evaluated with the margins at that bound; beside it the
@@ -76,20 +75,20 @@ def bounded_box(keys, robot, q_t, size, anchor=None, *, label=""):
     holds ``(q_lb, q_ub)`` or None."""
     import jax.numpy as jnp
 
-    from pccjax import certify_box, grow_box
-    from pccjax._scenario import make_scenario
-    from pccjax._workspace import tip_workspace, voxel_volume
+    from pccjax import CertifyOptions, certify_box, grow_box
+    from pccjax import make_scenario
+    from pccjax import tip_workspace, voxel_volume
 
     k_grow, k_fall, k_cert, k_ws = keys
     b = BUDGETS[_common.check_size(size)]
     options = _common.grow_options(size)
     scenario = make_scenario(robot, target_configurations=q_t)
     with _common.Stopwatch() as sw:
-        res = grow_box(k_grow, robot, scenario, **options)
+        res = grow_box(k_grow, robot, scenario, options=options)
     out = {"method": "grow", "grow_status": res.status, "n_evaluated": int(res.n_evaluated)}
     if res.status != "found" and anchor is not None:
         scenario = make_scenario(robot)
-        res = grow_box(k_fall, robot, scenario, anchor, **options)
+        res = grow_box(k_fall, robot, scenario, anchor, options=options)
         out.update(method="grow_without_target_configuration", anchor=anchor.tolist(),
                    n_evaluated=out["n_evaluated"] + int(res.n_evaluated))
     elif res.status != "found":
@@ -102,8 +101,13 @@ def bounded_box(keys, robot, q_t, size, anchor=None, *, label=""):
         return out
     lb, ub = np.asarray(res.q_lb), np.asarray(res.q_ub)
     with _common.Stopwatch() as sw_c:
-        c = certify_box(k_cert, robot, scenario, (lb, ub), n_samples=b["n_certify"],
-                        block_size=min(_common.CERTIFY_BLOCK[size], b["n_certify"]))
+        c = certify_box(
+            k_cert,
+            robot,
+            scenario,
+            (lb, ub),
+            options=CertifyOptions(n_samples=b["n_certify"], block_size=min(_common.CERTIFY_BLOCK[size], b["n_certify"])),
+        )
     tips = np.asarray(tip_workspace(k_ws, robot, (jnp.asarray(lb), jnp.asarray(ub)), n_samples=b["n_workspace"]))
     theta = np.stack([lb, ub]).reshape(2, -1, 3)[:, :, 1]
     out.update(
@@ -139,7 +143,7 @@ def robot_metrics(key, r: int, scales: dict, dl: float, bounds, size: str, *, la
 
     import pccjax as p
     from pccjax import config_margins
-    from pccjax._scenario import SINGULAR_FORCE, make_scenario
+    from pccjax import SINGULAR_FORCE, make_scenario
 
     b = BUDGETS[_common.check_size(size)]
     base = p.paper_robot(**scales)
@@ -180,7 +184,7 @@ def robot_metrics(key, r: int, scales: dict, dl: float, bounds, size: str, *, la
 def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
     import jax
 
-    from pccjax._scenario import SINGULAR_FORCE
+    from pccjax import SINGULAR_FORCE
 
     _common.check_size(size)
     b = BUDGETS[size]
@@ -223,9 +227,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
 
 def _figure(out, metrics, curves):
     from pccjax import plotting
-    from pccjax._scenario import SINGULAR_FORCE
+    from pccjax import SINGULAR_FORCE
 
-    plt = plotting._plt()
+    plt = plotting.pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
     finite = [f for f in BOUNDS if not math.isinf(f)]
     x_inf = 3 * SINGULAR_FORCE  # where "unbounded" (the singular band's bound) is drawn

@@ -53,15 +53,15 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import pccjax as pj  # noqa: E402
-from pccjax._control import PDController, Reference, State, default_gains  # noqa: E402
-from pccjax._simulation import simulate, trajectory_reference  # noqa: E402
+from pccjax import PDController, Reference, State, default_gains  # noqa: E402
+from pccjax import simulate, trajectory_reference  # noqa: E402
 from pccjax.cli import write_json_atomic  # noqa: E402
 from pccjax.identification import (  # noqa: E402
     DEFAULT_PARAMETERS,
     ForcePlayback,
     MotionData,
     fit_parameters,
-    motion_data_from_trajectory,
+    motion_data_from_trajectory, FitOptions,
 )
 
 NOISE = 1e-3  # [m] on dL, [rad] on kx, ky
@@ -129,7 +129,7 @@ def closed_loop_record(true, nominal, ref_fn, dt, steps):
     ts = jnp.arange(steps) * dt
     ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
     controller = PDController(default_gains(nominal, bandwidth=8.0), model=nominal)
-    traj = simulate(true, controller, State(ref.k[0], jnp.zeros_like(ref.k[0])), dt=dt, steps=steps,
+    traj = simulate(true, controller, State(ref.k[0], jnp.zeros_like(ref.k[0])), dt=dt, n_steps=steps,
                     reference=ref)
     if not bool(traj.finite):
         raise RuntimeError("the closed-loop record blew up; try another --seed")
@@ -140,7 +140,7 @@ def predict(robot, data, dt):
     """Open-loop prediction of a record: its forces played back from its first state."""
     steps = data.t.shape[0] - 1
     traj = simulate(robot, ForcePlayback(jnp.asarray(data.f[:-1]), dt),
-                    State(jnp.asarray(data.q[0]), jnp.asarray(data.qd[0])), dt=dt, steps=steps)
+                    State(jnp.asarray(data.q[0]), jnp.asarray(data.qd[0])), dt=dt, n_steps=steps)
     return np.asarray(traj.k)
 
 
@@ -217,18 +217,18 @@ def run(out: Path, seed: int, small: bool) -> dict:
     timings, fits = {"data": t_data}, {}
     t0 = time.perf_counter()
     fits["equation error"] = fit_parameters(
-        nominal, train_meas, method="equation_error", optimizer="levenberg_marquardt",
-        steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
-        formulation="momentum", kernel_window=cfg["kernel_window"],
+        nominal,
+        train_meas,
+        options=FitOptions(method="equation_error", optimizer="levenberg_marquardt", n_steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], formulation="momentum", kernel_window=cfg["kernel_window"]),
     )
     timings["equation_error"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     m = cfg["rollout_samples"]
     head = MotionData(t=train_meas.t[:m], q=train_meas.q[:m], f=train_meas.f[:m])
     fits["rollout"] = fit_parameters(
-        fits["equation error"].robot, head, method="rollout", optimizer="levenberg_marquardt",
-        steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True,
-        filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], q_scale=NOISE,
+        fits["equation error"].robot,
+        head,
+        options=FitOptions(method="rollout", optimizer="levenberg_marquardt", n_steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True, filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], q_scale=NOISE),
     )
     timings["rollout"] = time.perf_counter() - t0
 

@@ -6,7 +6,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -31,8 +31,8 @@ import numpy as np
 
 import pccjax as p
 from pccjax import plotting
-from pccjax import (certify_box, config_margins, find_feasible_box, grow_box, is_feasible, make_scenario,
-                    tip_workspace, voxel_volume)
+from pccjax import (CertifyOptions, certify_box, config_margins, find_feasible_box, grow_box, is_feasible,
+                    make_scenario, tip_workspace, voxel_volume)
 
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 N_TRIALS = N_CHECK = 100 if SMALL else 1000
@@ -40,8 +40,8 @@ N_CERTIFY = 2**12 if SMALL else 1_000_000
 BLOCK = 2**9 if SMALL else 2**12  # samples per device call: the final checks and the certification share it
 # grow_box's budget counts every evaluation (IK, gradient steps at their measured cost, final checks),
 # a tenth of Alg. 1's nominal checks at the full size, at the small one the anchors, five final checks and some growth
-GROW = (dict(n_check_budget=40000, n_final=BLOCK, final_starts=4, final_pgd_steps=40) if SMALL
-        else dict(n_check_budget=N_TRIALS * N_CHECK // 10, n_final=BLOCK))
+GROW = (p.GrowOptions(n_check_budget=40000, final=p.CertifyOptions(n_samples=BLOCK, n_starts=4, n_pgd_steps=40))
+        if SMALL else p.GrowOptions(n_check_budget=N_TRIALS * N_CHECK // 10, final=p.CertifyOptions(n_samples=BLOCK)))
 
 # %% [markdown]
 # A user-defined robot (three shorter segments, lighter and stiffer than the paper's)
@@ -64,7 +64,7 @@ print(m)
 print("straight pose feasible:", bool(is_feasible(m)))
 
 # %% [markdown]
-# Alg. 1 in the paper's sampling and anchored at the straight pose (design.md section 8),
+# Alg. 1 in the paper's sampling and anchored at the straight pose (docs/feasibility.md §1),
 # then the face-by-face growth from the straight pose and an IK solution reaching the
 # target, with a tenth of the budget (its own final checks included):
 
@@ -73,7 +73,7 @@ key = jax.random.PRNGKey(0)
 for mode in ("paper", "anchored"):
     alg1 = find_feasible_box(key, robot, scenario, n_trials=N_TRIALS, n_check=N_CHECK, mode=mode)
     print(mode, alg1.status, "objective", alg1.objective, "configurations evaluated", alg1.n_evaluated)
-res = grow_box(key, robot, scenario, **GROW)
+res = grow_box(key, robot, scenario, options=GROW)
 print("grow", res.status, "objective", res.objective, "configurations evaluated", res.n_evaluated)
 if alg1.objective > res.objective:
     res = alg1
@@ -85,9 +85,15 @@ box = (res.q_lb, res.q_ub)
 
 # %%
 if res.status == "found":
-    cert = certify_box(jax.random.PRNGKey(1), robot, scenario, box, n_samples=N_CERTIFY, block_size=BLOCK)
+    cert = certify_box(
+        jax.random.PRNGKey(1),
+        robot,
+        scenario,
+        box,
+        options=CertifyOptions(n_samples=N_CERTIFY, block_size=BLOCK),
+    )
     print("certified:", bool(cert.certified), "min margin:", float(cert.min_margin))
-    tips = tip_workspace(jax.random.PRNGKey(2), robot, *box, 10_000 if SMALL else 100_000)
+    tips = tip_workspace(jax.random.PRNGKey(2), robot, box, n_samples=10_000 if SMALL else 100_000)
     print("workspace volume (5 cm voxels):", voxel_volume(tips), "m^3")
     fig, ax = plotting.figure_3d((5, 5))
     plotting.draw_scenario(ax, scenario)

@@ -6,7 +6,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -53,7 +53,7 @@ import numpy as np
 ROOT = Path.cwd() if (Path.cwd() / "experiments").is_dir() else Path.cwd().parent
 sys.path.insert(0, str(ROOT / "experiments"))
 import identify as experiment  # noqa: E402
-from pccjax.identification import DEFAULT_PARAMETERS, MotionData, fit_parameters  # noqa: E402
+from pccjax.identification import DEFAULT_PARAMETERS, MotionData, fit_parameters, FitOptions  # noqa: E402
 
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
 cfg = experiment.settings(SMALL)
@@ -77,16 +77,18 @@ for name in DEFAULT_PARAMETERS:
 
 # %%
 fits = {"equation error": fit_parameters(
-    nominal, measured, method="equation_error", optimizer="levenberg_marquardt",
-    steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"],
-    formulation="momentum", kernel_window=cfg["kernel_window"])}
+    nominal,
+    measured,
+    options=FitOptions(method="equation_error", optimizer="levenberg_marquardt", n_steps=cfg["ee_steps"], filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], formulation="momentum", kernel_window=cfg["kernel_window"]),
+)}
 if not SMALL:
     m = cfg["rollout_samples"]
     head = MotionData(t=measured.t[:m], q=measured.q[:m], f=measured.f[:m])
     fits["rollout"] = fit_parameters(
-        fits["equation error"].robot, head, method="rollout", optimizer="levenberg_marquardt",
-        steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True,
-        filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], q_scale=NOISE)
+        fits["equation error"].robot,
+        head,
+        options=FitOptions(method="rollout", optimizer="levenberg_marquardt", n_steps=cfg["rollout_steps"], window=cfg["window"], free_initial_states=True, filter_window=cfg["filter_window"], filter_order=cfg["filter_order"], q_scale=NOISE),
+    )
 for label, res in fits.items():
     err = experiment.rel_errors(res.robot, true)
     worst = max(abs(e) for v in err.values() for e in v)

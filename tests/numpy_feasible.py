@@ -4,7 +4,7 @@ Built on ``numpy_reference`` (complex-step gravity, SE(3)-exponential kinematics
 without importing ``pccjax``. Batched over a leading axis ``B``. Vacuum robots,
 bounded or unbounded chamber forces.
 
-Conventions follow ``pccjax._margins``: clearance rows are boxes then spheres,
+Conventions follow ``pccjax._src.feasibility.margins``: clearance rows are boxes then spheres,
 columns the check points ``[mid_1, end_1, ...]`` (or the segments, body mode).
 """
 

@@ -1,10 +1,10 @@
 """Independent NumPy float64 reference model of a PCC soft robot (tests, benchmarks).
 
 Written from the paper (Della Santina, Bicchi, Rus 2019, Sec. II-A, eq. 4-8) and
-``design.md`` sections 2-5 and 8, without importing or copying ``pccjax``, so that the
+docs/conventions.md §2, docs/model.md §1, docs/model.md §4, docs/actuation.md §1 and docs/feasibility.md §1, without importing or copying ``pccjax``, so that the
 library can be checked against it.
 
-Conventions (design.md section 2):
+Conventions (docs/conventions.md §2):
 
 - ``n`` segments; configurations are batched over a leading axis ``B`` (``B = 1`` is
   fine): ``q`` has shape ``(B, 3n)``, ordered ``[phi_1, theta_1, dL_1, phi_2, ...]``.
@@ -329,7 +329,7 @@ def forward_kinematics_curvature(k, rest_length):
 
 
 # ---------------------------------------------------------------------------------------
-# Dynamics terms (design.md section 4)
+# Dynamics terms (docs/model.md §4)
 # ---------------------------------------------------------------------------------------
 
 
@@ -432,7 +432,7 @@ def potential_gravity_curvature(k, rest_length, mass, g=(0.0, 0.0, -9.81), n_nod
 
 
 # ---------------------------------------------------------------------------------------
-# Actuation (paper eq. 4-8, design.md section 5)
+# Actuation (paper eq. 4-8, docs/actuation.md §1)
 # ---------------------------------------------------------------------------------------
 
 
@@ -456,7 +456,7 @@ def alpha(q_i, rest_length):
 
 
 def alpha_inv(q_i, rest_length):
-    """The paper's generalized inverse (eq. 7, clean form in design.md section 5): (B, 3, 3).
+    """The paper's generalized inverse (eq. 7, clean form in docs/actuation.md §1): (B, 3, 3).
 
     ``theta != 0``: the inverse of ``alpha``; ``theta == 0``:
     ``[[0, -s_phi, 0], [0, c_phi, 0], [0, 0, 1]]``. Note ``L (th - sth)/(th sth) =
@@ -504,7 +504,7 @@ ALPHA_K_AT_ZERO = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
 def alpha_curvature(q_i, rest_length):
-    """``alpha_k = (dq/dk)^T alpha`` (design.md section 5), numerically: (B, 3, 3).
+    """``alpha_k = (dq/dk)^T alpha`` (docs/actuation.md §1), numerically: (B, 3, 3).
 
     Built by the matrix product where theta != 0 (no closed form), and set to its
     limit ``[[0, 1, 0], [-1, 0, 0], [0, 0, 1]]`` where theta == 0.
@@ -535,7 +535,7 @@ def generalized_force_curvature(q, rest_length, mass, k_bend, k_axial, g=(0.0, 0
 def steady_state_wrench_curvature(q, rest_length, mass, k_bend, k_axial, g=(0.0, 0.0, -9.81)):
     """Steady-state local wrench ``tau_xyz``, continuous at theta = 0: (B, n, 3).
 
-    Solves ``alpha_k tau_xyz = tau_k`` per segment (design.md sections 5, 8). Equals
+    Solves ``alpha_k tau_xyz = tau_k`` per segment (docs/actuation.md §1 and docs/feasibility.md §1). Equals
     ``alpha^-1 (K q + G(q))`` wherever theta_i != 0.
 
     Args:
@@ -552,7 +552,7 @@ def steady_state_wrench_curvature(q, rest_length, mass, k_bend, k_axial, g=(0.0,
 def steady_state_wrench_paper(q, rest_length, mass, k_bend, k_axial, g=(0.0, 0.0, -9.81)):
     """The paper's variant ``alpha^-1(q) (K q + G(q))`` with eq. 7: (B, n, 3).
 
-    Discontinuous at theta_i = 0 (design.md section 5); for comparison.
+    Discontinuous at theta_i = 0 (docs/actuation.md §1); for comparison.
     """
     qs = _segments(q)
     B, n, _ = qs.shape

@@ -1,4 +1,4 @@
-"""Actuation map tau = g(q) f = alpha(q) M f (paper Sec. IV-A/B, eq. 3-8; design.md 5).
+"""Actuation map tau = g(q) f = alpha(q) M f (paper Sec. IV-A/B, eq. 3-8; docs/actuation.md §1).
 
 alpha is checked against its closed forms (eq. 5, 6) and, independently, against the
 tip frame's body Jacobian computed by autodiff of segment_transform; the paper's
@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
+import numpy_reference as npref  # noqa: E402
 import pccjax  # noqa: E402
 
 TWO_PI = 2 * np.pi
@@ -48,7 +49,7 @@ def eq5(q_i, L0):
 
 
 def eq7(q_i, L0):
-    """The paper's generalized inverse (eq. 7, as cleaned up in design.md 5), NumPy."""
+    """The paper's generalized inverse (eq. 7, as cleaned up in docs/actuation.md §1), NumPy."""
     phi, th, dl = q_i
     c, s, st = np.cos(phi), np.sin(phi), np.sin(th)
     if th == 0:
@@ -146,7 +147,7 @@ def test_chamber_matrix_is_eq4():
     batched = jax.jit(jax.vmap(pccjax.chamber_matrix))(jnp.array([0.1, 0.2, 0.3]))
     assert batched.shape == (3, 3, 4)
     np.testing.assert_array_equal(batched[1], pccjax.chamber_matrix(0.2))
-    # the null space of design.md 6
+    # the null space of docs/actuation.md §2
     np.testing.assert_array_equal(pccjax.chamber_matrix(0.2) @ np.array([1, 1, -1, -1]), 0.0)
 
 
@@ -170,7 +171,7 @@ def test_alpha_closed_form_eq5_eq6():
 @pytest.mark.parametrize("chart", CHARTS)
 def test_alpha_is_transposed_body_jacobian(chart):
     """alpha = (rows omega_x, omega_y, v_z of the tip body Jacobian)^T with the two torque
-    columns negated (design.md 5), 1e-12, on every sample (theta = 0, 1e-12, 1e-8, 1e-4,
+    columns negated (docs/actuation.md §1), 1e-12, on every sample (theta = 0, 1e-12, 1e-8, 1e-4,
     pi, 2 pi, random); in the curvature chart (Jacobian wrt k) including k = 0 exactly."""
     _, _, _, _, out = _samples()
     a, body = (out["alpha"], out["body"]) if chart == "paper" else (out["alpha_k"], out["body_k"])
@@ -210,10 +211,46 @@ def test_alpha_at_pi_and_two_pi():
         assert (np.abs(v).max(axis=(1, 2))[:2] > 1e12).all(), key
 
 
+def alpha_complex_safe(x, L0):
+    """The paper's alpha (eq. 5, eq. 6 at theta = 0) for (N, 3) q_i, complex-safe
+    (numpy_reference's series for theta A(theta^2) and S(theta^2)): (N, 3, 3)."""
+    phi, th, dl = x[:, 0], x[:, 1], x[:, 2]
+    c, s, st, u, z = np.cos(phi), np.sin(phi), np.sin(th), th * th, np.zeros_like(th)
+    rows = [[-c * st, -s * st, z], [-s, c, (L0 + dl) * th * npref.sinc3_u(u)], [z, z, npref.sinc_u(u)]]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def d_alpha_at_theta_zero(phi, L):
+    """d alpha / d(phi, theta, dL) at theta = 0 (3, 3, 3), differentiating eq. 5 by hand:
+    d/dphi = [[0, 0, 0], [-c, -s, 0], 0], d/dtheta = [[-c, -s, 0], [0, 0, L / 6], 0],
+    d/d dL = 0 (A(0) = 1/6, S'(0) theta = 0)."""
+    c, s = np.cos(phi), np.sin(phi)
+    d = np.zeros((3, 3, 3))
+    d[1, 0, 0], d[1, 1, 0] = -c, -s
+    d[0, 0, 1], d[0, 1, 1], d[1, 2, 1] = -c, -s, L / 6.0
+    return d
+
+
+D_ALPHA_TOL = 1e-14  # complex step is exact to round-off; measured 4.4e-16 on these rows
+
+
 def test_alpha_derivatives_finite_at_straight_pose():
-    """jax.jacfwd of the paper chart's alpha is finite at theta = 0 (and everywhere)."""
-    _, _, _, _, out = _samples()
-    assert np.isfinite(out["d_alpha"]).all()
+    """jax.jacfwd of the paper chart's alpha is finite at theta = 0 (and everywhere), equals
+    the hand derivative of eq. 5 at theta = 0 exactly (three rows, 1e-15), and equals the
+    complex-step Jacobian of an independent complex-safe alpha on every row (theta = 0,
+    1e-12 ... 1e-2, pi, 2 pi and just off, random, and the curvature-chart rows:
+    D_ALPHA_TOL absolute, entries O(1))."""
+    q, _, L0, idx, out = _samples()
+    d_alpha = out["d_alpha"]
+    assert np.isfinite(d_alpha).all()
+    rows = np.concatenate([idx["q"], idx["phys"]])
+    zero = rows[q[rows, 1] == 0]
+    assert len(zero) == 3
+    for i in zero:
+        np.testing.assert_allclose(d_alpha[i], d_alpha_at_theta_zero(q[i, 0], L0[i] + q[i, 2]), rtol=0, atol=1e-15)
+    every = range(len(q))  # also the rows drawn in the curvature chart (from_curvature)
+    cs = np.concatenate([npref.complex_step_jacobian(lambda x: alpha_complex_safe(x, L0[i]), q[i : i + 1]) for i in every])
+    np.testing.assert_allclose(d_alpha, cs, rtol=0, atol=D_ALPHA_TOL)
 
 
 # ---------------------------------------------------------------------------------------
@@ -319,7 +356,7 @@ def test_paper_inverse_drops_the_limit_of_physical_forces():
 
 
 def test_steady_state_wrench_at_the_straight_pose():
-    """design.md 5's measurement: the steady-state wrench alpha^-1 (K q + G(q)) for
+    """docs/actuation.md §1's measurement: the steady-state wrench alpha^-1 (K q + G(q)) for
     q = [0.3, th1, -0.2, 0, 1, -0.2, 0, 0, -0.2] on the paper robot. The curvature chart's
     force tau_k = K_k k + G_k(k) (pccjax.gravity_vector, chart="curvature") is smooth; the
     paper chart's is tau_q = (dk/dq)^T tau_k (the chain rule for the same energies:
@@ -369,7 +406,7 @@ def test_steady_state_wrench_at_the_straight_pose():
 
 ROBOT3 = pccjax.make_robot(3, rest_length=[0.7, 1.3, 0.9], delta=[0.1, 0.3, 0.15])
 # Chamber j's attachment point in the tip cross-section of its segment, in the tip frame
-# (Delta units): with the paper's M and torques the labels are mirrored (design.md 5).
+# (Delta units): with the paper's M and torques the labels are mirrored (docs/actuation.md §1).
 CHAMBERS = np.array([[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 1.0, 0.0]])
 
 

@@ -1,4 +1,4 @@
-"""Optimal control allocation (paper Sec. IV, eq. 2, 9, 15, 16; design.md section 6).
+"""Optimal control allocation (paper Sec. IV, eq. 2, 9, 15, 16; docs/actuation.md §2).
 
 The JAX allocation is compared with references that do not share its method:
 
@@ -25,7 +25,8 @@ from hypothesis import strategies as st  # noqa: E402
 from scipy.optimize import linprog, lsq_linear, minimize  # noqa: E402
 
 import pccjax  # noqa: E402
-from pccjax import _allocation as al  # noqa: E402
+from pccjax._src.actuation import allocation as al
+from pccjax._src.actuation import layout
 
 INF = np.inf
 N_PRODUCIBLE = 1000  # per bound case: half inside, half near the boundary
@@ -119,7 +120,7 @@ def lp_producible(M, tau, l, u):
 
 
 def z_gap(tau, D, l, u):
-    """z_hi - z_lo of design.md section 6 (NumPy, batched): >= 0 iff producible."""
+    """z_hi - z_lo of docs/actuation.md §2 (NumPy, batched): >= 0 iff producible."""
     tau = np.atleast_2d(tau)
     D = np.broadcast_to(D, tau.shape[:1])
     tx, ty, tz = tau.T
@@ -226,7 +227,7 @@ def _seg_with_grads(t, D, l, u):
 
 def _layout_with_grads(t, angles, dist, l, u):
     def sq(t, angles):
-        f, feas = al.allocate_layout(t, al.chamber_matrix_from_layout(angles, dist), l, u)
+        f, feas = layout.allocate_layout(t, layout.chamber_matrix_from_layout(angles, dist), l, u)
         return jnp.sum(f * f), (f, feas)
 
     (g_t, g_a), (f, feas) = jax.grad(sq, argnums=(0, 1), has_aux=True)(t, angles)
@@ -235,7 +236,7 @@ def _layout_with_grads(t, angles, dist, l, u):
 
 _seg_jit = jax.jit(jax.vmap(_seg_with_grads, in_axes=(0, None, None, None)))
 _layout_jit = jax.jit(jax.vmap(
-    lambda t, a, d, l, u: al.allocate_layout(t, al.chamber_matrix_from_layout(a, d), l, u),
+    lambda t, a, d, l, u: layout.allocate_layout(t, layout.chamber_matrix_from_layout(a, d), l, u),
     in_axes=(0, None, None, None, None)))
 _layout_grad_jit = jax.jit(jax.vmap(_layout_with_grads, in_axes=(0, None, None, None, None)))
 
@@ -267,23 +268,23 @@ def alloc_layout(taus, angles, dist, l, u, dtype=np.float64, grads=False):
 @pytest.mark.parametrize("D", [0.2, 0.05, 1.3])
 def test_paper_layout_reproduces_chamber_matrix(D):
     angles = np.array(al.PAPER_LAYOUT_ANGLES)
-    M = np.asarray(al.chamber_matrix_from_layout(angles, np.full(4, D)))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, np.full(4, D)))
     np.testing.assert_array_equal(M, np.asarray(pccjax.chamber_matrix(D)))
     np.testing.assert_array_equal(M, M4(D))
     assert not np.any(np.signbit(M) & (M == 0))  # no -0.0 either
-    np.testing.assert_array_equal(np.asarray(al.chamber_matrix_from_layout(angles, D)), M4(D))
+    np.testing.assert_array_equal(np.asarray(layout.chamber_matrix_from_layout(angles, D)), M4(D))
 
 
 def test_layout_is_the_moment_of_an_axial_force():
     rng = np.random.default_rng(1)
     a, d = rng.uniform(-7, 7, 6), rng.uniform(0.01, 0.5, 6)
-    M = np.asarray(al.chamber_matrix_from_layout(a, d))
+    M = np.asarray(layout.chamber_matrix_from_layout(a, d))
     for j in range(6):
         p = np.array([d[j] * np.cos(a[j]), d[j] * np.sin(a[j]), 0.0])
         moment = np.cross(p, [0.0, 0.0, 1.0])  # r x (0, 0, f) per unit force
         np.testing.assert_allclose(M[:, j], [moment[0], moment[1], 1.0], rtol=1e-14, atol=1e-16)
     # smooth in the angles (the exact quadrant reduction keeps the derivative)
-    g = jax.jit(jax.jacfwd(lambda x: al.chamber_matrix_from_layout(x, d)))(jnp.asarray(a))
+    g = jax.jit(jax.jacfwd(lambda x: layout.chamber_matrix_from_layout(x, d)))(jnp.asarray(a))
     for j in range(6):
         np.testing.assert_allclose(np.asarray(g[:2, j, j]), [d[j] * np.cos(a[j]), d[j] * np.sin(a[j])],
                                    rtol=1e-13, atol=1e-15)
@@ -292,17 +293,17 @@ def test_layout_is_the_moment_of_an_axial_force():
 def test_argument_checks():
     M = M4(0.2)
     with pytest.raises(ValueError, match="tau_xyz"):
-        al.allocate_layout(np.zeros(4), M, -INF, 0.0)
+        layout.allocate_layout(np.zeros(4), M, -INF, 0.0)
     with pytest.raises(ValueError, match="k <= 8"):
-        al.allocate_layout(np.zeros(3), np.ones((3, 9)), -INF, 0.0)
+        layout.allocate_layout(np.zeros(3), np.ones((3, 9)), -INF, 0.0)
     with pytest.raises(ValueError, match="3 <= k"):
-        al.allocate_layout(np.zeros(3), np.ones((3, 2)), -INF, 0.0)
+        layout.allocate_layout(np.zeros(3), np.ones((3, 2)), -INF, 0.0)
     with pytest.raises(ValueError, match="lower"):
         al.allocate_segment(np.zeros(3), 0.2, np.zeros(3), 0.0)
     with pytest.raises(ValueError, match="delta"):
         al.allocate_segment(np.zeros(3), np.ones(2), -INF, 0.0)
     with pytest.raises(ValueError, match="distances"):
-        al.chamber_matrix_from_layout(np.zeros(4), np.ones(3))
+        layout.chamber_matrix_from_layout(np.zeros(4), np.ones(3))
     robot = pccjax.paper_robot()
     with pytest.raises(ValueError, match="tau_xyz"):
         al.allocate(robot, np.zeros((2, 3)))
@@ -371,7 +372,7 @@ def test_paper_regions_eq15():
     np.testing.assert_allclose(f[interior], f0[interior], rtol=1e-12, atol=1e-13)
     assert np.all(np.sum(f[~interior] == 0, axis=1) == 1)
     assert interior.any() and (~interior).any()
-    # the pseudo-inverse of design.md section 6
+    # the pseudo-inverse of docs/actuation.md §2
     tx, ty, tz = taus.T
     np.testing.assert_allclose(
         f0, np.stack([-ty / (2 * D) + tz / 4, ty / (2 * D) + tz / 4,
@@ -690,7 +691,7 @@ def _layout_wrenches(rng, M, l, u, n_in, n_out):
 @pytest.mark.parametrize("name", list(LAYOUTS))
 def test_layout6_matches_qp_solver(name):
     angles, dist, l, u = LAYOUTS[name]
-    M = np.asarray(al.chamber_matrix_from_layout(angles, dist))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, dist))
     rng = np.random.default_rng(23)
     feas_taus, out_taus = _layout_wrenches(rng, M, l, u, 150, 150)
     if name == "collinear6":  # wrenches whose closest wrench lies on the face spanned
@@ -745,7 +746,7 @@ def test_layout4_equals_allocate_segment():
 def test_layout3_and_8():
     # k = 3: M square, unique solution
     angles = np.array([0.0, 2 * np.pi / 3, 4 * np.pi / 3])
-    M = np.asarray(al.chamber_matrix_from_layout(angles, 0.2))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, 0.2))
     rng = np.random.default_rng(31)
     f_true = -rng.exponential(size=(50, 3))
     f, feas = alloc_layout(f_true @ M.T, angles, 0.2, -INF, 0.0)
@@ -754,7 +755,7 @@ def test_layout3_and_8():
     # k = 8, bounded vacuum, two radii
     angles = np.arange(8) * np.pi / 4
     dist = np.where(np.arange(8) % 2 == 0, 0.2, 0.1)
-    M = np.asarray(al.chamber_matrix_from_layout(angles, dist))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, dist))
     l, u = np.full(8, -1.0), np.zeros(8)
     taus = np.concatenate([_random_in_box(rng, 40, l, u) @ M.T, rng.normal(size=(24, 3))])
     f, feas = alloc_layout(taus, angles, dist, l, u)
@@ -767,7 +768,7 @@ def test_layout3_and_8():
 
 def test_layout_grad_and_float32():
     angles, dist, l, u = LAYOUTS["irregular6"]
-    M = np.asarray(al.chamber_matrix_from_layout(angles, dist))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, dist))
     rng = np.random.default_rng(37)
     taus = np.concatenate([_random_in_box(rng, 32, l, u) @ M.T, rng.normal(size=(32, 3))])
     f64, _, g_t, g_a = alloc_layout(taus, angles, dist, l, u, grads=True)
@@ -800,7 +801,7 @@ def test_layout_grad_and_float32():
 @given(tau=st.tuples(_finite, _finite, _finite), scale=st.floats(0.1, 5.0))
 def test_property_layout_bounds(tau, scale):
     angles, dist, l, u = LAYOUTS["irregular6"]
-    M = np.asarray(al.chamber_matrix_from_layout(angles, dist))
+    M = np.asarray(layout.chamber_matrix_from_layout(angles, dist))
     f, feas = alloc_layout(np.array(tau), angles, dist, l * scale, u * scale)
     f = f[0]
     assert np.all(np.isfinite(f))

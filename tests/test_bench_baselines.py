@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._sampling import check_sample, key_data
+from pccjax._src.feasibility.sampling import check_sample, key_data
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "benchmarks"))
 import numpy_fast as nfast  # noqa: E402

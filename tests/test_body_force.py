@@ -1,4 +1,4 @@
-"""Whole-body clearance (design.md section 12), required chamber forces and the singular
+"""Whole-body clearance (docs/feasibility.md §6), required chamber forces and the singular
 band near theta = pi, 2 pi (section 13): against dense independent backbones, the
 allocation of the same configuration, finite differences and exact values at pi."""
 
@@ -12,9 +12,9 @@ import pytest
 import numpy_feasible as nf
 import numpy_reference as ref
 import pccjax as p
-from pccjax._margins import margins as fast_margins
-from pccjax._segment import arc_points
-from pccjax._scenario import padded_for_evaluation
+from pccjax._src.feasibility.margins import margins as fast_margins
+from pccjax._src.model.segment import arc_points
+from pccjax._src.feasibility.scenario import padded_for_evaluation
 
 ROBOT = p.paper_robot()
 _FUSED = jax.jit(fast_margins, static_argnums=3)
@@ -43,7 +43,7 @@ def test_arc_points_equal_the_segment_frames_at_every_fraction():
     """The Chebyshev recurrences of arc_points against segment_rt's sin/cos at every
     fraction, for theta = 0, small, generic, pi and 2 pi, with 2, 16 and 200 points: to
     1e-12 m (the recurrences' round-off grows like count^2 eps: 1.5e-13 at 200)."""
-    from pccjax._kinematics import segment_rt
+    from pccjax._src.model.kinematics import segment_rt
 
     th = np.array([0.0, 1e-6, 0.7, 2.0, math.pi, 2 * math.pi])
     phi = np.linspace(0.3, 5.0, th.size)
@@ -76,7 +76,7 @@ def test_plate_is_missed_by_the_check_points_and_caught_by_the_body_bound():
 
 def test_wall_between_consecutive_check_points():
     """q = [pi, 0.8, -0.3] x 3: consecutive check points on either side of a 0.3 m wall
-    (design.md section 12): points mode feasible, body mode not."""
+    (docs/feasibility.md §6): points mode feasible, body mode not."""
     q = jnp.array([math.pi, 0.8, -0.3] * 3)
     points = p.make_scenario(ROBOT, obstacles=WALL)
     assert bool(p.is_feasible(p.config_margins(ROBOT, points, q)))
@@ -135,7 +135,7 @@ def test_a_box_found_in_body_mode_has_no_dense_violation():
     res = p.find_feasible_box(jax.random.key(0), robot, sc, n_trials=300, n_check=300, mode="anchored", anchor=qT)
     assert res.status == p.Status.FOUND
     qs = np.random.default_rng(0).uniform(res.q_lb, res.q_ub, (2000, 9))
-    corners = p.box_points(res.q_lb, res.q_ub)[: 2**9]
+    corners = p.box_points((res.q_lb, res.q_ub))[: 2**9]
     worst = _dense_clearance(robot, np.concatenate([qs, corners]), wall, [], count=200).min()
     assert 0 <= worst < 0.05
 
@@ -301,7 +301,7 @@ def test_fig6b_like_configuration_needs_more_than_a_bound_and_is_rejected_by_it(
 def test_grow_box_rejects_a_box_around_pi():
     """A final check of a box whose theta interval holds pi fails (singular_inside),
     whatever its samples say."""
-    from pccjax._certify import singular_point
+    from pccjax._src.feasibility.certify import singular_point
 
     box = p.Box(np.array([0.0, 3.0, -0.3, 0, 0, -0.3, 0, 0, -0.3]), np.array([0.5, 3.2, -0.2, 0.5, 0.3, -0.2, 0.5, 0.3, -0.2]))
     q = singular_point(ROBOT, box)

@@ -8,9 +8,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+import numpy_reference as npref
 import pccjax as p
-from pccjax._segment import arc_centroid
-from pccjax._kinematics import as_curvature, base_frames, points_on_segments
+from pccjax._src.model.segment import arc_centroid
+from pccjax._src.model.kinematics import as_curvature, base_frames, points_on_segments
 
 ROBOTS = {
     "paper": p.paper_robot(bend_damping=0.05, axial_damping=0.3),
@@ -176,29 +177,141 @@ def test_forward_dynamics_curvature_chart_through_straight_configuration():
     assert np.abs(res).max() < 1e-9
 
 
+FD4_STEP = 1e-3  # fourth-order central differences: truncation ~h^4 f^(5) / 30, round-off ~eps / h
+
+
+def fd4(f, x, h=FD4_STEP):
+    """Fourth-order central-difference Jacobian (*out, d) of a batched NumPy f:
+    (N, d) -> (N, *out) at x (d,), all 4d points in one call."""
+    x = np.asarray(x, dtype=np.float64)
+    d = x.shape[0]
+    y = np.asarray(f(np.concatenate([x + c * h * np.eye(d) for c in (2, 1, -1, -2)])))
+    y = y.reshape((4, d) + y.shape[1:])
+    return np.moveaxis((-y[0] + 8 * y[1] - 8 * y[2] + y[3]) / (12 * h), 0, -1)
+
+
+class NumpyModel:
+    """Eq. 1 from tests/numpy_reference.py (independent of pccjax), batched over (N, 3n)
+    configurations in ``chart``: B by complex step of the backbone at the robot's
+    Gauss-Legendre nodes, G by complex step of the arc-centroid potential, C from the
+    Christoffel symbols of fd4(B), K and D diagonal (paper chart: D_phi = d_bend theta^2;
+    the Rayleigh function d_bend |k_dot|^2 / 2 + d_axial dL_dot^2 / 2)."""
+
+    def __init__(self, robot, chart):
+        self.chart = chart
+        self.L0, self.m, self.g = (np.asarray(x) for x in (robot.rest_length, robot.mass, robot.gravity))
+        self.kb, self.ka = np.asarray(robot.bend_stiffness), np.asarray(robot.axial_stiffness)
+        self.db, self.da = np.asarray(robot.bend_damping), np.asarray(robot.axial_damping)
+        self.nodes = npref.gauss_legendre_01(int(robot.quad_order))
+
+    def mass(self, x):
+        pts = npref.backbone_points if self.chart == "paper" else npref.backbone_points_curvature
+        s, w = self.nodes
+        J = npref.complex_step_jacobian(lambda y: pts(y, self.L0, s), x)  # (N, n, m, 3, 3n)
+        return np.einsum("i,j,bijxk,bijxl->bkl", self.m, w, J, J)
+
+    def potential_gravity(self, x):
+        f = npref.potential_gravity if self.chart == "paper" else npref.potential_gravity_curvature
+        return f(x, self.L0, self.m, self.g)
+
+    def gravity(self, x):
+        return npref.complex_step_jacobian(self.potential_gravity, x)
+
+    def stiffness(self):
+        first = 0 * self.kb if self.chart == "paper" else self.kb
+        return np.diag(np.stack([first, self.kb, self.ka], -1).reshape(-1))
+
+    def damping(self, x):
+        xs = np.asarray(x).reshape(x.shape[0], -1, 3)
+        ones = np.ones_like(xs[..., 0])
+        first = self.db * xs[..., 1] ** 2 if self.chart == "paper" else self.db * ones
+        diag = np.stack([first, self.db * ones, self.da * ones], -1).reshape(x.shape[0], -1)
+        return diag[:, :, None] * np.eye(x.shape[1])
+
+    def energy(self, x, v):
+        """(N, 2): kinetic 1/2 v^T B v and potential (gravity + elastic)."""
+        xs = np.asarray(x).reshape(x.shape[0], -1, 3)
+        bend = xs[..., 1] ** 2 if self.chart == "paper" else xs[..., 0] ** 2 + xs[..., 1] ** 2
+        elastic = 0.5 * (self.kb * bend + self.ka * xs[..., 2] ** 2).sum(-1)
+        kinetic = 0.5 * np.einsum("bk,bkl,bl->b", v, self.mass(x), v)
+        return np.stack([kinetic, self.potential_gravity(x) + elastic], -1)
+
+    def coriolis(self, x, v):
+        dB = np.stack([fd4(self.mass, xi) for xi in x])  # dB[b, i, j, k] = dB_ij / dq_k
+        terms = ("bijk,bk->bij", "bikj,bk->bij", "bjki,bk->bij")
+        return 0.5 * (np.einsum(terms[0], dB, v) + np.einsum(terms[1], dB, v) - np.einsum(terms[2], dB, v))
+
+    def forward_dynamics(self, x, v, tau):
+        """B^-1 (tau - C v - G - K x - D v); where B has zero rows (phi_i at theta_i = 0 in
+        the paper chart) the least-norm solution: those accelerations 0, the rest solved."""
+        B = self.mass(x)
+        rhs = tau - np.einsum("bij,bj->bi", self.coriolis(x, v) + self.damping(x), v) - self.gravity(x) - x @ self.stiffness().T
+        out = np.zeros_like(rhs)
+        for b in range(x.shape[0]):
+            live = np.abs(B[b]).sum(-1) > 0
+            out[b, live] = np.linalg.solve(B[b][np.ix_(live, live)], rhs[b, live])
+        return out
+
+
+FD_DYN_TOL = 1e-12  # forward_dynamics against NumpyModel (relative; C from fd4(B): ~1e-13)
+FD_DYN_JAC_TOL = 3e-9  # jacobians against fd4 of NumpyModel (fd4 of the fd4 in C; measured 2e-10)
+
+
 @pytest.mark.slow
 def test_forward_dynamics_derivatives_finite_at_straight_configuration():
+    """jacfwd of forward_dynamics at the straight configuration: finite, and, against
+    NumpyModel, its value (FD_DYN_TOL relative) and fd4 of its values (FD_DYN_JAC_TOL
+    relative; the fd4 points k +- h, 2h e_j lie on both sides of k = 0): in the curvature
+    chart at k = 0 in (k); in the paper chart with theta_2 = 0 in (q, qd, tau), except the
+    column d/d theta_2 (leaving the straight set: the paper chart is singular there; only
+    finite). The phi_2 row is 0 (qdd_phi2 = 0 on the whole straight set)."""
     robot = ROBOTS["paper"]
     k = jnp.zeros(9).at[2::3].set(-0.1)
     qd = jnp.linspace(-1.0, 1.0, 9)
-    jac = jax.jit(jax.jacfwd(lambda x: p.forward_dynamics(robot, x, qd, qd, chart="curvature")))(k)
+    value_k, jac = jax.jit(lambda x: (p.forward_dynamics(robot, x, qd, qd, chart="curvature"),
+                                      jax.jacfwd(lambda y: p.forward_dynamics(robot, y, qd, qd, chart="curvature"))(x)))(k)
     assert np.isfinite(jac).all()
+    num_k = NumpyModel(robot, "curvature")
+    v = np.asarray(qd)[None]
+    fd_k = lambda y: num_k.forward_dynamics(y, np.broadcast_to(v, y.shape), np.broadcast_to(v, y.shape))
+    want = fd_k(np.asarray(k)[None])[0]
+    np.testing.assert_allclose(value_k, want, rtol=0, atol=FD_DYN_TOL * np.abs(want).max())
+    J = fd4(fd_k, np.asarray(k))
+    np.testing.assert_allclose(jac, J, rtol=0, atol=FD_DYN_JAC_TOL * np.abs(J).max())
+
     q, v, t = random_states(robot, 1, 5, zero_segment=1)
     jacs = jax.jit(jax.jacfwd(lambda *a: p.forward_dynamics(robot, *a), argnums=(0, 1, 2)))(q[0], v[0], t[0])
     assert all(np.isfinite(g).all() for g in jacs)
+    num = NumpyModel(robot, "paper")
+    x0 = [np.asarray(a[0]) for a in (q, v, t)]
+    for arg, got in enumerate(jacs):
+        def f(y, arg=arg):
+            args = [np.broadcast_to(a, y.shape) for a in x0]
+            args[arg] = y
+            return num.forward_dynamics(*args)
+        J = fd4(f, x0[arg])
+        got = np.asarray(got)
+        np.testing.assert_array_equal(got[3], 0.0)  # phi_2
+        cols = [j for j in range(9) if not (arg == 0 and j == 4)]  # not theta_2
+        np.testing.assert_allclose(got[:, cols], J[:, cols], rtol=0, atol=FD_DYN_JAC_TOL * np.abs(J[:, cols]).max())
 
 
 def test_forward_dynamics_paper_chart_at_theta_zero_is_finite_least_norm():
+    """Paper chart with theta_2 = 0 (three states): qdd is finite, qdd_phi2 = 0, the
+    other equations of Euler-Lagrange hold (1e-9), and qdd equals NumpyModel's
+    least-norm solution (B's phi_2 row and column are 0) to FD_DYN_TOL relative."""
     robot = ROBOTS["paper"]
     q, qd, tau = random_states(robot, 3, 5, zero_segment=1)
     fd = jax.jit(lambda *a: p.forward_dynamics(robot, *a))
     residual = jax.jit(lambda *a: lagrangian_residual(robot, *a, "paper"))
-    for x, v, t in zip(q, qd, tau):
+    want = NumpyModel(robot, "paper").forward_dynamics(*(np.asarray(a) for a in (q, qd, tau)))
+    for x, v, t, w in zip(q, qd, tau, want):
         qdd = fd(x, v, t)
         assert np.isfinite(qdd).all()
         assert qdd[3] == 0.0  # phi_2 has no inertia at theta_2 = 0
         res = np.delete(np.asarray(residual(x, v, qdd, t)), 3)  # phi_2's equation reads 0 = tau_phi2: dropped
         assert np.abs(res).max() < 1e-9
+        np.testing.assert_allclose(qdd, w, rtol=0, atol=FD_DYN_TOL * np.abs(w).max())
 
 
 @pytest.mark.parametrize("name", ["paper"])
@@ -276,7 +389,7 @@ def test_gravity_exact_centroid_matches_dense_quadrature():
 
 def kinematic_gravity_potential(robot, q, chart):
     """U = -sum_i m_i g . c_i from the general kinematics: the base frames of
-    pccjax._kinematics and each arc's centroid in its own base frame."""
+    pccjax._src.model.kinematics and each arc's centroid in its own base frame."""
     k = as_curvature(robot, q, chart)
     Rs, os = base_frames(robot, k)
     c = jnp.stack([os[i] + Rs[i] @ arc_centroid(k[i], robot.rest_length[i]) for i in range(robot.n_segments)])
@@ -285,7 +398,7 @@ def kinematic_gravity_potential(robot, q, chart):
 
 @pytest.mark.parametrize("name,chart", [("paper", "paper"), ("paper", "curvature"), ("two", "paper")])
 def test_gravity_vector_is_the_exact_gradient_of_the_potential(name, chart):
-    """G of pccjax._chain.gravity (the recursion eq. 1 and eq. 17 use) equals, to
+    """G of pccjax._src.model.chain.gravity (the recursion eq. 1 and eq. 17 use) equals, to
     round-off, the reverse-mode gradient of the energy's gravitational potential and of
     the potential built from the general kinematics; the two potentials agree too."""
     robot = ROBOTS[name]
@@ -312,8 +425,26 @@ FINITE_AT_ZERO = [
 ]
 
 
+# (value, jacobian) tolerances relative to max |reference| (floor 1) against NumpyModel
+# and fd4 of it; measured: values <= 1.4e-13 (coriolis, fd: C from fd4(B)), 1e-16
+# (others); jacobians 3e-10 (coriolis, fd: fd4 of an fd4), <= 1.7e-13 (others)
+AT_ZERO_TOL = {
+    "mass": (1e-14, 2e-12),
+    "coriolis": (1e-12, 3e-9),
+    "gravity": (1e-14, 1e-12),
+    "damping": (1e-15, 1e-12),
+    "energy": (1e-14, 2e-12),
+    "fd": (1e-12, 3e-9),
+}
+
+
 @pytest.mark.parametrize("name,chart", FINITE_AT_ZERO)
 def test_values_and_gradients_finite_at_theta_zero(name, chart):
+    """At the straight pose (theta = 0 / k = 0, every segment): value, jacfwd and jacrev
+    are finite, equal NumpyModel's value and fd4 of its values (points on both sides of
+    theta = 0, kx = ky = 0; AT_ZERO_TOL), and jacfwd = jacrev (1e-12). Forward dynamics
+    in the paper chart: NumpyModel's least-norm solution; its jacobian only in the rows
+    of theta, dL and the columns of phi, dL (staying on the straight set)."""
     robot = ROBOTS["paper"]
     q = jnp.zeros(9).at[2::3].set(-0.2)
     qd = jnp.linspace(-1, 1, 9)
@@ -325,11 +456,32 @@ def test_values_and_gradients_finite_at_theta_zero(name, chart):
         "energy": lambda x: jnp.stack(p.energy(robot, x, qd, chart=chart)),
         "fd": lambda x: p.forward_dynamics(robot, x, qd, qd, chart=chart),
     }
+    num = NumpyModel(robot, chart)
+    v = lambda y: np.broadcast_to(np.asarray(qd), y.shape)
+    refs = {
+        "mass": num.mass,
+        "coriolis": lambda y: num.coriolis(y, v(y)),
+        "gravity": num.gravity,
+        "damping": num.damping,
+        "energy": lambda y: num.energy(y, v(y)),
+        "fd": lambda y: num.forward_dynamics(y, v(y), v(y)),
+    }
     for f in [fns[name]]:
         value, jf, jr = jax.jit(lambda x: (f(x), jax.jacfwd(f)(x), jax.jacrev(f)(x)))(q)
         assert np.isfinite(value).all(), name
         assert np.isfinite(jf).all(), name
         assert np.isfinite(jr).all(), name
+        want = refs[name](np.asarray(q)[None])[0]
+        J = fd4(refs[name], np.asarray(q))
+        jf, jr = np.asarray(jf), np.asarray(jr)
+        if name == "fd" and chart == "paper":
+            rows, cols = np.arange(9) % 3 != 0, np.arange(9) % 3 != 1
+            np.testing.assert_array_equal(value[~rows], 0.0)
+            J, jf, jr = J[rows][:, cols], jf[rows][:, cols], jr[rows][:, cols]
+        val_tol, jac_tol = AT_ZERO_TOL[name]
+        np.testing.assert_allclose(value, want, rtol=0, atol=val_tol * max(1.0, np.abs(want).max()), err_msg=name)
+        np.testing.assert_allclose(jf, jr, rtol=0, atol=1e-12 * max(1.0, np.abs(jr).max()), err_msg=name)
+        np.testing.assert_allclose(jf, J, rtol=0, atol=jac_tol * max(1.0, np.abs(J).max()), err_msg=name)
 
 
 def test_gravity_jacobians_agree_at_and_near_theta_zero():

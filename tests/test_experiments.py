@@ -61,7 +61,7 @@ def test_every_experiment_writes_metrics_and_figures(reproduced):
 def test_fig6_boxes_and_workspaces(reproduced):
     m = metrics(reproduced, "fig6_workspace")
     for label, case in m["cases"].items():
-        assert case["paper"]["status"] == "no candidate passed"  # a measure-zero target (design.md 8)
+        assert case["paper"]["status"] == "no candidate passed"  # a measure-zero target (docs/feasibility.md §1)
         for mode in ("paper", "anchored"):
             assert case[mode]["n_checked"] <= m["budget"]["n_trials"]
         holdable = min(case["target_configuration_actuation_margin_Nm"]) >= 0

@@ -1,6 +1,6 @@
 """Constraint margins (eq. 18, 19) against an independent NumPy reference; continuity
 at theta = 0, singular alpha at theta = pi; Algorithms 1 and 2 against a plain
-sequential version of the corrected algorithm (design.md section 8)."""
+sequential version of the corrected algorithm (docs/feasibility.md §1)."""
 
 import functools
 import math
@@ -16,7 +16,7 @@ import pytest
 
 import numpy_feasible as nf
 import pccjax as p
-from pccjax._margins import (
+from pccjax._src.feasibility.margins import (
     Margins,
     actuation_margin,
     box_signed_distance,
@@ -26,7 +26,7 @@ from pccjax._margins import (
     min_margin,
     targets_reached,
 )
-from pccjax._scenario import make_scenario
+from pccjax._src.feasibility.scenario import make_scenario
 
 ROBOT = p.paper_robot()
 OBSTACLES = [([0.5, -0.2, 0.0], [0.9, 0.2, 2.0]), ([-0.3, 0.6, 1.0], [0.3, 1.2, 1.6])]
@@ -188,7 +188,7 @@ def test_margins_continuous_as_theta_goes_to_zero(segment):
 
 
 def test_paper_variant_is_discontinuous_at_theta_zero():
-    # design.md section 5 quotes 1.8595 at th1 = 0 and 1.2235 at th1 = 1e-12 for the
+    # docs/actuation.md §1 quotes 1.8595 at th1 = 0 and 1.2235 at th1 = 1e-12 for the
     # paper's inverse; these are magnitudes: the margin is negative (infeasible), also
     # in the independent NumPy reference (test above)
     q = np.array([[0.3, t, -0.2, 0, 1, -0.2, 0, 0, -0.2] for t in (0.0, 1e-12)])
@@ -198,8 +198,97 @@ def test_paper_variant_is_discontinuous_at_theta_zero():
     np.testing.assert_allclose(curv, [-1.2235, -1.2235], atol=5e-5)
 
 
+# A scenario of SCENARIO's shapes (so _grad_all and _batch_margins are not recompiled)
+# where the summed margins of _grad_all are differentiable at the configurations below:
+# generic obstacles (no tie in min_margin) and limits far away, midpoints at none of the
+# coordinates below (at theta = pi, SCENARIO's limit min(theta, 2 pi - theta) has a
+# kink). The gradient checks use it.
+SMOOTH_LISTS = ([([2.5, -0.4, 0.3], [3.0, 0.1, 0.9]), ([-2.0, 1.5, 2.2], [-1.5, 2.5, 3.0])],
+                [([1.5, 1.5, 1.0], 0.3)], TARGETS)
+SMOOTH = make_scenario(ROBOT, obstacles=SMOOTH_LISTS[0], spheres=SMOOTH_LISTS[1], targets=SMOOTH_LISTS[2],
+                       lower=(-9.0, -10.0, -8.0), upper=(11.5, 12.5, 9.0))
+SMOOTH_KW = {**_ref_kwargs(ROBOT, SMOOTH_LISTS), "q_lower": np.asarray(SMOOTH.q_lower), "q_upper": np.asarray(SMOOTH.q_upper)}
+NEAR_SINGULAR = 1e-6  # |sin theta| below which nf's direct division loses > ~1e-10 relative
+EXTRAP_STEP = 3e-5  # quadratic extrapolation from theta -+ 1, 2, 3 steps: error ~1e-11 relative
+EXTRAP_TOL = 1e-10  # relative, the actuation margin at or next to a singular alpha
+GRAD_STEP = 1e-3  # fourth-order differences of the reference margins
+GRAD_TOL = 5e-9  # relative to max |gradient|: extrapolated values (3e-8 N m) / GRAD_STEP; measured 5.3e-10
+STRAIGHT_GRAD_TOL = 1e-11  # the same without extrapolation (nf direct, ~1e-15): measured 1.6e-13
+
+
+def reference_margins(q, kw):
+    """nf.margins (dict) of q (B, 3n), except where |sin theta_i| < NEAR_SINGULAR with
+    theta_i away from 0 (nf: NaN at an exact singularity, cancellation next to it):
+    there segment i's actuation
+    margin is the quadratic extrapolation of nf's at theta_i + side (1, 2, 3) EXTRAP_STEP,
+    from the side the float theta_i lies on (side = sign(sin theta cos theta): pi and
+    2 pi in floats lie just below), and its max_force nf's there if that is inf on all
+    three (outside the cone), else NaN."""
+    q = np.atleast_2d(np.asarray(q, dtype=np.float64))
+    want = nf.margins(q, variant="curvature", **kw)
+    th = q[:, 1::3]
+    for b, i in zip(*np.nonzero((np.abs(np.sin(th)) < NEAR_SINGULAR) & (np.abs(th) > 1.0))):  # pi, 2 pi, ...
+        t = q[b, 3 * i + 1]
+        side = np.sign(np.sin(t) * np.cos(t))
+        qs = np.repeat(q[b : b + 1], 3, axis=0)
+        qs[:, 3 * i + 1] += side * EXTRAP_STEP * np.arange(1, 4)
+        near = nf.margins(qs, variant="curvature", **kw)
+        a = near["actuation"][:, i]
+        want["actuation"][b, i] = 3 * a[0] - 3 * a[1] + a[2]
+        want["max_force"][b, i] = np.inf if np.isinf(near["max_force"][:, i]).all() else np.nan
+    return want
+
+
+def _summed_margins(m):
+    """The function _grad_all differentiates, on a batch of margins (dict of (B, ...)):
+    min_margin + the sum of every leaf (inf max_force entries contribute no gradient:
+    left out)."""
+    B = m["actuation"].shape[0]
+    act, clear, lim = m["actuation"], m["clearance"].reshape(B, -1), m["limits"]
+    smallest = np.minimum(np.minimum(act.min(1), clear.min(1)), lim.min(1))
+    second = np.sort(np.concatenate([act, clear, lim], axis=1), axis=1)[:, 1]
+    assert (second - smallest > 1e-3).all()  # a unique minimum: min_margin is smooth there
+    finite_force = np.where(np.isinf(m["max_force"]), 0.0, m["max_force"]).sum(1)
+    return smallest + act.sum(1) + clear.sum(1) + m["target"].sum(1) + lim.sum(1) + finite_force
+
+
+STENCILS = {  # fourth-order differences: offsets (in GRAD_STEP) and weights (times 12 h)
+    "central": ((2, 1, -1, -2), (-1, 8, -8, 1)),
+    "backward": ((0, -1, -2, -3, -4), (25, -48, 36, -16, 3)),
+    "forward": ((0, 1, 2, 3, 4), (-25, 48, -36, 16, -3)),
+}
+
+
+def reference_gradient(q, kw, kinds):
+    """Derivatives of _summed_margins(reference_margins) at q (3n,) along every e_j by
+    the STENCILS[kinds[j]] (GRAD_STEP): (3n,). One batched reference call."""
+    h, E = GRAD_STEP, np.eye(q.shape[0])
+    rows = [q + c * h * E[j] for j, kind in enumerate(kinds) for c in STENCILS[kind][0]]
+    vals = iter(_summed_margins(reference_margins(np.stack(rows), kw)))
+    return np.array([sum(w * next(vals) for w in STENCILS[kind][1]) / (12 * h) for kind in kinds])
+
+
+def _assert_margins_match(got: Margins, want: dict, act_tol=1e-13, tol=1e-13):
+    """Every leaf of one configuration equal to the reference dict (batch of one),
+    relative; max_force: the same inf entries."""
+    for name in Margins._fields:
+        g, w = np.asarray(getattr(got, name)), want[name][0]
+        t = act_tol if name == "actuation" else tol
+        if name == "max_force":
+            np.testing.assert_array_equal(np.isinf(g), np.isinf(w))
+            g, w = g[np.isfinite(w)], w[np.isfinite(w)]
+        np.testing.assert_allclose(g, w, rtol=0, atol=t * max(1.0, np.abs(w).max(initial=0.0)), err_msg=name)
+
+
 @pytest.mark.parametrize("theta", [math.pi, 2 * math.pi, math.pi - 1e-9])
 def test_singular_alpha_is_infeasible_finite_with_finite_gradients(theta):
+    """Segment 2 at theta = pi, 2 pi exactly (sin theta = 1.2e-16, -2.4e-16) and 1e-9
+    below pi: values finite (but max_force), in the singular band, infeasible, finite
+    gradients. Against the independent NumPy reference (reference_margins): every
+    margin, the band's actuation margin as the limit of nf's from the side the float
+    theta lies on (EXTRAP_TOL; the others 1e-13); and the gradient of _grad_all's sum of
+    margins in SMOOTH (same shapes) against fourth-order differences of the reference's
+    (central, backward in theta_2: GRAD_TOL relative)."""
     q = jnp.array([0.3, 0.5, -0.2, 1.0, theta, -0.2, 0.0, 0.4, -0.1])
     m = Margins(*(x[0] for x in _batch_margins(q)))
     for leaf in m[:4]:  # max_force is inf where no force holds a segment
@@ -208,14 +297,46 @@ def test_singular_alpha_is_infeasible_finite_with_finite_gradients(theta):
     assert not bool(is_feasible(m))
     assert np.isfinite(np.asarray(_grad_all(SCENARIO, q))).all()
 
+    _assert_margins_match(m, reference_margins(np.asarray(q), REF_KW), act_tol=EXTRAP_TOL)
+    grad = np.asarray(_grad_all(SMOOTH, q))
+    assert np.isfinite(grad).all()
+    kinds = ["backward" if j == 4 else "central" for j in range(9)]  # theta_2 from below
+    want = reference_gradient(np.asarray(q), SMOOTH_KW, kinds)
+    np.testing.assert_allclose(grad, want, rtol=0, atol=GRAD_TOL * np.abs(want).max())
+
 
 def test_gradients_finite_at_straight_pose_and_on_obstacle_faces():
+    """The straight robot (theta = 0, k = 0) with its check points on box faces and
+    edges, its tip on a target's face, a mid point at a sphere's centre: finite
+    gradient, and every margin equal to nf's (1e-13; the kinks' gradients are a choice
+    of subgradient: not compared). At the straight pose in SMOOTH (no kink, same shapes):
+    the gradient of _grad_all's sum of margins equals fourth-order central differences
+    of the reference's in phi and dL (STRAIGHT_GRAD_TOL; the one-sided ones agree there), and lies
+    between the reference's one-sided derivatives in theta (theta_i = +-h ... 4h: both
+    sides of theta = 0), where the actuation margin has a kink (below)."""
     # same shapes as SCENARIO (no recompile): the straight robot's check points lie on
     # box faces and edges, its tip on a target's face, a mid point at a sphere's centre
     box = ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
-    sc = make_scenario(ROBOT, obstacles=[box, box], spheres=[((0, 0, 0.35), 0.0)], targets=[([0, 0, 0], [1, 1, 2.1])] * 2)
+    lists = ([box, box], [((0, 0, 0.35), 0.0)], [([0, 0, 0], [1, 1, 2.1])] * 2)
+    sc = make_scenario(ROBOT, obstacles=lists[0], spheres=lists[1], targets=lists[2])
     q = jnp.array([0.0, 0.0, -0.3] * 3)
     assert np.isfinite(np.asarray(_grad_all(sc, q))).all()
+    m = Margins(*(x[0] for x in _batch_margins(q, scenario=sc)))
+    _assert_margins_match(m, reference_margins(np.asarray(q), _ref_kwargs(ROBOT, lists)))
+    grad = np.asarray(_grad_all(SMOOTH, q))
+    central = reference_gradient(np.asarray(q), SMOOTH_KW, ["central"] * 9)
+    lo, hi = (reference_gradient(np.asarray(q), SMOOTH_KW, [k] * 9) for k in ("backward", "forward"))
+    tol = STRAIGHT_GRAD_TOL * np.abs(central).max()
+    smooth = np.arange(9) % 3 != 1  # phi, dL
+    np.testing.assert_allclose(grad[smooth], central[smooth], rtol=0, atol=tol)
+    np.testing.assert_allclose(lo[smooth], hi[smooth], rtol=0, atol=tol)
+    # theta: the wrench is pure compression, |tau_x| + |tau_y| has a kink (both in the
+    # actuation margin and, with the opposite sign and 1/(4 Delta), in max_force: a
+    # combined coefficient of one sign), so every subgradient lies between the one-sided
+    # derivatives, which differ
+    k_lo, k_hi = np.minimum(lo, hi)[~smooth], np.maximum(lo, hi)[~smooth]
+    assert (k_hi - k_lo > 0.1).all()
+    assert ((grad[~smooth] >= k_lo - tol) & (grad[~smooth] <= k_hi + tol)).all(), (grad, lo, hi)
 
 
 def test_empty_scenario_shapes_and_bad_input():
@@ -237,9 +358,9 @@ def test_empty_scenario_shapes_and_bad_input():
 # Algorithms 1 and 2
 # ---------------------------------------------------------------------------------------
 
-from pccjax._find_box import _rounds, find_feasible_box, trial_box  # noqa: E402
-from pccjax._inclusion import check_inclusion  # noqa: E402
-from pccjax._status import Status  # noqa: E402
+from pccjax._src.feasibility.find_box import _rounds, find_feasible_box, trial_box  # noqa: E402
+from pccjax._src.feasibility.inclusion import check_inclusion  # noqa: E402
+from pccjax._src.common.status import Status  # noqa: E402
 
 STATUS_FOUND, STATUS_NONE = Status.FOUND, Status.NO_CANDIDATE
 
@@ -256,7 +377,7 @@ SMALL = dict(n_check=N_CHECK, trials_per_step=48, samples_per_call=N_CHECK, chun
 
 
 def sequential_alg1(key, robot, scenario, n_trials, n_check, mode, anchor=None):
-    """Algorithm 1 as printed, with the errata of design.md section 8, one trial at a
+    """Algorithm 1 as printed, with the errata of docs/feasibility.md §1, one trial at a
     time: optimum starts as "no box", line 6 skips boxes not larger, line 10 sets
     q_ub^opt, Alg. 2 (check_inclusion) decides."""
     best, opt, checked, accepted = -np.inf, None, 0, 0
@@ -266,7 +387,7 @@ def sequential_alg1(key, robot, scenario, n_trials, n_check, mode, anchor=None):
         obj = 0.5 * float(np.sum((ub - lb) ** 2))
         if best < obj:  # line 6
             checked += 1
-            inc = check_inclusion(ck, robot, scenario, lb, ub, n_check, chunk_size=SMALL["chunk_size"])
+            inc = check_inclusion(ck, robot, scenario, (lb, ub), n_check=n_check, chunk_size=SMALL["chunk_size"])
             if bool(inc.included):  # lines 8-10 (q_ub^opt <- q~_ub)
                 best, opt, accepted = obj, (lb, ub, t), accepted + 1
     return best, opt, checked, accepted
@@ -292,7 +413,7 @@ def test_parallel_alg1_equals_sequential(mode, scenario):
     assert got.n_evaluated < n_trials * N_CHECK  # early rejection did skip work
     # the returned box is what check_inclusion accepts, and it contains the target configurations
     _, _, ck = trial_box(key, scenario, got.index, mode=mode)
-    assert bool(check_inclusion(ck, ONE, scenario, got.q_lb, got.q_ub, N_CHECK, chunk_size=64).included)
+    assert bool(check_inclusion(ck, ONE, scenario, (got.q_lb, got.q_ub), n_check=N_CHECK, chunk_size=64).included)
     qt = np.asarray(scenario.target_configurations)
     assert ((qt >= got.q_lb) & (qt <= got.q_ub)).all()
 
@@ -300,7 +421,7 @@ def test_parallel_alg1_equals_sequential(mode, scenario):
 def test_check_inclusion_agrees_with_numpy_reference():
     key = jax.random.PRNGKey(7)
     lb, ub = np.array([0.0, 0.0, -0.45]), np.array([6.0, 1.5, 0.0])
-    inc = check_inclusion(key, ONE, ONE_ANCHORED, lb, ub, N_CHECK, chunk_size=64)
+    inc = check_inclusion(key, ONE, ONE_ANCHORED, (lb, ub), n_check=N_CHECK, chunk_size=64)
     # the same samples, drawn as documented, through the independent NumPy margins
     from jax.extend.random import threefry_2x32
 
@@ -324,9 +445,9 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
     per-sample verdict and reached flag equals the default compilation's, the worst
     margins agree to round-off (the emitters order some operations differently), and
     Alg. 2 inside an enclosing jit (no options there) gives the same Inclusion."""
-    from pccjax._batching import compiler_options
-    from pccjax._inclusion import sample_evaluator as _sample_evaluator
-    from pccjax._scenario import padded_for_evaluation as _padded_for_evaluation
+    from pccjax._src.common.batching import compiler_options
+    from pccjax._src.feasibility.inclusion import sample_evaluator as _sample_evaluator
+    from pccjax._src.feasibility.scenario import padded_for_evaluation as _padded_for_evaluation
 
     import types
 
@@ -345,8 +466,8 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
     np.testing.assert_array_equal(np.asarray(with_options[1]), np.asarray(plain[1]))
     np.testing.assert_allclose(np.asarray(with_options[2]), np.asarray(plain[2]), rtol=1e-13, atol=1e-15)
     assert 0 < int(np.sum(~np.asarray(with_options[0]))) < 2048  # feasible and infeasible samples
-    inc = check_inclusion(jax.random.key(3), ROBOT, SCENARIO, lb, ub, 2048, chunk_size=256)
-    nested = jax.jit(lambda: check_inclusion(jax.random.key(3), ROBOT, SCENARIO, lb, ub, 2048, chunk_size=256))()
+    inc = check_inclusion(jax.random.key(3), ROBOT, SCENARIO, (lb, ub), n_check=2048, chunk_size=256)
+    nested = jax.jit(lambda: check_inclusion(jax.random.key(3), ROBOT, SCENARIO, (lb, ub), n_check=2048, chunk_size=256))()
     for name, a, b in zip(inc._fields, inc, nested):
         if name == "worst_margin":
             np.testing.assert_allclose(float(a), float(b), rtol=1e-13, atol=1e-15)
@@ -356,16 +477,16 @@ def test_cpu_compiler_options_leave_every_sample_verdict_unchanged():
 def test_check_inclusion_box_conditions():
     key = jax.random.PRNGKey(0)
     # a tiny box around a feasible pose that misses the target configuration
-    inc = check_inclusion(key, ONE, ONE_ANCHORED, [1.0, 0.3, -0.3], [1.1, 0.35, -0.25], N_CHECK, chunk_size=64)
+    inc = check_inclusion(key, ONE, ONE_ANCHORED, ([1.0, 0.3, -0.3], [1.1, 0.35, -0.25]), n_check=N_CHECK, chunk_size=64)
     assert bool(inc.all_feasible) and bool(inc.within_limits) and not bool(inc.contains)
     assert not bool(inc.included)
     # outside the limits (theta above 1.5)
-    inc = check_inclusion(key, ONE, ONE_PAPER, [1.0, 0.3, -0.3], [1.1, 1.6, -0.25], N_CHECK, chunk_size=64)
+    inc = check_inclusion(key, ONE, ONE_PAPER, ([1.0, 0.3, -0.3], [1.1, 1.6, -0.25]), n_check=N_CHECK, chunk_size=64)
     assert not bool(inc.within_limits) and not bool(inc.included)
-    with pytest.raises(ValueError, match=r"q_lb: q_lb\[1\] = 0.5 is above q_ub\[1\]"):
-        check_inclusion(key, ONE, ONE_PAPER, [0.0, 0.5, -0.3], [1.0, 0.4, -0.2], N_CHECK)
+    with pytest.raises(ValueError, match=r"box: q_lb\[1\] = 0.5 is above q_ub\[1\]"):
+        check_inclusion(key, ONE, ONE_PAPER, ([0.0, 0.5, -0.3], [1.0, 0.4, -0.2]), n_check=N_CHECK)
     with pytest.raises(ValueError, match="n_check"):
-        check_inclusion(key, ONE, ONE_PAPER, [0.0, 0.1, -0.3], [1.0, 0.4, -0.2], 0)
+        check_inclusion(key, ONE, ONE_PAPER, ([0.0, 0.1, -0.3], [1.0, 0.4, -0.2]), n_check=0)
 
 
 def test_no_candidate_passed_returns_no_box():
@@ -402,7 +523,7 @@ def test_two_host_devices_give_the_same_box():
         import jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         import pccjax as p
-        from pccjax._scenario import make_scenario
+        from pccjax._src.feasibility.scenario import make_scenario
         from pccjax import find_feasible_box
         assert len(jax.devices()) == 2, jax.devices()
         one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
@@ -434,7 +555,7 @@ def test_float32_run_agrees_with_float64():
         import jax, numpy as np
         jax.config.update("jax_enable_x64", False)
         import pccjax as p
-        from pccjax._scenario import make_scenario
+        from pccjax._src.feasibility.scenario import make_scenario
         from pccjax import find_feasible_box, check_inclusion, config_margins
         one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
         assert one.dtype == np.float32
@@ -464,7 +585,7 @@ def test_progress_line_on_stderr(capsys):
 
 
 def test_inert_padding_leaves_verdicts_unchanged():
-    from pccjax._scenario import padded_for_evaluation as _padded_for_evaluation
+    from pccjax._src.feasibility.scenario import padded_for_evaluation as _padded_for_evaluation
 
     boxes = [ONE_OBSTACLE, ([-1.0, -1.0, 0.2], [-0.5, 1.0, 0.6]), ([0.0, 0.4, 0.0], [0.2, 0.6, 2.0])]
     targets = [ONE_TARGET, ([-1.0, -1.0, 0.5], [0.0, 1.0, 1.0]), ([0.0, -1.0, 0.0], [1.0, 0.0, 1.0])]
@@ -481,8 +602,8 @@ def test_inert_padding_leaves_verdicts_unchanged():
 
 
 def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
-    from pccjax._margins import _margins_jit, box_signed_distance, margins as _margins
-    from pccjax._scenario import padded_for_evaluation
+    from pccjax._src.feasibility.margins import _margins_jit, box_signed_distance, margins as _margins
+    from pccjax._src.feasibility.scenario import padded_for_evaluation
 
     # an empty box is at +inf with a zero gradient (how padded obstacles are inert)
     empty = jnp.array([[jnp.inf] * 3, [-jnp.inf] * 3])
@@ -512,13 +633,13 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
 
 
 def test_unrolled_threefry_is_jax_threefry_bit_for_bit():
-    """pccjax._threefry (unrolled rounds, faster to compile) draws exactly what
+    """pccjax._src.feasibility.threefry (unrolled rounds, faster to compile) draws exactly what
     jax.extend.random.threefry_2x32, jax.random.fold_in, split and bits draw (raw
     threefry keys, JAX's default partitionable mode), so the sampler's draws are
     unchanged; also under jit and vmap."""
     from jax.extend.random import threefry_2x32
 
-    from pccjax import _threefry
+    from pccjax._src.feasibility import threefry as _threefry
 
     rng = np.random.default_rng(5)
     words = lambda *shape: jnp.asarray(rng.integers(0, 2**32, size=shape, dtype=np.uint64).astype(np.uint32))
@@ -538,7 +659,7 @@ def test_unrolled_threefry_is_jax_threefry_bit_for_bit():
 def test_unrolled_threefry_uniform_is_jax_uniform_bit_for_bit():
     """_threefry.uniform (the certification sampler's) equals jax.random.uniform in
     float64 and float32, so certify_box draws the same samples as before."""
-    from pccjax import _threefry
+    from pccjax._src.feasibility import threefry as _threefry
 
     keys = jnp.asarray(np.random.default_rng(6).integers(0, 2**32, size=(8, 2), dtype=np.uint64).astype(np.uint32))
     for dtype in (jnp.float64, jnp.float32):
@@ -548,10 +669,10 @@ def test_unrolled_threefry_uniform_is_jax_uniform_bit_for_bit():
 
 
 def test_host_draws_are_jax_draws_bit_for_bit():
-    """The searches' host-side draws (pccjax._sampling.host_fold_in, host_uniform: NumPy,
+    """The searches' host-side draws (pccjax._src.feasibility.sampling.host_fold_in, host_uniform: NumPy,
     no executable) equal jax.random.fold_in and jax.random.uniform on raw threefry keys,
     float64 and float32, for data past 2^31 too (the growth's IK and anchor keys)."""
-    from pccjax._sampling import host_fold_in, host_uniform
+    from pccjax._src.feasibility.sampling import host_fold_in, host_uniform
 
     keys = np.random.default_rng(7).integers(0, 2**32, size=(6, 2), dtype=np.uint64).astype(np.uint32)
     for key in keys:

@@ -27,10 +27,11 @@ import optax
 import pytest
 
 import pccjax as p
-from pccjax._control import PDController, Reference, State, default_gains
-from pccjax._simulation import simulate, trajectory_reference
+from pccjax._src.control.controller import PDController, Reference, State, default_gains
+from pccjax._src.control.simulation import simulate, trajectory_reference
 from pccjax.identification import (
     DEFAULT_PARAMETERS,
+    FitOptions,
     ForcePlayback,
     MotionData,
     check_motion_data,
@@ -80,7 +81,7 @@ def record(ref_fn):
     ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
     controller = PDController(default_gains(NOMINAL, bandwidth=8.0), model=NOMINAL)
     x0 = State(ref.k[0], jnp.zeros(3))
-    traj = simulate(TRUE, controller, x0, dt=DT, steps=STEPS, reference=ref)
+    traj = simulate(TRUE, controller, x0, dt=DT, n_steps=STEPS, reference=ref)
     assert bool(traj.finite)
     return traj
 
@@ -112,7 +113,7 @@ def rel_err(robot):
 
 
 _playback = jax.jit(
-    lambda robot, f, k0, kd0, dt: simulate(robot, ForcePlayback(f, dt), State(k0, kd0), dt=dt, steps=STEPS).k
+    lambda robot, f, k0, kd0, dt: simulate(robot, ForcePlayback(f, dt), State(k0, kd0), dt=dt, n_steps=STEPS).k
 )
 
 
@@ -128,20 +129,20 @@ def prediction_rms(robot, data):
 # ---------------------------------------------------------------------------
 
 LBFGS = optax.lbfgs()
-EE = dict(method="equation_error", filter_window=9, filter_order=6)
+EE = FitOptions(method="equation_error", filter_window=9, filter_order=6)
 # with 1 mm noise: a wide, low-order filter (+-100 ms); narrower ones amplify the
 # noise in kdd, which biases the fit (errors in the regressors)
-EE_NOISY = dict(method="equation_error", filter_window=201, filter_order=4)
+EE_NOISY = FitOptions(method="equation_error", filter_window=201, filter_order=4)
 
 
 def test_equation_error_noise_free_recovers_parameters(train):
-    res = fit_parameters(NOMINAL, train, optimizer=LBFGS, steps=200, **EE)
+    res = fit_parameters(NOMINAL, train, options=EE._replace(optimizer=LBFGS, n_steps=200))
     assert res.status.converged, res.status
     err = rel_err(res.robot)
     assert np.abs(err).max() < 1e-4, err
     assert res.losses[0] > 1e6 * res.losses[-1]
     # the same residual solved as linear least squares (no optimiser) agrees
-    ls = equation_error_lstsq(NOMINAL, train, filter_window=9, filter_order=6)
+    ls = equation_error_lstsq(NOMINAL, train, options=FitOptions(filter_window=9, filter_order=6))
     np.testing.assert_allclose(values(ls), values(res.robot), rtol=1e-7)
     # unfitted fields are untouched
     np.testing.assert_array_equal(res.robot.delta, NOMINAL.delta)
@@ -150,14 +151,14 @@ def test_equation_error_noise_free_recovers_parameters(train):
 
 
 def test_equation_error_adam_default(train):
-    res = fit_parameters(NOMINAL, train, steps=1500, **EE)
+    res = fit_parameters(NOMINAL, train, options=EE._replace(n_steps=1500))
     err = rel_err(res.robot)
     assert np.abs(err).max() < 1e-4, (err, res.status)
 
 
 def test_equation_error_with_noise(train, held_out):
     data = noisy(train)
-    res = fit_parameters(NOMINAL, data, optimizer=LBFGS, steps=200, **EE_NOISY)
+    res = fit_parameters(NOMINAL, data, options=EE_NOISY._replace(optimizer=LBFGS, n_steps=200))
     err = rel_err(res.robot)
     assert np.abs(err).max() < 0.02, err
     rms_fit, rms_nominal, rms_true = (prediction_rms(r, held_out) for r in (res.robot, NOMINAL, TRUE))
@@ -168,17 +169,17 @@ def test_equation_error_with_noise(train, held_out):
 
 
 def test_equation_error_levenberg_marquardt(train):
-    res = fit_parameters(NOMINAL, train, optimizer="levenberg_marquardt", **EE)
+    res = fit_parameters(NOMINAL, train, options=EE._replace(optimizer="levenberg_marquardt"))
     assert res.status.converged and res.status.grad_evals <= 10, res.status  # measured: 5
     assert np.abs(rel_err(res.robot)).max() < 1e-4, rel_err(res.robot)
-    res = fit_parameters(NOMINAL, noisy(train), optimizer="levenberg_marquardt", **EE_NOISY)
+    res = fit_parameters(NOMINAL, noisy(train), options=EE_NOISY._replace(optimizer="levenberg_marquardt"))
     assert res.status.converged, res.status
     assert np.abs(rel_err(res.robot)).max() < 0.02, rel_err(res.robot)
 
 
 def test_equation_error_shared_subset_and_loss_gradient(train):
     # a subset; the damping shared (one value for the one segment is the same value)
-    loss = make_loss(NOMINAL, train, params=("mass", "bend_damping"), shared=("bend_damping",), **EE)
+    loss = make_loss(NOMINAL, train, options=EE._replace(params=("mass", "bend_damping"), shared=("bend_damping",)))
     u, x0 = loss.variables
     assert u["mass"].shape == (1,) and x0 is None
     v, g = loss.value_and_grad(loss.variables, loss.aux)
@@ -214,8 +215,11 @@ def test_rollout_recovers_two_parameters_short(train):
     back open loop, so the true values give a zero loss and nothing else does.
     Measured: converged in 5 Jacobian evaluations, both within 3e-12 (relative)."""
     start = TRUE.replace(mass=NOMINAL.mass, bend_stiffness=NOMINAL.bend_stiffness)
-    res = fit_parameters(start, head(train, 2 * WINDOW + 1), params=("mass", "bend_stiffness"),
-                         method="rollout", window=WINDOW, optimizer=LM, steps=20)
+    res = fit_parameters(
+        start,
+        head(train, 2 * WINDOW + 1),
+        options=FitOptions(params=("mass", "bend_stiffness"), method="rollout", window=WINDOW, optimizer=LM, n_steps=20),
+    )
     assert res.status.converged, res.status
     for name in ("mass", "bend_stiffness"):
         fitted, true = float(getattr(res.robot, name)[0]), float(getattr(TRUE, name)[0])
@@ -236,11 +240,11 @@ def test_rollout_recovers_two_parameters_short(train):
 @pytest.mark.slow  # 114 s (compile, then 12 evaluations at O0)
 def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(train):
     data = head(train)
-    at_true = make_loss(TRUE, data, method="rollout", window=WINDOW)
+    at_true = make_loss(TRUE, data, options=FitOptions(method="rollout", window=WINDOW))
     v, g = at_true.value_and_grad(at_true.variables, at_true.aux)
     # ForcePlayback + simulate reproduce the closed-loop record exactly
     assert float(v) < 1e-26, float(v)
-    loss = make_loss(NOMINAL, data, method="rollout", window=WINDOW)
+    loss = make_loss(NOMINAL, data, options=FitOptions(method="rollout", window=WINDOW))
     assert loss.value_and_grad is at_true.value_and_grad  # one compilation
     v, g = loss.value_and_grad(loss.variables, loss.aux)
     u = loss.variables[0]
@@ -256,8 +260,11 @@ def test_rollout_loss_is_zero_at_the_true_parameters_and_gradient_matches_fd(tra
 
 @pytest.mark.slow  # 9.5 s after the test above (6 evaluations at O0)
 def test_rollout_noise_free_recovers_parameters_levenberg_marquardt(train):
-    res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LM,
-                         steps=30)
+    res = fit_parameters(
+        NOMINAL,
+        head(train),
+        options=FitOptions(method="rollout", window=WINDOW, optimizer=LM, n_steps=30),
+    )
     assert res.status.converged, res.status
     err = rel_err(res.robot)
     assert np.abs(err).max() < 1e-4, (err, res.status)
@@ -268,7 +275,7 @@ def test_rollout_noise_free_recovers_parameters_levenberg_marquardt(train):
 @pytest.mark.slow  # 210 s: two more compilations (free starts; jax.grad), 30 LM evaluations
 def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
     data = head(train)
-    loss = make_loss(NOMINAL, data, method="rollout", window=WINDOW, free_initial_states=True)
+    loss = make_loss(NOMINAL, data, options=FitOptions(method="rollout", window=WINDOW, free_initial_states=True))
     v, g = loss.value_and_grad(loss.variables, loss.aux)
     f = jax.jit(loss.fn)  # the plain rollout (value only)
     assert float(f(loss.variables, loss.aux)) == pytest.approx(float(v), rel=1e-12)
@@ -287,8 +294,11 @@ def test_rollout_free_initial_states_gradient_and_noise_free_recovery(train):
         assert float(g[1][0][1, j]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-5)
         vals = [float(f((u, (k0, kd0.at[2, j].add(s * h))), loss.aux)) for s in (1, -1)]
         assert float(g[1][1][2, j]) == pytest.approx((vals[0] - vals[1]) / (2 * h), rel=1e-5)
-    res = fit_parameters(NOMINAL, data, method="rollout", window=WINDOW, free_initial_states=True,
-                         optimizer=LM, steps=60)
+    res = fit_parameters(
+        NOMINAL,
+        data,
+        options=FitOptions(method="rollout", window=WINDOW, free_initial_states=True, optimizer=LM, n_steps=60),
+    )
     assert res.status.converged, res.status
     assert np.abs(rel_err(res.robot)).max() < 1e-4, (rel_err(res.robot), res.status)
 
@@ -298,8 +308,11 @@ def _lbfgs_rollout_case():
     the loss inside the update)."""
     train = motion_data_from_trajectory(record(TRAIN_REF))
     t0 = time.perf_counter()
-    res = fit_parameters(NOMINAL, head(train), method="rollout", window=WINDOW, optimizer=LBFGS,
-                         steps=200)
+    res = fit_parameters(
+        NOMINAL,
+        head(train),
+        options=FitOptions(method="rollout", window=WINDOW, optimizer=LBFGS, n_steps=200),
+    )
     return dict(err=rel_err(res.robot).tolist(), status=res.status._asdict(),
                 seconds=time.perf_counter() - t0)
 
@@ -312,7 +325,7 @@ def test_rollout_noise_free_recovers_parameters_lbfgs():
     print(json.dumps(m))
 
 
-ROLLOUT_NOISY = dict(method="rollout", window=100, free_initial_states=True, optimizer=LM, steps=30,
+ROLLOUT_NOISY = FitOptions(method="rollout", window=100, free_initial_states=True, optimizer=LM, n_steps=30,
                      filter_window=201, filter_order=4)
 
 
@@ -324,9 +337,9 @@ def _noisy_rollout_case():
     train, held = (motion_data_from_trajectory(record(r)) for r in (TRAIN_REF, HELD_OUT_REF))
     t_data = time.perf_counter() - t0
     data = noisy(train)
-    ee = fit_parameters(NOMINAL, data, optimizer=LM, **EE_NOISY)
+    ee = fit_parameters(NOMINAL, data, options=EE_NOISY._replace(optimizer=LM))
     t0 = time.perf_counter()
-    res = fit_parameters(ee.robot, data, **ROLLOUT_NOISY)
+    res = fit_parameters(ee.robot, data, options=ROLLOUT_NOISY)
     t_fit = time.perf_counter() - t0
     return dict(
         ee_err=rel_err(ee.robot).tolist(),
@@ -418,7 +431,7 @@ def test_bad_data_raises(change, match):
     with pytest.raises(ValueError, match=match):
         check_motion_data(change(_good()), 1)
     with pytest.raises(ValueError, match=match):
-        fit_parameters(NOMINAL, change(_good()), method="equation_error", filter_window=5)
+        fit_parameters(NOMINAL, change(_good()), options=FitOptions(method="equation_error", filter_window=5))
 
 
 @pytest.mark.parametrize(
@@ -431,7 +444,7 @@ def test_bad_data_raises(change, match):
         (dict(method="magic"), "method"),
         (dict(window=0), "window"),
         (dict(window=100), "longer than the record"),
-        (dict(steps=0), "steps"),
+        (dict(n_steps=0), "n_steps"),
         (dict(optimizer="adam"), "optimizer"),
         (dict(filter_window=4), "filter_window"),
         (dict(filter_window=5, filter_order=5), "filter_order"),
@@ -443,7 +456,7 @@ def test_bad_data_raises(change, match):
 )
 def test_bad_arguments_raise(kwargs, match):
     with pytest.raises(ValueError, match=match):
-        fit_parameters(NOMINAL, _good(), **kwargs)
+        fit_parameters(NOMINAL, _good(), options=FitOptions(**kwargs))
 
 
 def test_zero_initial_value_cannot_be_fitted_in_log_space():
@@ -521,7 +534,7 @@ def record2(ref_fn, steps=STEPS2):
     ref = Reference(*jax.vmap(trajectory_reference(ref_fn, chart="curvature"))(ts))
     controller = PDController(default_gains(NOMINAL2, bandwidth=8.0), model=NOMINAL2)
     x0 = State(ref.k[0], jnp.zeros(6))
-    traj = simulate(TRUE2, controller, x0, dt=DT, steps=steps, reference=ref)
+    traj = simulate(TRUE2, controller, x0, dt=DT, n_steps=steps, reference=ref)
     assert bool(traj.finite)
     return motion_data_from_trajectory(traj)
 
@@ -533,11 +546,11 @@ def rel_err2(robot):
 def prediction_rms2(robot, data):
     steps = data.t.shape[0] - 1
     traj = simulate(robot, ForcePlayback(jnp.asarray(data.f[:-1]), DT),
-                    State(jnp.asarray(data.q[0]), jnp.asarray(data.qd[0])), dt=DT, steps=steps)
+                    State(jnp.asarray(data.q[0]), jnp.asarray(data.qd[0])), dt=DT, n_steps=steps)
     return float(np.sqrt(np.mean((np.asarray(traj.k) - data.q) ** 2)))
 
 
-MOMENTUM = dict(method="equation_error", formulation="momentum", kernel_window=200)
+MOMENTUM = FitOptions(method="equation_error", formulation="momentum", kernel_window=200)
 
 
 @pytest.mark.slow  # 216 s (2 cores, load average 5): data, three regressions, at O0
@@ -547,20 +560,24 @@ def test_two_segments_equation_error():
     acceleration form is tens of percent off); its loss gradient against central
     differences."""
     train = record2(TRAIN_REF2)
-    for form in (dict(EE, formulation="acceleration"), dict(MOMENTUM, filter_window=9, filter_order=6)):
-        res = fit_parameters(NOMINAL2, train, optimizer=LM, **form)
+    for form in (EE._replace(formulation="acceleration"), MOMENTUM._replace(filter_window=9, filter_order=6)):
+        res = fit_parameters(NOMINAL2, train, options=form._replace(optimizer=LM))
         assert res.status.converged, (form, res.status)
         assert np.abs(rel_err2(res.robot)).max() < 1e-4, (form, rel_err2(res.robot))
-    ls = equation_error_lstsq(NOMINAL2, train, filter_window=9, filter_order=6, formulation="momentum")
+    ls = equation_error_lstsq(
+        NOMINAL2,
+        train,
+        options=FitOptions(filter_window=9, filter_order=6, formulation="momentum"),
+    )
     np.testing.assert_allclose(rel_err2(ls), rel_err2(res.robot), atol=1e-8)
     data = noisy(train)
-    res = fit_parameters(NOMINAL2, data, optimizer=LM, filter_window=21, **MOMENTUM)
+    res = fit_parameters(NOMINAL2, data, options=MOMENTUM._replace(optimizer=LM, filter_window=21))
     assert res.status.converged, res.status
     err = rel_err2(res.robot)
     # measured: 5.8 % (bend_damping[0]; axial dampings -5.3 %, -4.6 %), the others
     # within 1.5 %: a start for the rollout fit, not the 2 % of that fit
     assert np.abs(err).max() < 0.1, err
-    loss = make_loss(NOMINAL2, data, filter_window=21, **MOMENTUM)
+    loss = make_loss(NOMINAL2, data, options=MOMENTUM._replace(filter_window=21))
     v, g = loss.value_and_grad(loss.variables, loss.aux)
     f = jax.jit(loss.fn)
     u = loss.variables[0]
@@ -572,7 +589,7 @@ def test_two_segments_equation_error():
             assert float(g[0][name][i]) == pytest.approx(fd, rel=1e-5), (name, i)
 
 
-ROLLOUT2 = dict(method="rollout", window=100, free_initial_states=True, optimizer=LM, steps=30,
+ROLLOUT2 = FitOptions(method="rollout", window=100, free_initial_states=True, optimizer=LM, n_steps=30,
                 filter_window=21, filter_order=4, q_scale=NOISE)
 
 
@@ -584,9 +601,9 @@ def _two_segment_noisy_rollout_case():
     train, held = record2(TRAIN_REF2), record2(HELD_OUT_REF2, steps=2000)
     t_data = time.perf_counter() - t0
     data = noisy(train)
-    ee = fit_parameters(NOMINAL2, data, optimizer=LM, filter_window=21, **MOMENTUM)
+    ee = fit_parameters(NOMINAL2, data, options=MOMENTUM._replace(optimizer=LM, filter_window=21))
     t0 = time.perf_counter()
-    res = fit_parameters(ee.robot, head(data, 1001), **ROLLOUT2)
+    res = fit_parameters(ee.robot, head(data, 1001), options=ROLLOUT2)
     t_fit = time.perf_counter() - t0
     return dict(
         ee_err=rel_err2(ee.robot).tolist(),
@@ -619,9 +636,9 @@ def _two_segment_clean_rollout_case():
     """Two segments, noise-free, 4 windows of 50 steps: zero loss at the truth, the
     gradient against central differences, the fit from the nominal guess."""
     data = head(record2(TRAIN_REF2))
-    at_true = make_loss(TRUE2, data, method="rollout", window=WINDOW)
+    at_true = make_loss(TRUE2, data, options=FitOptions(method="rollout", window=WINDOW))
     v_true = float(at_true.value_and_grad(at_true.variables, at_true.aux)[0])
-    loss = make_loss(NOMINAL2, data, method="rollout", window=WINDOW)
+    loss = make_loss(NOMINAL2, data, options=FitOptions(method="rollout", window=WINDOW))
     v, g = loss.value_and_grad(loss.variables, loss.aux)
     u = loss.variables[0]
     fd_rel = []
@@ -632,7 +649,11 @@ def _two_segment_clean_rollout_case():
                     for s in (1, -1)]
             fd = (vals[0] - vals[1]) / (2 * h)
             fd_rel.append(abs(float(g[0][name][i]) - fd) / abs(fd))
-    res = fit_parameters(NOMINAL2, data, method="rollout", window=WINDOW, optimizer=LM, steps=30)
+    res = fit_parameters(
+        NOMINAL2,
+        data,
+        options=FitOptions(method="rollout", window=WINDOW, optimizer=LM, n_steps=30),
+    )
     return dict(v_true=v_true, fd_rel=fd_rel, err=rel_err2(res.robot).tolist(), status=res.status._asdict())
 
 

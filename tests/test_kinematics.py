@@ -1,4 +1,4 @@
-"""PCC kinematics (paper Sec. II-A, design.md sections 2-3).
+"""PCC kinematics (paper Sec. II-A, docs/conventions.md §2 and docs/model.md §1).
 
 Checks segment_transform against the paper's closed form and against geometry
 (orthonormal rotation, z-axis tangent to the arc, constant speed along the arc, half
@@ -23,6 +23,7 @@ import pytest  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 from jax.test_util import check_grads  # noqa: E402
 
+import numpy_reference as npref  # noqa: E402
 import pccjax  # noqa: E402
 
 TWO_PI = 2 * np.pi
@@ -420,13 +421,37 @@ def _hessian_data():
     return tuple(map(np.asarray, hess(q)))
 
 
+FD4_STEP = 1e-3  # fourth-order central differences of an exact (complex-step) Jacobian
+HESS_TOL = 3e-12  # absolute, entries <= 1.2: truncation ~h^4, round-off ~eps / h; measured 2.8e-13
+
+
+def fd4(f, x, h=FD4_STEP):
+    """Fourth-order central-difference Jacobian (*out, d) of a batched NumPy f:
+    (N, d) -> (N, *out) at x (d,), all 4d points in one call."""
+    d = x.shape[0]
+    y = np.asarray(f(np.concatenate([x + c * h * np.eye(d) for c in (2, 1, -1, -2)])))
+    y = y.reshape((4, d) + y.shape[1:])
+    return np.moveaxis((-y[0] + 8 * y[1] - 8 * y[2] + y[3]) / (12 * h), 0, -1)
+
+
 def test_hessian_of_tip_finite_at_straight_pose():
     """jax.hessian of tip_position at theta = 0 exactly (and 1e-8, 1e-4, mixed, generic)
-    is finite, symmetric (1e-12) and equals central FD of jax.jacfwd (1e-8)."""
-    _, _, H, H_fd = _hessian_data()
+    is finite, symmetric (1e-12) and equals central FD of jax.jacfwd (1e-8); and against
+    the independent tests/numpy_reference.py: the tip (1e-15) and its complex-step
+    Jacobian (1e-14) at every point, and fd4 of that Jacobian (points theta_i +- h, 2h:
+    both sides of theta = 0, where the paper-chart closed form is even in theta) as the
+    Hessian (HESS_TOL)."""
+    tip, J, H, H_fd = _hessian_data()
     assert H.shape == (6, 3, 6, 6) and np.isfinite(H).all()
     np.testing.assert_allclose(H, np.swapaxes(H, -1, -2), rtol=0, atol=1e-12)
     np.testing.assert_allclose(H, H_fd, rtol=0, atol=FD_TOL)
+    L0 = np.asarray(ROBOT2.rest_length)
+    q = np.stack([_path(0.0), _path(1e-8), _path(1e-4), _path(0.0, 1.2), _path(1.2, 0.0), _path(0.8)])
+    jac = lambda y: npref.complex_step_jacobian(lambda z: npref.tip_position(z, L0), y)
+    np.testing.assert_allclose(tip, npref.tip_position(q, L0), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(J, jac(q), rtol=0, atol=1e-14)
+    H_ref = np.stack([fd4(jac, x) for x in q])
+    np.testing.assert_allclose(H, H_ref, rtol=0, atol=HESS_TOL)
 
 
 def test_second_order_continuity_at_straight_pose():

@@ -1,4 +1,4 @@
-"""Constrained IK (paper eq. 20) and trajectories inside a box (design.md section 9).
+"""Constrained IK (paper eq. 20) and trajectories inside a box (docs/control.md §4).
 
 Tip positions are checked with the independent NumPy model (tests/numpy_reference.py);
 the closest point for an unreachable target against a geometric answer and against
@@ -14,18 +14,9 @@ from scipy.optimize import minimize
 
 import numpy_reference as ref
 import pccjax as p
-from pccjax._planning import (
-    IK_NOT_REACHED,
-    IK_REACHED,
-    IKResult,
-    constrained_ik,
-    ik_status_message,
-    linear_trajectory,
-    plan_waypoints,
-    quintic_trajectory,
-    waypoint_trajectory,
-)
-from pccjax._simulation import trajectory_reference
+from pccjax._src.planning.ik import IK_NOT_REACHED, IK_REACHED, IKResult, constrained_ik, ik_status_message, plan_waypoints, IKOptions
+from pccjax._src.planning.trajectories import linear_trajectory, quintic_trajectory, waypoint_trajectory
+from pccjax._src.control.simulation import trajectory_reference
 
 PAPER = p.paper_robot()
 L0 = np.asarray(PAPER.rest_length)
@@ -56,7 +47,7 @@ def reachable():
     q_true[8:] = np.where(on_bound[8:], np.where(rng.uniform(size=(8, 9)) < 0.5, LB, UB), q_true[8:])
     x = ref.tip_position(q_true, L0)
     q0 = _uniform(rng, LB, UB, 16)
-    return x, q0, constrained_ik(PAPER, BOX, x, q0, steps=40)
+    return x, q0, constrained_ik(PAPER, BOX, x, q0, options=IKOptions(n_steps=40))
 
 
 def test_ik_reaches_reachable_targets_inside_the_box(reachable):
@@ -72,7 +63,7 @@ def test_ik_reaches_reachable_targets_inside_the_box(reachable):
 
 def test_ik_single_target_matches_the_batch(reachable):
     x, q0, res = reachable
-    one = constrained_ik(PAPER, BOX, x[3], q0[3], steps=40)
+    one = constrained_ik(PAPER, BOX, x[3], q0[3], options=IKOptions(n_steps=40))
     assert one.q.shape == (9,) and one.error.shape == ()
     np.testing.assert_allclose(np.asarray(one.q), np.asarray(res.q[3]), rtol=0, atol=1e-12)
 
@@ -81,7 +72,13 @@ def test_ik_unreachable_straight_up_returns_the_closest_point():
     # The tip can be no higher than sum(L0) = 3 m (straight, dL = 0), so for a target
     # at z = 4 m the closest point is exactly that pose, at distance 1 m.
     box = (np.array([0.0, 0.0, -0.5] * 3), np.array([2 * np.pi, 1.0, 0.0] * 3))
-    res = constrained_ik(PAPER, box, jnp.array([0.0, 0.0, 4.0]), jnp.array([0.4, 0.3, -0.2] * 3), steps=40)
+    res = constrained_ik(
+        PAPER,
+        box,
+        jnp.array([0.0, 0.0, 4.0]),
+        jnp.array([0.4, 0.3, -0.2] * 3),
+        options=IKOptions(n_steps=40),
+    )
     assert int(res.status) == IK_NOT_REACHED and not bool(res.reached)
     assert "closest point" in ik_status_message(res.status)
     np.testing.assert_allclose(float(res.error), 1.0, atol=1e-9)
@@ -104,7 +101,7 @@ def test_ik_unreachable_inside_a_small_box_matches_bounded_least_squares():
          for q0 in _uniform(rng, lb, ub, 8)),
         key=lambda r: r.fun,
     )
-    res = constrained_ik(ONE, (lb, ub), x, (lb + ub) / 2, steps=60)
+    res = constrained_ik(ONE, (lb, ub), x, (lb + ub) / 2, options=IKOptions(n_steps=60))
     assert int(res.status) == IK_NOT_REACHED
     assert _inside(res.q, lb, ub)
     np.testing.assert_allclose(float(res.error), np.sqrt(best.fun), rtol=1e-7)
@@ -114,7 +111,7 @@ def test_ik_unreachable_inside_a_small_box_matches_bounded_least_squares():
 def test_ik_start_outside_the_box_is_projected_first():
     lb, ub = np.array([0.2, 0.3, -0.3]), np.array([0.6, 0.8, -0.1])
     x = ref.tip_position(np.array([[0.4, 0.5, -0.2]]), np.ones(1))[0]
-    res = constrained_ik(ONE, (lb, ub), x, jnp.array([3.0, 2.0, 0.0]), steps=60)
+    res = constrained_ik(ONE, (lb, ub), x, jnp.array([3.0, 2.0, 0.0]), options=IKOptions(n_steps=60))
     assert int(res.status) == IK_REACHED and float(res.error) <= 1e-6
     assert _inside(res.q, lb, ub)
 
@@ -135,9 +132,9 @@ def test_ik_validates_inputs():
         with pytest.raises(ValueError, match=msg):
             constrained_ik(args["robot"], args["box"], args["x_ref"], args["q0"])
     with pytest.raises(ValueError, match="steps"):
-        constrained_ik(ONE, good["box"], good["x_ref"], good["q0"], steps=0)
+        constrained_ik(ONE, good["box"], good["x_ref"], good["q0"], options=IKOptions(n_steps=0))
     with pytest.raises(ValueError, match="damping"):
-        constrained_ik(ONE, good["box"], good["x_ref"], good["q0"], damping=-1.0)
+        constrained_ik(ONE, good["box"], good["x_ref"], good["q0"], options=IKOptions(damping=-1.0))
 
 
 # --------------------------------------------------------------------------- trajectories
@@ -248,7 +245,15 @@ def test_plan_waypoints_square_of_five_targets():
     centre = ref.tip_position(((LB + UB) / 2)[None, :], L0)[0]
     sq = np.array([[0, 0], [0.3, 0], [0.3, 0.3], [0, 0.3], [0, 0]])
     targets = centre[None, :] + np.stack([sq[:, 0], sq[:, 1], np.zeros(5)], axis=1)
-    path, ik = plan_waypoints(PAPER, BOX, targets, (LB + UB) / 2, move_time=2.0, dwell_time=1.0, steps=40)
+    path, ik = plan_waypoints(
+        PAPER,
+        BOX,
+        targets,
+        (LB + UB) / 2,
+        move_time=2.0,
+        dwell_time=1.0,
+        options=IKOptions(n_steps=40),
+    )
     assert path.waypoints.shape == (6, 9) and ik.q.shape == (5, 9)
     assert np.all(np.asarray(ik.reached))
     tips = ref.tip_position(np.stack([np.asarray(path(t)) for t in path.arrival_times[1:]]), L0)

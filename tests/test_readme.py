@@ -1,20 +1,28 @@
-"""README.md's numbers come from files: `pccjax readme --check` passes on the committed
-files, fails when a metric changes, and no result is typed outside a generated block.
+"""README.md's numbers come from files: `python tools/readme.py --check` passes on the
+committed files, fails when a metric changes, and no result is typed outside a generated
+block; a run of the main job (`pccjax reproduce`) leaves the README matching its files.
 
-Fast: no experiment or benchmark runs (the reproduce test uses stand-in experiments that
+Fast: no experiment or benchmark runs (the reproduce tests use stand-in experiments that
 copy the committed metrics)."""
 
 import json
+import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
-from pccjax import _readme, cli
+from pccjax import cli
 
 ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
+sys.path.insert(0, str(ROOT / "tools"))
+import readme as _readme  # noqa: E402  (tools/readme.py)
+import readme_bench  # noqa: E402
+import readme_format  # noqa: E402
+import readme_results  # noqa: E402
 
 
 def _copy_sources(dst: Path) -> None:
@@ -35,8 +43,8 @@ def _copy_sources(dst: Path) -> None:
 
 def test_readme_matches_the_files(monkeypatch, capsys):
     monkeypatch.chdir(ROOT)
-    rc = cli.main(["readme", "--check"])
-    assert rc == 0, capsys.readouterr().err + "\n(run `pccjax readme` and commit README.md with the files it reads)"
+    rc = _readme.main(["--check"])
+    assert rc == 0, capsys.readouterr().err + "\n(run `python tools/readme.py` and commit README.md with the files it reads)"
 
 
 def test_every_file_the_readme_reads_is_committed(monkeypatch):
@@ -46,7 +54,7 @@ def test_every_file_the_readme_reads_is_committed(monkeypatch):
         pytest.skip("not a git checkout")
     monkeypatch.chdir(ROOT)
     read = []
-    load = _readme._load
+    load = readme_format.load_json
 
     def recording(path):
         data = load(path)
@@ -56,7 +64,8 @@ def test_every_file_the_readme_reads_is_committed(monkeypatch):
                 read.extend(Path(path).parent / n / "metrics.json" for n in data.get("experiments", {}))
         return data
 
-    monkeypatch.setattr(_readme, "_load", recording)
+    for module in (readme_results, readme_bench):
+        monkeypatch.setattr(module, "load_json", recording)
     _readme.render(README.read_text(), _readme.Sources())
     tracked = set(subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True, text=True,
                                  check=True).stdout.split("\0"))
@@ -79,7 +88,7 @@ def test_the_patterns_catch_results_and_spare_references():
     for s in caught:
         assert _readme.NUMBER_WITH_UNIT.search(f"a {s}, b"), s
     for s in ("Fig. 6", "eq. 18", "fig7_a", "x10 mass", "mass_x10", "Python >= 3.10", "10^6 samples",
-              "Algorithms 1-2", "design.md section 12", "Sec. VII"):
+              "Algorithms 1-2", "docs/feasibility.md §6", "Sec. VII"):
         assert not _readme.NUMBER_WITH_UNIT.search(f"a {s}, b"), s
     assert _readme.DECIMAL.findall("a 0.04021 b 3e-4 c 1.5e4 d fig7 e 12") == ["0.04021", "3e-4", "1.5e4"]
     assert "0.3" not in _readme.prose("<!-- generated:findings-mass -->\n0.3 m\n<!-- /generated:findings-mass -->\n"
@@ -92,21 +101,21 @@ def test_the_patterns_catch_results_and_spare_references():
 def test_a_changed_metric_makes_the_check_fail_and_readme_fixes_it(tmp_path, monkeypatch, capsys):
     _copy_sources(tmp_path)
     monkeypatch.chdir(tmp_path)
-    assert cli.main(["readme", "--check"]) == 0
+    assert _readme.main(["--check"]) == 0
     path = tmp_path / "results" / "fig8_square" / "metrics.json"
     m = json.loads(path.read_text())
     m["rms_tip_error_m"] = 0.0123
     path.write_text(json.dumps(m))
     capsys.readouterr()
-    assert cli.main(["readme", "--check"]) == 1
+    assert _readme.main(["--check"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "stale" in err[0] and "results-full" in err[0] and "findings-tracking" in err[0]
     before = (tmp_path / "README.md").read_text()
-    assert cli.main(["readme", "--check"]) == 1 and (tmp_path / "README.md").read_text() == before  # writes nothing
-    assert cli.main(["readme"]) == 0
+    assert _readme.main(["--check"]) == 1 and (tmp_path / "README.md").read_text() == before  # writes nothing
+    assert _readme.main([]) == 0
     text = (tmp_path / "README.md").read_text()
     assert "RMS tip error 0.0123 m" in text and "RMS tip error 12.3 mm" in text
-    assert cli.main(["readme", "--check"]) == 0
+    assert _readme.main(["--check"]) == 0
     assert not list(tmp_path.glob(".README.md.*"))  # atomic: no temporary file left
 
 
@@ -116,7 +125,7 @@ def test_a_hand_edit_inside_a_block_makes_the_check_fail(tmp_path, monkeypatch, 
     text = (tmp_path / "README.md").read_text()
     (tmp_path / "README.md").write_text(text.replace("<!-- /generated:results-full -->",
                                                      "| typed | by | hand | 1 |\n<!-- /generated:results-full -->"))
-    assert cli.main(["readme", "--check"]) == 1
+    assert _readme.main(["--check"]) == 1
     assert "results-full" in capsys.readouterr().err
 
 
@@ -125,10 +134,10 @@ def test_bad_markers_give_one_line_and_exit_2(tmp_path, capsys):
                  "<!-- generated:results-full -->\nno end\n",
                  "<!-- /generated:results-full -->\n"):
         (tmp_path / "R.md").write_text(body)
-        assert cli.main(["readme", "--check", "--readme", str(tmp_path / "R.md")]) == 2
+        assert _readme.main(["--check", "--readme", str(tmp_path / "R.md")]) == 2
         err = capsys.readouterr().err.strip().splitlines()
-        assert len(err) == 1 and "pccjax readme: error:" in err[0]
-    assert cli.main(["readme", "--readme", str(tmp_path / "missing.md")]) == 2
+        assert len(err) == 1 and "tools/readme.py:" in err[0]
+    assert _readme.main(["--readme", str(tmp_path / "missing.md")]) == 2
 
 
 # ---------------------------------------------------------------------------- missing and synthetic files
@@ -136,12 +145,12 @@ def test_bad_markers_give_one_line_and_exit_2(tmp_path, capsys):
 
 def test_missing_files_say_not_measured(tmp_path):
     src = _readme.Sources(results=tmp_path / "r", bench=tmp_path / "b")
-    assert "not measured" in _readme.block_main_job(src)
-    perf = _readme.block_performance(src)
+    assert "not measured" in readme_bench.block_main_job(src)
+    perf = readme_bench.block_performance(src)
     assert perf.startswith("Not measured") and "bench_sim.py" in perf
-    assert _readme.block_results_full(src).startswith("Not generated")
-    assert _readme.block_results_small(src).startswith("Not generated")
-    assert "Not generated" in _readme.block_findings_mass(src)
+    assert readme_results.block_results_full(src).startswith("Not generated")
+    assert readme_results.block_results_small(src).startswith("Not generated")
+    assert "Not generated" in readme_results.block_findings_mass(src)
 
 
 def _report(name, figures, ratios=(), checks=None, tables=None, quick=False):
@@ -174,7 +183,7 @@ def test_performance_and_main_job_blocks_from_benchmark_files(tmp_path):
     for name, d in (("bench_model", model), ("bench_feasible", feas), ("bench_search", search),
                     ("bench_sim.quick", quick)):
         (b / f"{name}.json").write_text(json.dumps(d))
-    perf = _readme.block_performance(_readme.Sources(bench=b))
+    perf = readme_bench.block_performance(_readme.Sources(bench=b))
     assert perf.index("bench_model.py") < perf.index("bench_feasible.py") < perf.index("bench_search.py")
     assert "| tip_position | 0.2 | 0.25 | 4 | 20x |" in perf
     assert "| jax_one_device_over_numpy_fast | 0.972x | alg2_jax_one_device (629,960 configurations/s) / " \
@@ -189,14 +198,14 @@ def test_performance_and_main_job_blocks_from_benchmark_files(tmp_path):
                                "no_cache_load_after": (2.5, "")}, checks={"results_equal_across_runs": True})
     job["commit"] = "0123456789abcdef"
     (b / "main_job.json").write_text(json.dumps(job))
-    line = _readme.block_main_job(_readme.Sources(bench=b))
+    line = readme_bench.block_main_job(_readme.Sources(bench=b))
     assert "3 min 32 s with the compilation cache off" in line and "1 min 35 s with the cache warm" in line
     assert "3 min 50 s on a first run" in line and "0123456789" in line and "load average 1.0-2.5" in line
     assert "CPU time of the run's processes -, -, 1 min 01 s" in line
-    assert "main_job.json" not in _readme.block_performance(_readme.Sources(bench=b))
+    assert "main_job.json" not in readme_bench.block_performance(_readme.Sources(bench=b))
 
 
-# ---------------------------------------------------------------------------- pccjax reproduce --readme
+# ---------------------------------------------------------------------------- a run of the main job, then the check
 
 
 class _CopyExperiment:
@@ -214,45 +223,54 @@ class _CopyExperiment:
         return m
 
 
-def test_reproduce_readme_refreshes_the_results_blocks(tmp_path, monkeypatch, capsys):
+@pytest.mark.parametrize("size", ["full", "small"])
+def test_a_run_of_the_main_job_leaves_the_readme_matching(size, tmp_path, monkeypatch, capsys):
+    """The README's two commands in either order: `pccjax reproduce` rewrites results/
+    (new wall times in summary.json) and the check still passes, README untouched."""
     _copy_sources(tmp_path)
     monkeypatch.chdir(tmp_path)
     ran = []
-    monkeypatch.setattr(cli, "load_experiment", lambda name: ran.append(name) or _CopyExperiment(name))
-    # refused before anything runs: a subset, another folder, the wrong size
-    for argv in (["--only", "fig8_square"], ["--out", "elsewhere"], ["--size", "small"]):
-        assert cli.main(["reproduce", "--no-cache", "--readme", *argv]) == 2
-        assert "--readme" in capsys.readouterr().err
-    assert ran == []
+    monkeypatch.setattr("pccjax._src.app.cli.load_experiment", lambda name: ran.append(name) or _CopyExperiment(name))
+    out = "results" if size == "full" else "results/small"
+    before_summary = json.loads((tmp_path / out / "summary.json").read_text())
     before = (tmp_path / "README.md").read_text()
-    assert cli.main(["reproduce", "--no-cache", "--readme"]) == 0
+    assert cli.main(["reproduce", "--no-cache", "--size", size, "--out", out]) == 0
     assert ran == list(cli.EXPERIMENTS)
-    out = capsys.readouterr().out
-    assert "README.md: block(s) results-run" in out  # the wall times changed, nothing else
-    after = (tmp_path / "README.md").read_text()
-    old = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(before)}
-    new = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(after)}
-    assert [n for n in old if old[n] != new[n]] == ["results-run"]
-    assert cli.main(["readme", "--check"]) == 0
-
-
-def test_reproduce_readme_at_the_small_size_refreshes_the_small_table(tmp_path, monkeypatch, capsys):
-    _copy_sources(tmp_path)
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(cli, "load_experiment", _CopyExperiment)
-    before = (tmp_path / "README.md").read_text()
-    assert cli.main(["reproduce", "--no-cache", "--size", "small", "--out", "results/small", "--readme"]) == 0
-    after = (tmp_path / "README.md").read_text()
-    old = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(before)}
-    new = {m.group("name"): m.group("body") for m in _readme.BLOCK.finditer(after)}
-    assert [n for n in old if old[n] != new[n]] == ["results-small"]  # its wall times
-    assert cli.main(["readme", "--check"]) == 0
+    after_summary = json.loads((tmp_path / out / "summary.json").read_text())
+    assert after_summary["experiments"] != before_summary["experiments"]  # the wall times are new
+    assert "Wall time of each experiment" in (tmp_path / out / "summary.md").read_text()
+    capsys.readouterr()
+    assert _readme.main(["--check"]) == 0, capsys.readouterr().err
+    assert (tmp_path / "README.md").read_text() == before
 
 
 def test_durations_round_to_whole_seconds_before_minutes():
-    from pccjax._readme import _duration
+    from readme_format import duration as _duration
 
     assert _duration(299.6) == "5 min 00 s"
     assert _duration(59.6) == "1 min 00 s"
     assert _duration(59.4) == "59 s"
     assert _duration(125.2) == "2 min 05 s"
+
+
+@pytest.mark.slow
+def test_the_main_job_then_the_readme_tests_on_a_fresh_clone(tmp_path):
+    """The README's commands in order on a fresh clone of HEAD: a real run of the main job
+    (at the small size, into results/small, which the README's small table reads; the
+    full size takes minutes more and writes results/ the same way), then the README's
+    tests: they pass, and the README is left as it was."""
+    if not (ROOT / ".git").exists():
+        pytest.skip("not a git checkout")
+    clone = tmp_path / "clone"
+    subprocess.run(["git", "clone", "-q", str(ROOT), str(clone)], check=True)
+    env = dict(os.environ, PYTHONPATH=str(clone), PCCJAX_NO_CACHE="1")
+    env.pop("PCCJAX_EXPERIMENTS", None)
+    run = subprocess.run([sys.executable, "-c", "import sys; from pccjax.cli import main; sys.exit(main(sys.argv[1:]))",
+                          "reproduce", "--size", "small", "--out", "results/small"],
+                         cwd=clone, env=env, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr[-3000:]
+    before = (clone / "README.md").read_text()
+    tests = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-n", "0",
+                            "tests/test_readme.py", "-m", "not slow"], cwd=clone, env=env, capture_output=True, text=True)
+    assert tests.returncode == 0, tests.stdout[-3000:] + tests.stderr[-2000:]
+    assert (clone / "README.md").read_text() == before

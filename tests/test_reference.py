@@ -268,7 +268,7 @@ def _body_jacobian_rows(T, dT):
 
 @pytest.mark.parametrize("kind", ["random", "tiny"])
 def test_ref_alpha_is_body_jacobian_transpose(kind):
-    """design.md section 5: alpha = J_b^T (rows omega_x, omega_y, v_z of the tip frame) with
+    """docs/actuation.md §1: alpha = J_b^T (rows omega_x, omega_y, v_z of the tip frame) with
     the two torque columns negated; the same in the curvature chart (alpha_k)."""
     rng = np.random.default_rng(5)
     qi = sample_q(rng, 1, size=300, tiny=(kind == "tiny"))
@@ -309,7 +309,7 @@ def test_ref_alpha_inv_is_generalized_inverse(kind):
 
 def test_ref_steady_state_wrench():
     """Curvature-chart route = paper route alpha^-1 (Kq + G) where theta != 0; continuous
-    at theta = 0 where the paper's generalized inverse is not (design.md section 5)."""
+    at theta = 0 where the paper's generalized inverse is not (docs/actuation.md §1)."""
     _, p = robot_case("paper")
     args = (p["L0"], p["mass"], p["k_bend"], p["k_axial"], p["g"])
     q = configs("paper", "random")[:200]
@@ -318,7 +318,7 @@ def test_ref_steady_state_wrench():
     tk = ref.steady_state_wrench_curvature(q[ok], *args)
     tp = ref.steady_state_wrench_paper(q[ok], *args)
     np.testing.assert_allclose(tk, tp, rtol=0, atol=1e-9 * np.abs(tp).max())
-    # Continuity at theta_1 = 0 (the example of design.md section 5).
+    # Continuity at theta_1 = 0 (the example of docs/actuation.md §1).
     base = np.array([0.3, 0.0, -0.2, 0.0, 1.0, -0.2, 0.0, 0.0, -0.2])
     qs = np.tile(base, (3, 1))
     qs[:, 1] = [0.0, 1e-12, 1e-8]
@@ -328,7 +328,7 @@ def test_ref_steady_state_wrench():
     np.testing.assert_allclose(tp[1], tk[0], atol=1e-9)
     mk = ref.vacuum_margin(tk, 0.2)[:, 0]
     mp = ref.vacuum_margin(tp, 0.2)[:, 0]
-    # design.md quotes the magnitudes 1.2235 (continuous) and 1.8595 (paper inverse at 0):
+    # docs/actuation.md §1 quotes the magnitudes 1.2235 (continuous) and 1.8595 (paper inverse at 0):
     # the first segment cannot hold this pose under vacuum, so the margins are negative.
     np.testing.assert_allclose(mk, -1.2235, atol=1e-4)
     np.testing.assert_allclose(mp[0], -1.8595, atol=1e-4)

@@ -1,4 +1,4 @@
-"""Robot parameters (design.md sections 2 and 10): values, validation, pytree behaviour,
+"""Robot parameters (docs/conventions.md §2 and docs/robot.md §1): values, validation, pytree behaviour,
 recompilation, and gradients with respect to parameters."""
 
 import jax
@@ -39,7 +39,7 @@ Q = jnp.array([0.3, 0.8, -0.1, 2.0, 0.0, -0.2, 4.5, 1.7, -0.3])
 
 
 def test_paper_robot_values():
-    """design.md 10: three segments, L0 = 1 m, m = 0.4 kg, k_bend = 0.1 N m/rad,
+    """docs/robot.md §1: three segments, L0 = 1 m, m = 0.4 kg, k_bend = 0.1 N m/rad,
     k_axial = 100 N/m, Delta = 0.2 m, vacuum, no damping, unbounded forces, gravity -z,
     limits phi, theta in [0, 2 pi], dL in [-0.5, 0]."""
     r = pccjax.paper_robot()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax import _control
+from pccjax._src.control import controller as _control
 from pccjax import (
     ConstantForces,
     PDController,
@@ -46,7 +46,7 @@ def _value_and_grads(robot, make_controller, ctrl_params, x0, steps, reference, 
         def loss(args, gradient=gradient):
             rb, cp, x, dt, t, ref = args
             ref = fixed if fixed is not None else ref
-            traj = simulate(rb, make_controller(cp), x, dt=dt, steps=steps, reference=ref, t0=t, gradient=gradient)
+            traj = simulate(rb, make_controller(cp), x, dt=dt, n_steps=steps, reference=ref, t0=t, gradient=gradient)
             return _loss(traj), traj
 
         args = (robot, ctrl_params, x0, jnp.asarray(DT), jnp.asarray(t0), None if fixed is not None else reference)
@@ -96,15 +96,15 @@ def test_fused_pd_one_segment_saturated_then_feasible():
     np.testing.assert_array_equal(feasible, [False] * 6 + [True] * 6)
     _check(out)
     assert float(np.max(np.abs(np.asarray(out["adjoint"][1][5].k)))) > 0  # d loss / d reference
-    plain = simulate(ONE, PDController(gains), x0, dt=DT, steps=12, reference=ref, t0=0.1)
-    _assert_identical(simulate(ONE, PDController(gains), x0, dt=DT, steps=12, reference=ref, t0=0.1, gradient="adjoint"), plain)
+    plain = simulate(ONE, PDController(gains), x0, dt=DT, n_steps=12, reference=ref, t0=0.1)
+    _assert_identical(simulate(ONE, PDController(gains), x0, dt=DT, n_steps=12, reference=ref, t0=0.1, gradient="adjoint"), plain)
 
 
 def test_bad_gradient_and_forward_mode():
     x0 = State(jnp.zeros(3), jnp.zeros(3))
     with pytest.raises(ValueError, match="gradient"):
-        simulate(ONE, ConstantForces(jnp.zeros(4)), x0, dt=DT, steps=2, gradient="reverse")
-    f = lambda m: simulate(ONE.replace(mass=m), ConstantForces(-jnp.ones(4)), x0, dt=DT, steps=2, gradient="adjoint").k
+        simulate(ONE, ConstantForces(jnp.zeros(4)), x0, dt=DT, n_steps=2, gradient="reverse")
+    f = lambda m: simulate(ONE.replace(mass=m), ConstantForces(-jnp.ones(4)), x0, dt=DT, n_steps=2, gradient="adjoint").k
     with pytest.raises(TypeError):
         jax.jvp(f, (ONE.mass,), (jnp.ones(1),))
 
@@ -122,8 +122,8 @@ def test_open_loop_one_segment_sampled_reference():
     _check(out)
     assert float(np.max(np.abs(np.asarray(out["adjoint"][1][1])))) > 0  # d loss / d f
     assert float(np.max(np.abs(np.asarray(out["adjoint"][1][5].k)))) > 0  # d loss / d reference
-    plain = simulate(ONE, ConstantForces(f), x0, dt=DT, steps=6, reference=ref, t0=0.1)
-    _assert_identical(simulate(ONE, ConstantForces(f), x0, dt=DT, steps=6, reference=ref, t0=0.1, gradient="adjoint"), plain)
+    plain = simulate(ONE, ConstantForces(f), x0, dt=DT, n_steps=6, reference=ref, t0=0.1)
+    _assert_identical(simulate(ONE, ConstantForces(f), x0, dt=DT, n_steps=6, reference=ref, t0=0.1, gradient="adjoint"), plain)
 
 
 def test_allocation_differentiated_through_its_branch():
@@ -176,7 +176,7 @@ def test_fused_pd_paper_robot_batched():
     for gradient in ("autodiff", "adjoint"):
 
         def loss(rs, xs, gradient=gradient):
-            roll = lambda r, x: _loss(simulate(r, controller, x, dt=DT, steps=20, reference=ref, gradient=gradient))
+            roll = lambda r, x: _loss(simulate(r, controller, x, dt=DT, n_steps=20, reference=ref, gradient=gradient))
             return jnp.sum(jax.vmap(roll)(rs, xs))
 
         grads[gradient] = jax.jit(jax.grad(loss, argnums=(0, 1)))(robots, x0)

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._scenario import Scenario, load_scenario, make_scenario
+from pccjax._src.feasibility.scenario import Scenario, make_scenario
+from pccjax._src.feasibility.scenario_file import load_scenario
 
 HERE = os.path.dirname(__file__)
 EXAMPLES = sorted(glob.glob(os.path.join(HERE, "..", "experiments", "scenarios", "*.toml")))

@@ -1,4 +1,4 @@
-"""Box certification and the face-by-face box search (issue 4 items 4-5).
+"""Box certification and the face-by-face box search.
 
 Feasibility of fresh samples is checked outside the code under test: with
 ``config_margins`` on NumPy-drawn samples (margins are themselves tested against
@@ -30,10 +30,10 @@ from pccjax import (
     config_margins,
     find_feasible_box,
     grow_box,
-    singular_inside,
+    singular_inside, CertifyOptions, GrowOptions,
 )
-from pccjax._scenario import make_scenario
-from pccjax._status import Status
+from pccjax._src.feasibility.scenario import make_scenario
+from pccjax._src.common.status import Status
 
 STATUS_FOUND = Status.FOUND
 
@@ -44,7 +44,7 @@ ONE = p.make_robot(1)
 WALL = ([0.25, -0.3, 0.0], [0.45, 0.3, 1.0])
 Q_T = np.array([0.0, 0.0, -0.2])
 SCEN = make_scenario(ONE, obstacles=[WALL], target_configurations=Q_T)
-CERT = dict(block_size=2**13, n_starts=4, pgd_steps=40)
+CERT = p.CertifyOptions(block_size=2**13, n_starts=4, n_pgd_steps=40)
 
 
 def _ref_margins(robot, scenario_obstacles, q, targets=()):
@@ -84,7 +84,7 @@ def alg1_box():
 
 def test_alg1_box_certified_and_fresh_samples_feasible(alg1_box):
     box = (alg1_box.q_lb, alg1_box.q_ub)
-    cert = certify_box(jax.random.key(11), ONE, SCEN, box, n_samples=2**15, **CERT)
+    cert = certify_box(jax.random.key(11), ONE, SCEN, box, options=CERT._replace(n_samples=2**15))
     assert isinstance(cert, Certificate)
     assert cert.n_samples == 2**15 and cert.n_points == 2**3 + 6 + 1 + 32 and cert.n_gradient > 0
     assert cert.within_limits and cert.contains_targets and not cert.singular_inside
@@ -121,9 +121,9 @@ def test_certify_finds_a_violation_that_a_small_n_check_missed():
     # the violating region is a tiny fraction of the box (independent reference)
     frac = 1 - nf.is_feasible(_ref_margins(robot, [obstacle], _fresh(np.random.default_rng(0), lb, ub, 20000))).mean()
     assert 0 < frac < 2e-3, frac
-    inc = check_inclusion(jax.random.key(3), robot, scen, lb, ub, 64)
+    inc = check_inclusion(jax.random.key(3), robot, scen, (lb, ub), n_check=64)
     assert bool(inc.included)  # Alg. 2 with 64 checks wrongly accepts the box
-    cert = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=2**13, **CERT)
+    cert = certify_box(jax.random.key(4), robot, scen, (lb, ub), options=CERT._replace(n_samples=2**13))
     assert not cert.certified and not cert.all_feasible and cert.min_margin < 0
     v = cert.violating_q
     assert np.all(v >= lb) and np.all(v <= ub)
@@ -139,8 +139,14 @@ def test_certify_gradient_search_finds_an_interior_worst_point():
     ub = ub.copy()
     ub[1] = 0.6
     scen = make_scenario(robot, obstacles=[obstacle], target_configurations=0.5 * (lb + ub))
-    no_grad = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=0, n_starts=0)
-    with_grad = certify_box(jax.random.key(4), robot, scen, (lb, ub), n_samples=0, **CERT)
+    no_grad = certify_box(
+        jax.random.key(4),
+        robot,
+        scen,
+        (lb, ub),
+        options=CertifyOptions(n_samples=0, n_starts=0),
+    )
+    with_grad = certify_box(jax.random.key(4), robot, scen, (lb, ub), options=CERT._replace(n_samples=0))
     assert with_grad.n_samples == 0 and with_grad.n_gradient == 2 * 4 * 41  # 4 starts per family
     # the best point of a 41^3 grid over the box (independent kinematics and distance)
     g = [np.linspace(lo, hi, 41) for lo, hi in zip(lb, ub)]
@@ -154,11 +160,11 @@ def test_certify_gradient_search_finds_an_interior_worst_point():
 
 def test_singular_angles_and_box_points():
     two = p.make_robot(2)
-    assert singular_inside(two, np.zeros(6), np.array([1.0, 3.2, 0.0, 1.0, 1.0, 0.0]))
-    assert not singular_inside(two, np.zeros(6), np.array([1.0, 3.1, 0.0, 1.0, 1.0, 0.0]))
-    assert singular_inside(two, np.array([0, 6.2, 0, 0, 0, 0.0]), np.array([1, 6.3, 0, 1, 1, 0.0]))
-    assert not singular_inside(two, np.array([0, 3.2, 0, 0, 0, 0.0]), np.array([1, 6.2, 0, 1, 1, 0.0]))
-    pts = box_points(np.zeros(3), np.array([1.0, 2.0, 3.0]))
+    assert singular_inside(two, (np.zeros(6), np.array([1.0, 3.2, 0.0, 1.0, 1.0, 0.0])))
+    assert not singular_inside(two, (np.zeros(6), np.array([1.0, 3.1, 0.0, 1.0, 1.0, 0.0])))
+    assert singular_inside(two, (np.array([0, 6.2, 0, 0, 0, 0.0]), np.array([1, 6.3, 0, 1, 1, 0.0])))
+    assert not singular_inside(two, (np.array([0, 3.2, 0, 0, 0, 0.0]), np.array([1, 6.2, 0, 1, 1, 0.0])))
+    pts = box_points((np.zeros(3), np.array([1.0, 2.0, 3.0])))
     assert pts.shape == (8 + 6 + 1, 3)
     assert {tuple(r) for r in pts[:8]} == {(a, b, c) for a in (0, 1) for b in (0, 2) for c in (0, 3)}
     np.testing.assert_array_equal(pts[8:14], [[0, 1, 1.5], [1, 1, 1.5], [0.5, 0, 1.5], [0.5, 2, 1.5],
@@ -167,7 +173,7 @@ def test_singular_angles_and_box_points():
     # all segments in one bending plane: phi = 2 pi k / 16 clipped per segment, theta at
     # its upper bound, dL all at the lower, then all at the upper bound
     lb, ub = np.array([0.0, 0.1, -0.4, 1.0, 0.0, -0.3]), np.array([2 * np.pi, 0.5, -0.2, 2.0, 0.3, -0.1])
-    al = aligned_points(lb, ub)
+    al = aligned_points((lb, ub))
     assert al.shape == (32, 6)
     k = np.repeat(np.arange(16), 2)
     np.testing.assert_allclose(al[:, 0], 2 * np.pi * k / 16)
@@ -178,11 +184,21 @@ def test_singular_angles_and_box_points():
 
 
 def test_certify_reports_singular_and_out_of_limit_boxes_uncertified():
-    c = certify_box(jax.random.key(0), ONE, SCEN, (np.array([0.0, 3.0, -0.2]), np.array([0.1, 3.3, -0.1])),
-                    n_samples=0, n_starts=0)
+    c = certify_box(
+        jax.random.key(0),
+        ONE,
+        SCEN,
+        (np.array([0.0, 3.0, -0.2]), np.array([0.1, 3.3, -0.1])),
+        options=CertifyOptions(n_samples=0, n_starts=0),
+    )
     assert c.singular_inside and not c.certified
-    c = certify_box(jax.random.key(0), ONE, SCEN, (np.array([0.0, 0.1, -0.2]), np.array([0.1, 0.2, 0.1])),
-                    n_samples=0, n_starts=0)
+    c = certify_box(
+        jax.random.key(0),
+        ONE,
+        SCEN,
+        (np.array([0.0, 0.1, -0.2]), np.array([0.1, 0.2, 0.1])),
+        options=CertifyOptions(n_samples=0, n_starts=0),
+    )
     assert not c.within_limits and not c.certified
 
 
@@ -196,21 +212,25 @@ def test_certify_validates_inputs():
     with pytest.raises(ValueError, match="NaN"):
         certify_box(jax.random.key(0), robot, scen, (np.full(3, np.nan), good[1]))
     with pytest.raises(ValueError, match="n_samples"):
-        certify_box(jax.random.key(0), robot, scen, good, n_samples=-1)
+        certify_box(jax.random.key(0), robot, scen, good, options=CertifyOptions(n_samples=-1))
     with pytest.raises(ValueError, match="limits"):
         certify_box(jax.random.key(0), robot, make_scenario(p.make_robot(2)), good)
 
 
 def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
     budget = 14000  # 5 final checks of 2^11 + 47 points + 8 x 41 gradient steps (2423 each), ~1900 for the growth
-    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, n_final=2**11,
-                 final_starts=4, final_pgd_steps=40, costs="checks")  # the budget's arithmetic: one check each
+    g = grow_box(
+        jax.random.key(1),
+        ONE,
+        SCEN,
+        options=GrowOptions(n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, costs="checks", final=CertifyOptions(n_samples=2**11, n_starts=4, n_pgd_steps=40)),
+    )  # the budget's arithmetic: one check each
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
     assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
     assert np.all(g.q_lb >= np.asarray(SCEN.q_lower)) and np.all(g.q_ub <= np.asarray(SCEN.q_upper))
     np.testing.assert_allclose(g.objective, 0.5 * np.sum((g.q_ub - g.q_lb) ** 2), rtol=1e-12)
     assert g.n_evaluated <= budget  # final checks included
-    cert = certify_box(jax.random.key(12), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
+    cert = certify_box(jax.random.key(12), ONE, SCEN, (g.q_lb, g.q_ub), options=CERT._replace(n_samples=2**15))
     assert cert.certified, cert
     q = _fresh(np.random.default_rng(6), g.q_lb, g.q_ub, 10**5)
     assert np.all(np.asarray(_batch_feasible(ONE, SCEN, jnp.asarray(q))) >= 0)
@@ -222,15 +242,25 @@ def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
 def test_grow_box_budget_pays_for_the_final_checks():
     # checked before any computation: the anchor box and 1 + final_reserve final checks
     with pytest.raises(ValueError, match="n_check_budget.*final checks"):
-        grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=20000, n_final=2**13, final_reserve=3)
+        grow_box(
+            jax.random.key(1),
+            ONE,
+            SCEN,
+            options=GrowOptions(n_check_budget=20000, final_reserve=3, final=CertifyOptions(n_samples=2**13)),
+        )
     with pytest.raises(ValueError, match="final_reserve"):
-        grow_box(jax.random.key(1), ONE, SCEN, final_reserve=0)
+        grow_box(jax.random.key(1), ONE, SCEN, options=GrowOptions(final_reserve=0))
 
 
 def test_grow_box_reports_an_infeasible_anchor():
     # an obstacle around the backbone of the anchor (the target configuration)
     bad = make_scenario(ONE, obstacles=[([-0.5, -0.5, 0.2], [0.5, 0.5, 0.6])], target_configurations=Q_T)
-    g = grow_box(jax.random.key(1), ONE, bad, n_check_budget=500, n_slab=32, n_pgd=16, n_final=0)
+    g = grow_box(
+        jax.random.key(1),
+        ONE,
+        bad,
+        options=GrowOptions(n_check_budget=500, n_slab=32, n_pgd=16, final=CertifyOptions(n_samples=0)),
+    )
     assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb)) and g.objective == -np.inf
 
 
@@ -243,18 +273,19 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
     tip = np.asarray(p.tip_position(ONE, mid))
     scen = make_scenario(ONE, obstacles=[(tip - 0.03, tip + 0.03)],
                          target_configurations=np.array([[0.0, 0.4, -0.2], [np.pi, 0.4, -0.2]]))
-    opts = dict(n_slab=4, n_pgd=0)
-    careless = grow_box(jax.random.key(0), ONE, scen, n_check_budget=400, n_final=0, **opts)
+    opts = p.GrowOptions(n_slab=4, n_pgd=0)
+    careless = grow_box(jax.random.key(0), ONE, scen,
+                        options=opts._replace(n_check_budget=400, final=p.CertifyOptions(n_samples=0)))
     assert careless.status == STATUS_FOUND
-    g = grow_box(jax.random.key(0), ONE, scen, n_check_budget=20000, n_final=2**11, final_starts=4,
-                 final_pgd_steps=40, **opts)
+    g = grow_box(jax.random.key(0), ONE, scen, options=opts._replace(
+        n_check_budget=20000, final=p.CertifyOptions(n_samples=2**11, n_starts=4, n_pgd_steps=40)))
     assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb))
     assert g.n_evaluated < 2 * (2**11 + 15 + 32 + 8 * 41)  # stopped after the anchor box's final check
 
 
 
 def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
-    from pccjax._sampling import aligned_sample as _aligned_sample
+    from pccjax._src.feasibility.sampling import aligned_sample as _aligned_sample
 
     rng = np.random.default_rng(5)
     for _ in range(20):
@@ -272,8 +303,8 @@ def test_aligned_slab_samples_lie_on_the_aligned_set_inside_the_box():
 
 
 def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
-    from pccjax._scenario import padded_for_evaluation
-    from pccjax._point_search import slab_samples as _slab_samples
+    from pccjax._src.feasibility.scenario import padded_for_evaluation
+    from pccjax._src.feasibility.point_search import slab_samples as _slab_samples
 
     scen = padded_for_evaluation(SCEN)
     key = jax.random.key_data(jax.random.key(2))
@@ -284,8 +315,8 @@ def test_slab_samples_at_the_straight_pose_and_at_theta_pi():
     assert np.isfinite(float(w)) and float(w) >= 0 and np.all(np.isfinite(np.asarray(starts)))
     # theta's upper bound at pi: the aligned samples sit on the singular alpha, reported
     # infeasible in the singular band; the slab's worst margin is finite and negative
-    from pccjax._point_search import point_eval as _point_eval
-    from pccjax._sampling import aligned_sample as _aligned_sample
+    from pccjax._src.feasibility.point_search import point_eval as _point_eval
+    from pccjax._src.feasibility.sampling import aligned_sample as _aligned_sample
 
     lo, hi = jnp.array([0.0, 2.0, -0.2]), jnp.array([1.0, np.pi, -0.1])
     w, q, _, _ = _slab_samples(ONE, scen, key, lo, hi, n=16)
@@ -300,9 +331,9 @@ def test_certify_without_corners_and_a_small_budget_growth():
     # corners=False: the face centres, the centre and the aligned points only (no
     # 2^(3n) corners), and the minimum margin is that of exactly those points
     lb, ub = np.array([0.0, 0.1, -0.2]), np.array([1.5, 0.6, -0.05])
-    c = certify_box(jax.random.key(0), ONE, SCEN, (lb, ub), n_samples=0, corners=False,
-                    **dict(CERT, n_starts=0))
-    pts = np.concatenate([box_points(lb, ub)[8:], aligned_points(lb, ub)])
+    c = certify_box(jax.random.key(0), ONE, SCEN, (lb, ub),
+                    options=CERT._replace(n_samples=0, corners=False, n_starts=0))
+    pts = np.concatenate([box_points((lb, ub))[8:], aligned_points((lb, ub))])
     assert c.n_points == pts.shape[0] == 2 * 3 + 1 + 32 and c.n_samples == 0 and c.n_gradient == 0
     m = config_margins(ONE, SCEN, jnp.asarray(pts[0]))  # one configuration, then all of them
     mins = [min(float(jnp.min(mm.actuation)), float(jnp.min(mm.clearance)))
@@ -312,14 +343,16 @@ def test_certify_without_corners_and_a_small_budget_growth():
     # the budget's arithmetic: the anchor costs 1 + (16 + 2 x 8) = 33, a final check
     # without corners 64 + 39 + 2 x 2 x 11 = 147 (+ 8 corners for one segment), and three
     # of them must be affordable: 474 without corners, 498 with them
-    opts = dict(n_slab=16, n_pgd=8, n_final=64, final_starts=2, final_pgd_steps=10, final_reserve=2,
-                costs="checks")  # the arithmetic above: a gradient step one check, the IK uncounted
+    final = p.CertifyOptions(n_samples=64, n_starts=2, n_pgd_steps=10)
+    opts = p.GrowOptions(n_slab=16, n_pgd=8, final=final, final_reserve=2,
+                         costs="checks")  # the arithmetic above: a gradient step one check, the IK uncounted
     budget = 490
-    g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, final_corners=False, **opts)
+    g = grow_box(jax.random.key(1), ONE, SCEN,
+                 options=opts._replace(n_check_budget=budget, final=final._replace(corners=False)))
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
     assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
     with pytest.raises(ValueError, match="n_check_budget"):
-        grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, **opts)  # with the corners it cannot
+        grow_box(jax.random.key(1), ONE, SCEN, options=opts._replace(n_check_budget=budget))  # with the corners it cannot
 
 @pytest.mark.slow
 def test_certify_paper_size_and_two_devices_agree():
@@ -330,12 +363,12 @@ def test_certify_paper_size_and_two_devices_agree():
         import jax, numpy as np
         jax.config.update("jax_enable_x64", True)
         import pccjax as p
-        from pccjax._scenario import make_scenario
-        from pccjax import certify_box
+        from pccjax._src.feasibility.scenario import make_scenario
+        from pccjax import certify_box, CertifyOptions
         r = p.paper_robot()
         s = make_scenario(r, obstacles=[([0.5, -0.2, 0.0], [0.9, 0.2, 2.0])])
         lb = np.array([0.0, 0.0, -0.4] * 3); ub = np.array([6.283185307179586, 0.3, -0.2] * 3)
-        c = certify_box(jax.random.key(0), r, s, (lb, ub), n_samples=10**6)
+        c = certify_box(jax.random.key(0), r, s, (lb, ub), options=p.CertifyOptions(n_samples=10**6))
         print(len(jax.devices()), repr(c.min_margin), c.certified, c.n_violating, c.n_samples, c.n_points)
         """
     )
@@ -356,24 +389,28 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     # must return a box that passes it
     final = 2**13 + 15 + 32 + 8 * 41  # one final check: samples, box and aligned points, gradient steps
     budget = 400 + 6 * final  # the anchor box's check, the grown box's, 4 bisection steps
-    g = grow_box(jax.random.key(3), ONE, SCEN, n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, n_final=2**13,
-                 final_starts=4, final_pgd_steps=40, max_repairs=0, n_shrink=4, final_reserve=5, costs="checks")
+    g = grow_box(
+        jax.random.key(3),
+        ONE,
+        SCEN,
+        options=GrowOptions(n_check_budget=budget, n_slab=4, n_pgd=0, n_bisect=4, max_repairs=0, n_shrink=4, final_reserve=5, costs="checks", final=CertifyOptions(n_samples=2**13, n_starts=4, n_pgd_steps=40)),
+    )
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
     assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
     assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
-    cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), n_samples=2**15, **CERT)
+    cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), options=CERT._replace(n_samples=2**15))
     assert cert.all_feasible, cert
 
 
 def test_rows_executable_draws_masks_and_reduces_like_its_parts():
-    """The one executable of the searches' margin evaluations (issue 22): its rows are
+    """The one executable of the searches' margin evaluations: its rows are
     uniform_in_box's samples j0 + r bit for bit (the slab's tail moved onto the aligned
     set), given rows and drawn rows evaluate alike, rows past n are masked, the reduction
     is the stable k worst of the rows, and calls of other counts, offsets, keys and modes
     compile nothing new."""
-    from pccjax._point_search import TOP_K, eval_points, rows_calls
-    from pccjax._sampling import aligned_sample, host_fold_in, key_data, uniform_in_box
-    from pccjax._scenario import padded_for_evaluation
+    from pccjax._src.feasibility.point_search import TOP_K, eval_points, rows_calls
+    from pccjax._src.feasibility.sampling import aligned_sample, host_fold_in, key_data, uniform_in_box
+    from pccjax._src.feasibility.scenario import padded_for_evaluation
 
     scen = padded_for_evaluation(SCEN)
     key = key_data(jax.random.key(5))
@@ -432,7 +469,7 @@ def test_grow_box_and_certify_box_compile_budget():
         jax.config.update("jax_enable_x64", True)
         jax.config.update("jax_enable_compilation_cache", False)
         import pccjax as p
-        from pccjax._scenario import make_scenario
+        from pccjax._src.feasibility.scenario import make_scenario
         compiles = []
         jax.monitoring.register_event_duration_secs_listener(
             lambda e, s, **kw: compiles.append(s) if e == "/jax/core/compile/backend_compile_duration" else None)
@@ -446,9 +483,9 @@ def test_grow_box_and_certify_box_compile_budget():
         for k in (3, 4):
             s, keys = scen(k), (jax.random.key(0), jax.random.key(1))
             n0 = len(compiles)
-            g = p.grow_box(keys[0], r, s, n_check_budget=60000, n_final=2**11)
+            g = p.grow_box(keys[0], r, s, options=p.GrowOptions(n_check_budget=60000, final=p.CertifyOptions(n_samples=2**11)))
             n1 = len(compiles)
-            c = p.certify_box(keys[1], r, s, g, n_samples=2**15)
+            c = p.certify_box(keys[1], r, s, g, options=p.CertifyOptions(n_samples=2**15))
             out[k] = [n1 - n0, len(compiles) - n1, str(g.status), bool(c.certified)]
         print("COUNTS", json.dumps(out))
         """

@@ -1,4 +1,4 @@
-"""grow_box's accounting (issue 17 item 2): every model evaluation is counted, by kind and
+"""grow_box's accounting: every model evaluation is counted, by kind and
 in evaluation equivalents, and the budget is never exceeded.
 
 The work is recounted independently: the functions grow_box calls (the IK, the point
@@ -15,10 +15,14 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax import _grow
-from pccjax._grow import CHECKS, EVALUATION_COSTS, KINDS, WORK, grow_box, grow_prices, work_cost
-from pccjax._scenario import make_scenario
-from pccjax._status import Status
+from pccjax._src.feasibility import budget as _budget
+from pccjax._src.feasibility import grow as _grow
+from pccjax._src.feasibility import grow_anchors as _grow_anchors
+from pccjax._src.feasibility import grow_state as _grow_state
+from pccjax._src.feasibility.budget import CHECKS, EVALUATION_COSTS, KINDS, WORK, work_cost
+from pccjax._src.feasibility.grow import grow_box, grow_prices
+from pccjax._src.feasibility.scenario import make_scenario
+from pccjax._src.common.status import Status
 
 ONE = p.make_robot(1)
 Q_T = np.array([0.0, 0.0, -0.2])
@@ -26,25 +30,29 @@ Q_T = np.array([0.0, 0.0, -0.2])
 TIP = np.asarray(p.tip_position(ONE, np.array([np.pi, 0.6, -0.2])))
 SCEN = make_scenario(ONE, obstacles=[([0.25, -0.3, 0.0], [0.45, 0.3, 1.0])], targets=[(TIP - 0.05, TIP + 0.05)],
                      target_configurations=Q_T)
-OPTS = dict(n_slab=16, n_pgd=4, n_bisect=3, n_final=64, final_starts=1, final_pgd_steps=5, final_reserve=2,
-            n_ik_starts=4, ik_steps=10, max_hull_tests=2)
+OPTS = p.GrowOptions(n_slab=16, n_pgd=4, n_bisect=3, final=p.CertifyOptions(n_samples=64, n_starts=1, n_pgd_steps=5),
+                     final_reserve=2, n_ik_starts=4, ik=p.IKOptions(n_steps=10), max_hull_tests=2)
+# the modules of the growth whose callees the recount wraps
+GROW_MODULES = (_grow, _grow_anchors, _grow_state)
 
 
 class _Recount:
     """Wraps grow_box's callees (monkeypatch) and adds up what they evaluate, in
-    :data:`pccjax._grow.WORK` units."""
+    :data:`pccjax._src.feasibility.grow.WORK` units."""
 
     def __init__(self, monkeypatch):
         self.work = dict.fromkeys(WORK, 0)
         self.ik_calls = 0
         for name in ("constrained_ik", "eval_points", "sample_points", "slab_test", "certify_box"):
-            monkeypatch.setattr(_grow, name, getattr(self, "_" + name)(getattr(_grow, name)))
+            for module in GROW_MODULES:
+                if hasattr(module, name):
+                    monkeypatch.setattr(module, name, getattr(self, "_" + name)(getattr(module, name)))
 
     def _constrained_ik(self, f):
-        def wrapped(robot, box, x_ref, q0, *, steps, **kw):
+        def wrapped(robot, box, x_ref, q0, *, options):
             self.ik_calls += 1
-            self.work["ik_steps"] += np.shape(q0)[0] * (steps + 1)  # + 1: the start's tip evaluations
-            return f(robot, box, x_ref, q0, steps=steps, **kw)
+            self.work["ik_steps"] += np.shape(q0)[0] * (options.n_steps + 1)  # + 1: the start's tip evaluations
+            return f(robot, box, x_ref, q0, options=options)
         return wrapped
 
     def _eval_points(self, f):
@@ -67,10 +75,10 @@ class _Recount:
         return wrapped
 
     def _certify_box(self, f):
-        def wrapped(key, robot, scenario, box, **kw):
-            c = f(key, robot, scenario, box, **kw)
-            starts = c.n_gradient // (kw["pgd_steps"] + 1)
-            assert c.n_gradient == starts * (kw["pgd_steps"] + 1)
+        def wrapped(key, robot, scenario, box, *, options):
+            c = f(key, robot, scenario, box, options=options)
+            starts = c.n_gradient // (options.n_pgd_steps + 1)
+            assert c.n_gradient == starts * (options.n_pgd_steps + 1)
             self.work["final_samples"] += c.n_samples + c.n_points + 2 * starts  # + last values and forces
             self.work["final_gradient_steps"] += c.n_gradient
             return c
@@ -89,23 +97,23 @@ def test_prices_by_hand():
     """grow_prices' arithmetic for OPTS (one segment: 8 corners, 6 face centres, the
     centre and 32 aligned points per final check)."""
     g, k = EVALUATION_COSTS["gradient_step"], EVALUATION_COSTS["ik_step"]
-    pr = grow_prices(ONE, SCEN, **OPTS, costs=EVALUATION_COSTS)
+    pr = grow_prices(ONE, SCEN, options=OPTS._replace(costs=EVALUATION_COSTS))
     test = 16 + 2 + g * 2 * (4 + 1)  # samples + last values, 2 searches of 4 + 1 value-and-gradients
     final = 64 + 47 + 2 * 2 + g * 2 * (5 + 1)  # samples, points, last values and forces; 2 searches
     ik = k * 4 * (10 + 1)
     anchors = ik + 4 + 2 * test + 1 + 1 + test  # IK, its solutions, 2 hull tests; the configuration, reach, box
     assert pr == dict(test=test, final=final, anchors=anchors, ik=ik, need=anchors + 3 * final,
                       default_budget=anchors + 3 * final + _grow.GROWTH_TESTS * test)
-    old = grow_prices(ONE, SCEN, **OPTS, costs="checks")  # what the earlier accounting charged
+    old = grow_prices(ONE, SCEN, options=OPTS._replace(costs="checks"))  # what the earlier accounting charged
     assert old["test"] == 16 + 2 * 4 and old["final"] == 64 + 47 + 2 * 1 * 6 and old["ik"] == 0
 
 
 @pytest.mark.slow
 def test_every_evaluation_counted_at_its_cost(monkeypatch):
     rc = _Recount(monkeypatch)
-    price = grow_prices(ONE, SCEN, **OPTS, costs=EVALUATION_COSTS)
+    price = grow_prices(ONE, SCEN, options=OPTS._replace(costs=EVALUATION_COSTS))
     budget = price["need"] + 12 * price["test"]
-    g = grow_box(jax.random.key(0), ONE, SCEN, n_check_budget=budget, **OPTS, costs=EVALUATION_COSTS)
+    g = grow_box(jax.random.key(0), ONE, SCEN, options=OPTS._replace(n_check_budget=budget, costs=EVALUATION_COSTS))
     assert g.status == Status.FOUND
     assert g.work == rc.work  # the independent recount
     _check_counts(g, EVALUATION_COSTS, budget)
@@ -124,12 +132,13 @@ def test_every_evaluation_counted_at_its_cost(monkeypatch):
 
 @pytest.mark.slow
 def test_budget_never_exceeded_and_the_least_budget(monkeypatch):
-    price = grow_prices(ONE, SCEN, **OPTS, costs=EVALUATION_COSTS)
+    price = grow_prices(ONE, SCEN, options=OPTS._replace(costs=EVALUATION_COSTS))
     with pytest.raises(ValueError, match="n_check_budget"):
-        grow_box(jax.random.key(0), ONE, SCEN, n_check_budget=price["need"] - 1, **OPTS, costs=EVALUATION_COSTS)
+        grow_box(jax.random.key(0), ONE, SCEN, options=OPTS._replace(n_check_budget=price["need"] - 1,
+                                                                      costs=EVALUATION_COSTS))
     for budget in (price["need"], price["need"] + 3 * price["test"] + 1):
         rc = _Recount(monkeypatch)
-        g = grow_box(jax.random.key(1), ONE, SCEN, n_check_budget=budget, **OPTS, costs=EVALUATION_COSTS)
+        g = grow_box(jax.random.key(1), ONE, SCEN, options=OPTS._replace(n_check_budget=budget, costs=EVALUATION_COSTS))
         assert g.status == Status.FOUND and g.work == rc.work
         _check_counts(g, EVALUATION_COSTS, budget)
 
@@ -139,15 +148,15 @@ def test_checks_accounting_reports_the_uncounted_ik(monkeypatch):
     """``costs="checks"`` (the earlier accounting; the default is EVALUATION_COSTS): the
     IK is done and reported in ``work`` but charged nothing; a gradient step is charged
     as one check."""
-    assert _grow.DEFAULT_COSTS == EVALUATION_COSTS
+    assert _budget.DEFAULT_COSTS == EVALUATION_COSTS
     rc = _Recount(monkeypatch)
-    price = grow_prices(ONE, SCEN, **OPTS, costs=CHECKS)
+    price = grow_prices(ONE, SCEN, options=OPTS._replace(costs=CHECKS))
     budget = price["need"] + 12 * price["test"]
-    g = grow_box(jax.random.key(0), ONE, SCEN, n_check_budget=budget, **OPTS, costs=CHECKS)
+    g = grow_box(jax.random.key(0), ONE, SCEN, options=OPTS._replace(n_check_budget=budget, costs=CHECKS))
     assert g.status == Status.FOUND and g.work == rc.work and g.work["ik_steps"] == 44
     _check_counts(g, CHECKS, budget)
     assert g.counts["ik"] == 0
-    assert g.counts["gradient"] == 2 * OPTS["n_pgd"] * g.n_checked
+    assert g.counts["gradient"] == 2 * OPTS.n_pgd * g.n_checked
     # charged less than the work costs at the measured costs
     assert g.n_evaluated < sum(work_cost(g.work, EVALUATION_COSTS).values())
 
@@ -155,6 +164,8 @@ def test_checks_accounting_reports_the_uncounted_ik(monkeypatch):
 def test_costs_validated():
     for bad in ({"gradient_step": 0, "ik_step": 1}, {"gradient_step": 2}, "evaluations"):
         with pytest.raises(ValueError, match="costs"):
-            grow_box(jax.random.key(0), ONE, SCEN, **OPTS, costs=bad)
-    with pytest.raises(TypeError, match="unknown"):
-        grow_prices(ONE, SCEN, n_slabs=3)
+            grow_box(jax.random.key(0), ONE, SCEN, options=OPTS._replace(costs=bad))
+    with pytest.raises(TypeError, match="n_slabs"):
+        p.GrowOptions(n_slabs=3)
+    with pytest.raises(ValueError, match="options: expected a pccjax.GrowOptions"):
+        grow_prices(ONE, SCEN, options=dict(n_slab=3))

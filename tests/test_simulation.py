@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._control import (
+from pccjax._src.control.controller import (
     ConstantForces,
     PDController,
     Reference,
@@ -17,14 +17,8 @@ from pccjax._control import (
     default_gains,
     reference_from_paper,
 )
-from pccjax._simulation import (
-    Trajectory,
-    applied_forces,
-    closed_loop_step,
-    rk4_step,
-    simulate,
-    trajectory_reference,
-)
+from pccjax._src.control.simulation import Trajectory, simulate, trajectory_reference
+from pccjax._src.control.stepping import applied_forces, closed_loop_step, rk4_step
 
 FREE = p.paper_robot(gravity=(0.0, 0.0, 0.0))  # undamped, no gravity: q = 0 is stable
 DAMPED = p.paper_robot(gravity=(0.0, 0.0, 0.0), bend_damping=0.05, axial_damping=0.5)
@@ -47,7 +41,7 @@ ONE_REF = reference_from_paper(jnp.array([0.5, 0.3, -0.2]))
 def passive_rollouts():
     """The undamped and the damped robot released from BENT (one compilation: the
     robots differ only in parameter values)."""
-    trajs = [simulate(r, PASSIVE, BENT, dt=DT, steps=STEPS_5S) for r in (FREE, DAMPED)]
+    trajs = [simulate(r, PASSIVE, BENT, dt=DT, n_steps=STEPS_5S) for r in (FREE, DAMPED)]
     energies = [np.asarray(total_energy(r, t.k, t.kd)) for r, t in zip((FREE, DAMPED), trajs)]
     return trajs, energies
 
@@ -97,7 +91,7 @@ def test_regulation_to_a_feasible_reference_with_vacuum_forces():
     # mode would decay at only ~0.25 1/s (see default_gains)
     controller = PDController(default_gains(robot, bandwidth=5.0))
     start = State(jnp.zeros(9), jnp.zeros(9))  # straight, at rest
-    traj = simulate(robot, controller, start, dt=DT, steps=STEPS_5S, reference=ref)
+    traj = simulate(robot, controller, start, dt=DT, n_steps=STEPS_5S, reference=ref)
     assert bool(traj.finite)
     assert np.all(np.asarray(traj.f) <= 0.0)  # every chamber force, every step
     err = np.abs(np.asarray(traj.k - ref.k[None])).max(axis=1)
@@ -195,13 +189,29 @@ def test_fused_pd_step_equals_controller_then_rk4():
     np.testing.assert_allclose(J_fused, J_plain, rtol=1e-12, atol=1e-12 * float(np.abs(J_plain).max()))
 
 
+PI_SIDE_STEP = 1e-6  # starts at kx = pi + j step, j = 1, 2, 3: outside the release band (5e-8)
+PI_EXTRAP_TOL = 2e-13  # relative: quadratic extrapolation of the rollouts; measured 1.4e-14
+PI_FIELDS = ("mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping", "rest_length", "gravity")
+PI_GRAD_STEP = 1e-4  # relative to max(|parameter|, 1): central differences of the loss
+PI_GRAD_TOL = 3e-7  # relative to max |gradient|: truncation h^2, round-off eps |loss| / h; measured 4.4e-8
+
+
 def _rollout_from_theta_pi(exact: bool):
     """Rollout and loss gradient from theta = pi exactly, fused (exact model) or
-    unfused (the model passed explicitly) controller."""
+    unfused (the model passed explicitly) controller.
+
+    References: the chambers stay released or saturated at f = 0 throughout (the
+    vacuum cannot produce the commanded wrench), so the first step is the textbook RK4
+    of the public API with f = 0 (_one_step_rk4_reference, 1e-12); the rollout is the
+    limit of the rollouts started at the non-singular kx = pi + j PI_SIDE_STEP (theta
+    above pi; quadratic extrapolation, PI_EXTRAP_TOL); and the loss gradient in every
+    parameter equals central differences of the loss (PI_GRAD_STEP, PI_GRAD_TOL). (Below
+    pi, outside the release band, the controller asks for ~1e6-1e9 N and the rollout
+    is not finite: not asserted.)"""
     robot = ONE
     x0 = State(jnp.array([jnp.pi, 0.0, -0.1]), jnp.zeros(3))
     ctrl = PDController(default_gains(robot), model=None if exact else robot)
-    traj = simulate(robot, ctrl, x0, dt=DT, steps=300, reference=ONE_REF)
+    traj = simulate(robot, ctrl, x0, dt=DT, n_steps=300, reference=ONE_REF)
     assert bool(traj.finite)
     assert not bool(traj.info.feasible[0, 0])
     assert float(traj.info.margin[0, 0]) == p.SINGULAR_MARGIN
@@ -211,13 +221,35 @@ def _rollout_from_theta_pi(exact: bool):
     assert np.all(np.asarray(traj.info.margin[1:, 0]) != p.SINGULAR_MARGIN)
     assert np.all(np.isfinite(np.asarray(traj.info.margin)))
 
+    np.testing.assert_array_equal(traj.f, 0.0)
+    step = jax.jit(_one_step_rk4_reference)(robot, x0, jnp.zeros(4), DT)
+    np.testing.assert_allclose(jnp.concatenate([traj.k[1], traj.kd[1]]), step, rtol=0, atol=1e-12 * float(jnp.abs(step).max()))
+    side = [simulate(robot, ctrl, State(x0.k.at[0].add(j * PI_SIDE_STEP), x0.kd), dt=DT, n_steps=300, reference=ONE_REF)
+            for j in (1, 2, 3)]
+    for s in side:
+        assert np.all(np.asarray(s.info.margin[:, 0]) != p.SINGULAR_MARGIN)  # never released
+    for name in ("k", "kd"):
+        a, b, c = (np.asarray(getattr(s, name)) for s in side)
+        want = np.asarray(getattr(traj, name))
+        np.testing.assert_allclose(3 * a - 3 * b + c, want, rtol=0, atol=PI_EXTRAP_TOL * np.abs(want).max(), err_msg=name)
+
     def loss(r):
         c = PDController(default_gains(robot), model=None if exact else r)
-        t = simulate(r, c, x0, dt=DT, steps=20, reference=ONE_REF)
+        t = simulate(r, c, x0, dt=DT, n_steps=20, reference=ONE_REF)
         return jnp.sum((t.k - ONE_REF.k[None]) ** 2)
 
-    g = jax.jit(jax.grad(loss))(robot)
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    _, g = value_and_grad(robot)
     assert all(np.all(np.isfinite(np.asarray(x))) for x in jax.tree.leaves(g))
+    ad, fd = [], []
+    for field in PI_FIELDS:
+        value = np.asarray(getattr(robot, field))
+        for i in range(value.shape[0]):
+            h = PI_GRAD_STEP * max(abs(value[i]), 1.0)
+            moved = lambda d: robot.replace(**{field: getattr(robot, field).at[i].add(d)})
+            fd.append((value_and_grad(moved(h))[0] - value_and_grad(moved(-h))[0]) / (2 * h))
+            ad.append(getattr(g, field)[i])
+    np.testing.assert_allclose(ad, fd, rtol=0, atol=PI_GRAD_TOL * np.abs(np.asarray(fd)).max())
 
 
 def test_closed_loop_through_theta_pi_is_finite():
@@ -248,9 +280,9 @@ def test_rk4_step_and_reference_forms_one_segment():
     steps, t0 = 50, 0.25
     # a moving reference as a function of time, and the same sampled at t_i
     ref_fn = trajectory_reference(lambda t: jnp.stack([0.5 + t, 0.3 * jnp.cos(3 * t), -0.2 + 0.0 * t]))
-    a = simulate(ONE, ctrl, x0, dt=DT, steps=steps, reference=ref_fn, t0=t0)
+    a = simulate(ONE, ctrl, x0, dt=DT, n_steps=steps, reference=ref_fn, t0=t0)
     samples = jax.vmap(ref_fn)(t0 + DT * jnp.arange(steps))
-    b = simulate(ONE, ctrl, x0, dt=DT, steps=steps, reference=samples, t0=t0)
+    b = simulate(ONE, ctrl, x0, dt=DT, n_steps=steps, reference=samples, t0=t0)
     np.testing.assert_allclose(a.k, b.k, rtol=1e-14, atol=1e-15)
     np.testing.assert_allclose(a.f, b.f, rtol=1e-14, atol=1e-15)
     for got, want in zip(a.reference, samples):
@@ -293,8 +325,8 @@ def test_float32_rollout_agrees_with_float64():
     ref = reference_from_paper(jnp.array([0.8, 0.3, -0.2]))
     ctrl = PDController(default_gains(ONE))
     x0 = State(jnp.array([0.1, 0.0, -0.1]), jnp.zeros(3))
-    t64 = simulate(ONE, ctrl, x0, dt=1e-3, steps=300, reference=ref)
-    t32 = simulate(f32(ONE), f32(ctrl), f32(x0), dt=1e-3, steps=300, reference=f32(ref))
+    t64 = simulate(ONE, ctrl, x0, dt=1e-3, n_steps=300, reference=ref)
+    t32 = simulate(f32(ONE), f32(ctrl), f32(x0), dt=1e-3, n_steps=300, reference=f32(ref))
     for a in (t32.k, t32.kd, t32.f, t32.t):
         assert a.dtype == jnp.float32, a.dtype
     assert bool(t32.finite)
@@ -311,7 +343,7 @@ def test_vmap_over_initial_states_and_references():
     steps = 50
 
     def final(k, ref):
-        return simulate(ONE, ctrl, State(k, jnp.zeros(3)), dt=DT, steps=steps, reference=ref).k[-1]
+        return simulate(ONE, ctrl, State(k, jnp.zeros(3)), dt=DT, n_steps=steps, reference=ref).k[-1]
 
     batched = jax.jit(jax.vmap(final))(k0, refs)  # a user's jit: XLA's default options
     for b in range(3):
@@ -324,7 +356,7 @@ def test_vmap_over_initial_states_and_references():
 
 
 def rollout_loss(robot, controller, x0, ref, steps):
-    traj = simulate(robot, controller, x0, dt=DT, steps=steps, reference=ref)
+    traj = simulate(robot, controller, x0, dt=DT, n_steps=steps, reference=ref)
     e = traj.k - ref.k[None]
     loss = jnp.sum(e[-1] ** 2) + jnp.mean(jnp.sum(traj.kd**2, axis=1)) + 1e-4 * jnp.mean(traj.f**2)
     return loss, jnp.max(traj.f)
@@ -395,17 +427,17 @@ def test_gradient_wrt_parameters_matches_finite_differences_paper_robot():
 
 def test_bad_input_raises():
     x0 = State(jnp.zeros(3), jnp.zeros(3))
-    ok = dict(dt=DT, steps=10)
+    ok = dict(dt=DT, n_steps=10)
     bad_calls = [
         dict(dt=0.0),
         dict(dt=-1e-3),
         dict(dt=float("nan")),
         dict(dt=jnp.ones(2)),
-        dict(steps=0),
-        dict(steps=-3),
-        dict(steps=2.5),
-        dict(steps=True),
-        dict(steps=np.float64(10)),
+        dict(n_steps=0),
+        dict(n_steps=-3),
+        dict(n_steps=2.5),
+        dict(n_steps=True),
+        dict(n_steps=np.float64(10)),
         dict(x0=State(jnp.array([0.0, jnp.nan, 0.0]), jnp.zeros(3))),
         dict(x0=State(jnp.zeros(3), jnp.array([jnp.inf, 0.0, 0.0]))),
         dict(x0=State(jnp.zeros(4), jnp.zeros(4))),

@@ -1,26 +1,28 @@
-"""The package's structure, checked from its source (no import): no private name imported
-across modules, no import cycle among the package's modules but the one listed in
-KNOWN_CYCLES, and no module over 500 lines but those listed in OVER_500 (each at most its
-length when listed). Both lists may only shrink: the layout issue splits those modules
-and moves the README generator out of the package."""
+"""The package's structure, checked from its source (no import): the layers of
+``pccjax/_src`` import only the layers below them (LAYERS), the public modules only
+``pccjax._src``; no private name imported across modules; no import cycle; ``__all__`` in
+every public module; no module of the package or of ``tools/`` over 500 lines but those
+listed in OVER_500 (each at most its length when listed; the list may only shrink)."""
 
 import ast
 from pathlib import Path
 
-PACKAGE = Path(__file__).resolve().parents[1] / "pccjax"
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGE = ROOT / "pccjax"
 MAX_LINES = 500
-# modules longer than MAX_LINES when this test was written, with their length then;
-# splitting them is the layout issue's work: remove an entry once its module is split
+# modules (paths from the repository root) longer than MAX_LINES, with their length when
+# listed: remove an entry once its module is split
 OVER_500 = {
-    "_grow.py": 783,
-    "_readme.py": 688,
-    "_allocation.py": 678,
-    "_scenario.py": 609,
-    "_simulation.py": 564,
+    "pccjax/_src/actuation/allocation.py": 678,
+    "pccjax/_src/control/simulation.py": 564,
+    "pccjax/_src/feasibility/grow.py": 783,
+    "pccjax/_src/feasibility/scenario.py": 609,
 }
-
-# the README generator and the command line import each other (inside functions)
-KNOWN_CYCLES = {frozenset({"pccjax._readme", "pccjax.cli"})}
+KNOWN_CYCLES = set()
+# pccjax/_src/<layer>/: each layer may import itself and the layers before it in this list
+LAYERS = ("common", "model", "actuation", "control", "planning", "feasibility", "identification", "app")
+# ...except these pairs of layers side by side, which must not import each other
+INDEPENDENT = {frozenset({"control", "planning"}), frozenset({"feasibility", "identification"})}
 
 
 def _modules():
@@ -62,10 +64,10 @@ def _imports(path: Path):
 
 def test_no_module_over_500_lines_but_the_listed_ones_and_none_longer():
     long = {}
-    for p in _modules():
+    for p in _modules() + sorted((ROOT / "tools").rglob("*.py")):
         n = len(p.read_text().splitlines())
         if n > MAX_LINES:
-            long[str(p.relative_to(PACKAGE))] = n
+            long[p.relative_to(ROOT).as_posix()] = n
     new = {m: n for m, n in long.items() if m not in OVER_500}
     assert not new, f"modules over {MAX_LINES} lines: {new}"
     grown = {m: (n, OVER_500[m]) for m, n in long.items() if n > OVER_500[m]}
@@ -116,3 +118,69 @@ def test_no_import_cycle_among_the_package_modules():
             visit(m)
     new = [c for c in cycles if frozenset(c) not in KNOWN_CYCLES]
     assert not new, new
+
+
+def _layer(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[2] if len(parts) > 2 and parts[1] == "_src" else None
+
+
+def test_layers_import_only_the_layers_below_them():
+    bad = []
+    for p in _modules():
+        me = _layer(_name(p))
+        for target, _ in _imports(p):
+            if me is None:  # a public module: re-exports pccjax._src (and pccjax's own public modules)
+                if not (target.startswith("pccjax._src") or target in ("pccjax", "pccjax.identification")):
+                    bad.append(f"{_name(p)} imports {target}")
+                continue
+            other = _layer(target)
+            if other is None:
+                bad.append(f"{_name(p)} imports the public {target} (import from pccjax._src)")
+            elif LAYERS.index(other) > LAYERS.index(me) or (other != me and frozenset({me, other}) in INDEPENDENT):
+                bad.append(f"{_name(p)} ({me}) imports {target} ({other})")
+    assert not bad, bad
+
+
+def test_every_public_module_has_all_and_exports_what_it_lists():
+    import importlib
+
+    public = [_name(p) for p in _modules() if _layer(_name(p)) is None and "_src" not in p.parts]
+    assert "pccjax" in public and "pccjax.identification" in public
+    for name in public:
+        module = importlib.import_module(name)
+        assert hasattr(module, "__all__"), f"{name} has no __all__"
+        missing = [n for n in module.__all__ if not hasattr(module, n)]
+        assert not missing, f"{name}.__all__ names what it lacks: {missing}"
+        tree = ast.parse((PACKAGE.parent / (name.replace(".", "/") + ("/__init__.py" if name == "pccjax" else ".py"))).read_text())
+        reexported = {a.asname or a.name for node in ast.walk(tree) if isinstance(node, ast.ImportFrom)
+                      and (node.module or "").startswith("pccjax._src") for a in node.names}
+        assert reexported <= set(module.__all__), f"{name} re-exports names not in __all__: {reexported - set(module.__all__)}"
+
+
+def test_one_chart_default_and_counts_named_n():
+    """Every public function with a ``chart`` parameter defaults it to ``"paper"`` or has
+    no default (the caller must say which chart its arrays are in); no public function
+    takes a bare ``steps`` (counts are ``n_<what>``)."""
+    import inspect
+
+    import pccjax
+    import pccjax.identification
+
+    bad_chart, bad_count = [], []
+    for module in (pccjax, pccjax.identification):
+        for name in module.__all__:
+            f = getattr(module, name)
+            if not callable(f) or isinstance(f, type):
+                continue
+            try:
+                params = inspect.signature(f).parameters
+            except (TypeError, ValueError):
+                continue
+            c = params.get("chart")
+            if c is not None and c.default not in ("paper", inspect.Parameter.empty):
+                bad_chart.append(f"{name}: chart={c.default!r}")
+            if "steps" in params:
+                bad_count.append(name)
+    assert not bad_chart, bad_chart
+    assert not bad_count, bad_count

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import pccjax as p
-from pccjax._batching import host_threads
+from pccjax._src.common.batching import host_threads
 
 ROBOT = p.paper_robot()
 SCEN = p.make_scenario(ROBOT, obstacles=[([0.5, -0.2, 0.0], [0.9, 0.2, 2.0])], spheres=[([-0.8, -0.6, 1.5], 0.3)],
@@ -39,7 +39,12 @@ def test_certify_box_is_independent_of_the_thread_count(monkeypatch):
     out = {}
     for t in ("1", "2"):
         monkeypatch.setenv("PCCJAX_THREADS", t)
-        out[t] = p.certify_box(jax.random.key(5), ROBOT, SCEN, BOX, n_samples=3 * 2**12, block_size=2**12,
-                               n_starts=2, pgd_steps=5, corners=False)
+        out[t] = p.certify_box(
+            jax.random.key(5),
+            ROBOT,
+            SCEN,
+            BOX,
+            options=p.CertifyOptions(n_samples=3 * 2**12, block_size=2**12, n_starts=2, n_pgd_steps=5, corners=False),
+        )
     for a, b in zip(out["1"], out["2"]):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))

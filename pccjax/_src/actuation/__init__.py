@@ -1,0 +1,1 @@
+"""The chambers' actuation map and the force allocation (eq. 2, 9)."""

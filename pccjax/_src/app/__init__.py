@@ -1,0 +1,1 @@
+"""The command line, the compilation cache, plotting."""

@@ -1,0 +1,1 @@
+"""Boxes, statuses, batching over devices and threads, progress lines."""

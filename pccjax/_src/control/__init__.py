@@ -1,0 +1,1 @@
+"""The controller (eq. 17), the simulator and its adjoint gradient."""

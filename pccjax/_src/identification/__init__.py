@@ -1,0 +1,1 @@
+"""Parameter fitting from measured motion."""

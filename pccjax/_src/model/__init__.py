@@ -1,0 +1,1 @@
+"""The PCC robot: parameters, segment closed forms, chain of frames, kinematics, dynamics."""

@@ -1,0 +1,1 @@
+"""Constrained inverse kinematics, trajectories, workspaces."""
