@@ -19,7 +19,7 @@ value or a stated property.
   near theta = 0 and pi too.
 
 Segment counts 1-4 and both charts are pytest parameters (every pair runs in every
-profile); hypothesis draws the robots (:func:`helpers.robots`) and the
+profile; counts 3 and 4 in the slow tier, where each compiles the model anew); hypothesis draws the robots (:func:`helpers.robots`) and the
 configurations (generic, or near theta = 0, pi, 2 pi: :func:`helpers.configurations`).
 A deterministic sweep over :func:`helpers.special_configurations` (no hypothesis)
 also puts every segment exactly on and next to theta = 0, pi, 2 pi.
@@ -73,6 +73,9 @@ PROFILE = settings.get_profile(os.environ.get("PCCJAX_HYPOTHESIS_PROFILE", "ci")
 
 CHARTS = ("paper", "curvature")
 SEGMENTS = (1, 2, 3, 4)
+# the parametrized segment counts: 3 and 4 compile the model again (~5 s each per chart
+# on 2 cores), so the default tier runs 1 and 2 and the slow tier all four
+SEGMENT_PARAMS = (1, 2, pytest.param(3, marks=pytest.mark.slow), pytest.param(4, marks=pytest.mark.slow))
 
 # Tolerances (max-norm relative errors, :func:`helpers.rel_err`)
 SYM_TOL = 1e-12  # B - B^T (the library forms B = sum J^T J: symmetric to round-off)
@@ -254,7 +257,7 @@ def _draw_state(data, n, chart, with_velocity=False):
 
 
 @pytest.mark.parametrize("chart", CHARTS)
-@pytest.mark.parametrize("n", SEGMENTS)
+@pytest.mark.parametrize("n", SEGMENT_PARAMS)
 @PROFILE
 @given(data=st.data())
 def test_mass_matrix_is_symmetric_positive_definite(n, chart, data):
@@ -263,7 +266,7 @@ def test_mass_matrix_is_symmetric_positive_definite(n, chart, data):
 
 
 @pytest.mark.parametrize("chart", CHARTS)
-@pytest.mark.parametrize("n", SEGMENTS)
+@pytest.mark.parametrize("n", SEGMENT_PARAMS)
 @PROFILE
 @given(data=st.data())
 def test_gravity_is_gradient_of_potential(n, chart, data):
@@ -272,7 +275,7 @@ def test_gravity_is_gradient_of_potential(n, chart, data):
 
 
 @pytest.mark.parametrize("chart", CHARTS)
-@pytest.mark.parametrize("n", SEGMENTS)
+@pytest.mark.parametrize("n", SEGMENT_PARAMS)
 @PROFILE
 @given(data=st.data())
 def test_kinematics_match_reference(n, chart, data):
@@ -281,7 +284,7 @@ def test_kinematics_match_reference(n, chart, data):
 
 
 @pytest.mark.parametrize("chart", CHARTS)
-@pytest.mark.parametrize("n", SEGMENTS)
+@pytest.mark.parametrize("n", SEGMENT_PARAMS)
 @PROFILE
 @given(data=st.data())
 def test_coriolis_is_christoffel_form(n, chart, data):
@@ -428,7 +431,7 @@ def _sweep_robot(n):
 
 
 @pytest.mark.parametrize("chart", CHARTS)
-@pytest.mark.parametrize("n", SEGMENTS)
+@pytest.mark.parametrize("n", SEGMENT_PARAMS)
 def test_special_configurations(n, chart):
     robot = _sweep_robot(n)
     qs = H.special_configurations(n, chart, rest_length=_np(robot.rest_length), seed=n)
