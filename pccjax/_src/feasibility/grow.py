@@ -382,8 +382,8 @@ def grow_box(
     evaluation — the IK, its solutions, the anchors, slab samples, gradient steps and
     final checks — counts against ``n_check_budget`` in evaluation equivalents (with
     ``costs=EVALUATION_COSTS``: a margin evaluation 1, a gradient step
-    ``costs["gradient_step"]``, an IK step ``costs["ik_step"]``; the default
-    :data:`CHECKS` leaves the IK uncounted and counts a gradient step as one; module
+    ``costs["gradient_step"]``, an IK step ``costs["ik_step"]``, the default;
+    ``costs=CHECKS`` leaves the IK uncounted and counts a gradient step as one; module
     docstring), and no test or check starts that the budget cannot pay for, so
     ``n_evaluated <= n_check_budget``; when it is spent the last box that passed a
     final check is returned (at worst the anchor box). A ``FOUND`` box has passed its

@@ -156,7 +156,7 @@ def aligned_sample(q, lo, hi):
     (``k`` from ``q``'s first ``phi``, its position in its range; clipped to each
     segment's range), ``theta_i`` at its upper bound, and every ``dL_i`` at its lower
     or every one at its upper bound (by ``q``'s first ``theta``). The actuation cone
-    ``|tau_x| + |tau_y| <= -Delta tau_z`` (eq. 16) is narrowest along the diagonals,
+    ``|tau_x| + |tau_y| <= -Delta tau_z`` (eq. 15, vacuum) is narrowest along the diagonals,
     and the moment of gravity largest when the segments bend in one plane."""
     w0, w1 = hi[0] - lo[0], hi[1] - lo[1]
     u = jnp.where(w0 > 0, (q[0] - lo[0]) / jnp.where(w0 > 0, w0, 1.0), 0.0)
