@@ -657,3 +657,27 @@ def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
         num = np.delete(_central_jacobian(robot, q, qd, tau, arg, h)[:, cols], 3, axis=0)
         got = np.delete(np.asarray(J)[:, cols], 3, axis=0)
         np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-7 * np.abs(num).max())
+
+
+def test_forward_dynamics_paper_chart_below_the_underflow_of_theta_squared():
+    """0 < theta < 1.5e-154 (float64): theta^2 underflows, B's phi row is 0 in floating
+    point, and the segment is treated as straight (qdd_phi = 0 up to couplings of order
+    theta, the theta = 0 value):
+    finite values and gradients, equal to those at theta = 0 to round-off, where the
+    unguarded solve returned NaN."""
+    robot = p.make_robot(2, bend_damping=0.01, axial_damping=0.1)
+    qd = jnp.array([0.3, -0.2, 0.05, 0.1, 0.4, -0.02])
+    tau = jnp.array([0.01, 0.02, -0.5, 0.0, 0.03, -0.4])
+    at = lambda th: jnp.array([0.7, th, -0.1, 1.2, 0.5, -0.05])  # noqa: E731
+    fd = jax.jit(lambda q: p.forward_dynamics(robot, q, qd, tau))
+    jac = jax.jit(jax.jacfwd(lambda x: p.forward_dynamics(robot, x, qd, tau)))
+    ref, ref_j = np.asarray(fd(at(0.0))), np.asarray(jac(at(0.0)))
+    for th in (1e-160, 1e-200, 5e-324):
+        got, got_j = np.asarray(fd(at(th))), np.asarray(jac(at(th)))
+        assert np.all(np.isfinite(got)) and np.all(np.isfinite(got_j)), th
+        assert ref[0] == 0.0 and abs(got[0]) < 1e-150  # phi: the least-norm 0 (to the tiny couplings)
+        np.testing.assert_allclose(got, ref, rtol=1e-13, atol=1e-13 * np.abs(ref).max())
+        np.testing.assert_allclose(got_j, ref_j, rtol=1e-12, atol=1e-12 * np.abs(ref_j).max())
+    # above the threshold the solve is the ordinary one (a finite, large phi acceleration)
+    big = np.asarray(fd(at(1e-100)))
+    assert np.isfinite(big).all() and abs(big[0]) > 1e50

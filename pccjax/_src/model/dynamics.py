@@ -257,7 +257,9 @@ def forward_dynamics(robot: Robot, q, qd, tau, *, chart: str = "paper"):
 
     In the paper's chart B is singular at theta_i = 0 exactly (phi_i has no
     inertia there); the phi_i acceleration of such a segment is then set to 0 (the
-    least-norm solution, ignoring tau_phi_i), and so is its derivative. To integrate
+    least-norm solution, ignoring tau_phi_i), and so is its derivative (also for
+    0 < |theta_i| < 1.5e-154 in float64, where theta_i^2 underflows and B's phi row
+    is 0 in floating point). To integrate
     through the straight configuration use ``chart="curvature"``, where B is
     invertible everywhere.
 
@@ -292,10 +294,14 @@ def _inverse_dynamics(chart, robot, segs, dsegs, mw, q, qd, qdd):
 
 
 def _straight_phi(robot: Robot, q, chart: str):
-    """(3n,) bool: the phi coordinates of the segments with theta = 0 exactly (paper chart)."""
+    """(3n,) bool: the phi coordinates of the straight segments (paper chart): theta = 0,
+    or so small that theta^2, and with it B's phi row, underflows (|theta| below the
+    square root of the dtype's smallest normal number: 1.5e-154 in float64), where the
+    solve would divide by zero."""
     straight = jnp.zeros((robot.n_segments, 3), dtype=bool)
     if chart == "paper":
-        straight = straight.at[:, 0].set(q.reshape(-1, 3)[:, 1] == 0)
+        tiny = float(np.sqrt(np.finfo(np.dtype(q.dtype)).tiny))
+        straight = straight.at[:, 0].set(jnp.abs(q.reshape(-1, 3)[:, 1]) < tiny)
     return straight.reshape(-1)
 
 
