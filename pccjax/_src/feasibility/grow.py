@@ -47,6 +47,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pccjax._src.common.box import Box, as_box, positive_int
+from pccjax._src.feasibility.certify import CertifyOptions
 from pccjax._src.feasibility.cuts import cut_violations
 from pccjax._src.model.robot import Robot
 from pccjax._src.feasibility.sampling import ALIGNED_PHI, key_data
@@ -239,14 +240,15 @@ def _repair(setup: Setup, st: Search, a_lb, a_ub, a_check, max_repairs: int, n_s
 # --------------------------------------------------------------------------- driver
 
 
-def _costs(m: int, n_slab, n_pgd, n_final, final_starts, final_pgd_steps, final_corners, costs):
+def _costs(m: int, n_slab, n_pgd, final: CertifyOptions, costs):
     """(slab test work, its cost, the most a final check costs), costs in evaluation
     equivalents: a slab test evaluates ``n_slab`` samples, then (``n_pgd > 0``) one
     gradient search per family of ``n_pgd + 1`` value-and-gradients and a last value;
     a final check (certify_box's work) its samples, points and at most
-    ``final_starts`` searches per family of ``final_pgd_steps + 1`` value-and-gradients,
+    ``final.n_starts`` searches per family of ``final.n_pgd_steps + 1`` value-and-gradients,
     each start's last point evaluated twice (value, force)."""
-    n_points = (2**m if final_corners else 0) + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
+    n_final, final_starts, final_pgd_steps = final.n_samples, final.n_starts, final.n_pgd_steps
+    n_points = (2**m if final.corners else 0) + 2 * m + 1 + 2 * ALIGNED_PHI  # box_points and aligned_points
     searches = 2 * final_starts if final_pgd_steps else 0
     final_work = dict(final_samples=n_final + n_points + 2 * searches,
                       final_gradient_steps=searches * (final_pgd_steps + 1))
@@ -278,9 +280,7 @@ def _prices(robot: Robot, scenario: Scenario, anchor, o: GrowOptions, costs) -> 
     anchor box (IK, candidates, hull tests, anchors, its slab test), ``need`` what a
     budget must pay for (the anchor box and ``1 + final_reserve`` final checks)."""
     m = 3 * robot.n_segments
-    f = o.final
-    test_work, test_cost, final_cost = _costs(m, o.n_slab, o.n_pgd, f.n_samples, f.n_starts, f.n_pgd_steps,
-                                              f.corners, costs)
+    test_work, test_cost, final_cost = _costs(m, o.n_slab, o.n_pgd, o.final, costs)
     n_ik_starts, max_hull_tests, ik_steps, final_reserve = o.n_ik_starts, o.max_hull_tests, o.ik.n_steps, o.final_reserve
     n_t = scenario.n_targets
     # the anchors' cost: IK, its solutions and hull tests per target box, the anchor points, the anchor box
@@ -302,7 +302,6 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, o: GrowOptions) -> Set
         ``1 + final_reserve`` final checks.
     """
     costs = check_costs(o.costs)
-    ik_steps = o.ik.n_steps
     n_slab = positive_int("options.n_slab", o.n_slab)
     n_pgd = positive_int("options.n_pgd", o.n_pgd, 0)
     final_reserve = positive_int("options.final_reserve", o.final_reserve, 1)
@@ -331,9 +330,8 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, o: GrowOptions) -> Set
         robot=robot, scenario=scenario,
         padded=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario)),
         key=key_data(key), lo=lo, hi=hi, n_slab=n_slab, n_pgd=n_pgd, test_work=pr["test_work"], test_cost=pr["test"],
-        n_final=o.final.n_samples, final_starts=o.final.n_starts, final_pgd_steps=o.final.n_pgd_steps,
-        final_corners=o.final.corners, final=o.final, ik=o.ik,
-        final_cost=final_cost, final_reserve=final_reserve, budget=n_check_budget, costs=costs, ik_steps=ik_steps,
+        final=o.final, ik=o.ik, final_cost=final_cost, final_reserve=final_reserve, budget=n_check_budget,
+        costs=costs,
     )
     return setup
 
@@ -425,7 +423,7 @@ def grow_box(
     grow = _grow_greedy if schedule == "greedy" else _grow_rounds
     st = grow(setup, st, faces, n_bisect, setup.final_reserve * setup.final_cost)
     n_repairs, force = 0, float("nan")
-    if setup.n_final:
+    if setup.final.n_samples:
         st, n_repairs, c = _repair(setup, st, a_lb, a_ub, a_check, max_repairs, n_shrink)
         force = c.max_force
     d = st.ub - st.lb

@@ -54,7 +54,7 @@ def ik_anchors(setup: Setup, st: Search, anchors: list, n_ik_starts: int, max_hu
     ik_key = host_fold_in(setup.key, 2**31 - 1)
     for t in range(setup.scenario.n_targets):
         cands = ik_candidates(setup.robot, setup.scenario, ik_key, t, anchors, n_ik_starts, setup.ik)
-        st = charge(setup, st, ik_steps=n_ik_starts * (setup.ik_steps + 1))
+        st = charge(setup, st, ik_steps=n_ik_starts * (setup.ik.n_steps + 1))
         if not cands.shape[0]:
             continue
         act, clear, _, _ = eval_points(setup.robot, setup.padded, cands)
@@ -83,7 +83,7 @@ def anchor_box(setup: Setup, st: Search, anchors: list):
     ok_box, _, _, rch_box, st = try_slab(setup, st, a_lb, a_ub)
     ok = anchors_ok and ok_box and np.all(reached | rch_box)
     c = None
-    if ok and setup.n_final:
+    if ok and setup.final.n_samples:
         c, st = final_check(setup, st, a_lb, a_ub)
         ok = passes(c)
     return bool(ok), a_lb, a_ub, c, st

@@ -29,16 +29,11 @@ class Setup(NamedTuple):
     n_pgd: int
     test_work: dict  # the work of one slab test (WORK units)
     test_cost: int  # its cost in evaluation equivalents
-    n_final: int
-    final_starts: int
-    final_pgd_steps: int
-    final_corners: bool
     final_cost: int  # the most one final check costs (evaluation equivalents)
     final_reserve: int
     budget: int  # n_check_budget (the default priced by _setup)
     costs: dict | str  # CHECKS, EVALUATION_COSTS or the caller's
-    ik_steps: int
-    final: CertifyOptions  # the final checks' options (n_final... above are its fields)
+    final: CertifyOptions  # the final checks (n_samples 0: none)
     ik: IKOptions  # the anchors' IK
 
 
@@ -88,8 +83,8 @@ def passes(c) -> bool:
 def final_check(setup: Setup, st: Search, b_lb, b_ub):
     """A small :func:`certify_box` of ``[b_lb, b_ub]``: (certificate, state)."""
     c = certify_box(host_fold_in(setup.key, st.draws), setup.robot, setup.scenario, (b_lb, b_ub),
-                    options=setup.final._replace(block_size=max(setup.n_final, 1)))
-    starts = c.n_gradient // (setup.final_pgd_steps + 1)  # certify_box counts steps + 1 per start
+                    options=setup.final._replace(block_size=max(setup.final.n_samples, 1)))
+    starts = c.n_gradient // (setup.final.n_pgd_steps + 1)  # certify_box counts steps + 1 per start
     # the gradient search's value-and-gradients; its last points' values and their
     # forces (certify_box evaluates both) beside the samples and the points
     st = charge(setup, st, checks=dict(final=c.n_samples + c.n_points + c.n_gradient),
