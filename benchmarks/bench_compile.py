@@ -218,11 +218,13 @@ def build(name: str, size: str, tree: str, box):
     if name == "check_inclusion":
         return lambda: p.check_inclusion(key, robot, scenario, (lb, ub), n_check=S["inclusion_samples"]), None
     if name == "alg1_anchored":
-        return lambda: p.find_feasible_box(key, robot, scenario, n_trials=S["alg1"][0], n_check=S["alg1"][1],
-                                           mode="anchored"), None
+        kw = dict(n_trials=S["alg1"][0], n_check=S["alg1"][1], mode="anchored")
+        kw = dict(options=p.FindBoxOptions(**kw)) if hasattr(p, "FindBoxOptions") else kw  # older trees: keywords
+        return lambda: p.find_feasible_box(key, robot, scenario, **kw), None
     if name == "constrained_ik":
         rng = np.random.default_rng(0)
-        lo, hi = np.asarray(scenario.q_lower), np.asarray(scenario.q_upper)
+        lims = (scenario.lower, scenario.upper) if hasattr(scenario, "lower") else (scenario.q_lower, scenario.q_upper)
+        lo, hi = (np.asarray(x) for x in lims)  # the second form: trees before Scenario.lower
         t = np.asarray(scenario.targets)[0]
         x, q0 = (jnp.asarray(rng.uniform(a, b, (S["ik"], a.size))) for a, b in ((t[0], t[1]), (lo, hi)))
         return lambda: p.constrained_ik(robot, (jnp.asarray(lo), jnp.asarray(hi)), x, q0), None
@@ -309,7 +311,8 @@ def child(args) -> None:
         res, fig = measure(fn, mon, int(args.runs))
         out.update(fig, result=summary(res))
         if args.child == "grow_box" and res.status == "found":
-            out["box"] = [list(map(float, res.q_lb)), list(map(float, res.q_ub))]
+            lb, ub = res.box if isinstance(getattr(res, "box", None), tuple) else (res.q_lb, res.q_ub)  # older trees
+            out["box"] = [list(map(float, lb)), list(map(float, ub))]
         if forward is not None:
             out["forward"] = measure(forward, mon, int(args.runs))[1]
         y1, y2 = out.pop("yardstick_before"), measure(yard2, mon)[1]

@@ -84,7 +84,7 @@ import numpy_fast as nfast  # noqa: E402
 import numpy_feasible as nf  # noqa: E402
 from _report import Report, machine, machine_line  # noqa: E402
 
-from pccjax import (Box, check_inclusion, config_margins, find_feasible_box, is_feasible, make_scenario,  # noqa: E402
+from pccjax import (Box, FindBoxOptions, check_inclusion, config_margins, find_feasible_box, is_feasible, make_scenario,  # noqa: E402
                     paper_robot)
 from pccjax._src.feasibility.sampling import check_sample, key_data  # noqa: E402
 from pccjax._src.feasibility.scenario_file import load_scenario  # noqa: E402
@@ -170,7 +170,7 @@ def ref_kwargs(robot, sc):
     return dict(
         rest_length=np.asarray(robot.rest_length), mass=np.asarray(robot.mass),
         k_bend=np.asarray(robot.bend_stiffness), k_axial=np.asarray(robot.axial_stiffness),
-        delta=np.asarray(robot.delta), q_lower=np.asarray(sc.q_lower), q_upper=np.asarray(sc.q_upper),
+        delta=np.asarray(robot.delta), lower=np.asarray(sc.lower), upper=np.asarray(sc.upper),
         obstacles=[(b[0], b[1]) for b in np.asarray(sc.obstacles)],
         spheres=[(c, r) for c, r in zip(np.asarray(sc.sphere_centers), np.asarray(sc.sphere_radii))],
         targets=[(b[0], b[1]) for b in np.asarray(sc.targets)],
@@ -237,9 +237,9 @@ import json
 import jax
 jax.config.update("jax_enable_x64", True)
 from pccjax._src.feasibility.scenario_file import load_scenario
-from pccjax import find_feasible_box
+from pccjax import FindBoxOptions, find_feasible_box
 robot, sc = load_scenario("experiments/scenarios/free_straight.toml")
-r = find_feasible_box(jax.random.PRNGKey(0), robot, sc, n_trials={n_trials}, n_check={n_check}, mode="anchored", progress=False)
+r = find_feasible_box(jax.random.PRNGKey(0), robot, sc, options=FindBoxOptions(n_trials={n_trials}, n_check={n_check}, mode="anchored"), progress=False)
 print(json.dumps(dict(status=r.status, n_evaluated=r.n_evaluated, maxrss_mb=peak_mb())))
 """
 
@@ -442,8 +442,7 @@ def main(argv=None):
         for mode in ("paper", "anchored"):
             if mode == "anchored" and scen.n_target_configurations == 0:
                 continue
-            f = lambda: find_feasible_box(jax.random.PRNGKey(1), rob, scen, n_trials=1000, n_check=1000,
-                                          mode=mode, progress=False)
+            f = lambda: find_feasible_box(jax.random.PRNGKey(1), rob, scen, options=FindBoxOptions(n_trials=1000, n_check=1000, mode=mode), progress=False)
             res, t1 = timed(f)
             res, t2 = timed(f)
             compiles.append(t1 - t2)

@@ -77,7 +77,7 @@ def _inputs(robot, batch):
     import numpy as np
 
     rng = np.random.default_rng(0)
-    q = rng.uniform(np.asarray(robot.q_lower), np.asarray(robot.q_upper), (batch, 3 * robot.n_segments))
+    q = rng.uniform(np.asarray(robot.lower), np.asarray(robot.upper), (batch, 3 * robot.n_segments))
     return q, rng.normal(size=q.shape), rng.normal(size=q.shape)
 
 

@@ -76,7 +76,7 @@ import numpy as np  # noqa: E402
 from _report import Report, machine, machine_line  # noqa: E402
 
 import pccjax as p  # noqa: E402
-from pccjax import CertifyOptions, IKOptions, certify_box, find_feasible_box, grow_box, tip_workspace, voxel_volume  # noqa: E402
+from pccjax import CertifyOptions, FindBoxOptions, IKOptions, certify_box, find_feasible_box, grow_box, tip_workspace, voxel_volume  # noqa: E402
 from pccjax._src.feasibility.budget import EVALUATION_COSTS  # noqa: E402
 from pccjax._src.feasibility.grow import grow_prices  # noqa: E402
 from pccjax._src.feasibility.grow_options import GrowOptions  # noqa: E402
@@ -143,7 +143,7 @@ def measure_costs(robot, scenario, batch: int = 1024, repeats: int = 5, ik_steps
     from pccjax._src.feasibility.sampling import key_data
 
     ps = padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=robot.dtype), scenario))
-    lo, hi = np.asarray(scenario.q_lower, np.float64), np.asarray(scenario.q_upper, np.float64)
+    lo, hi = np.asarray(scenario.lower, np.float64), np.asarray(scenario.upper, np.float64)
     rng = np.random.default_rng(0)
     q = jnp.asarray(lo + (hi - lo) * rng.uniform(size=(batch, lo.size)))
     fam = jnp.asarray(np.arange(batch) % 2, dtype=jnp.int32)
@@ -194,7 +194,7 @@ def _timed(fn, warm: bool):
     t = time.perf_counter()
     r2 = fn()
     second = time.perf_counter() - t
-    assert np.array_equal(np.asarray(r.q_lb), np.asarray(r2.q_lb), equal_nan=True), "not deterministic"
+    assert np.array_equal(np.asarray(r.box.lower), np.asarray(r2.box.lower), equal_nan=True), "not deterministic"
     return r2, cold, second
 
 
@@ -235,17 +235,17 @@ def assess(key, robot, scenario, row: dict, lb, ub, args):
     row.update(certified=bool(c.certified), min_margin=float(c.min_margin), n_violating=int(c.n_violating),
                singular_inside=bool(c.singular_inside), volume_m3=voxel_volume(tips, VOXEL),
                objective_phi=_phi_objective(lb, ub), assess_s=time.perf_counter() - t,
-               q_lb=np.asarray(lb).tolist(), q_ub=np.asarray(ub).tolist())
+               lower=np.asarray(lb).tolist(), upper=np.asarray(ub).tolist())
 
 
 def run_alg1(key, robot, scenario, mode, trials, checks, args):
-    fn = lambda: find_feasible_box(key, robot, scenario, n_trials=trials, n_check=checks, mode=mode, progress=False)
+    fn = lambda: find_feasible_box(key, robot, scenario, options=FindBoxOptions(n_trials=trials, n_check=checks, mode=mode), progress=False)
     r, cold, warm = _timed(fn, args.warm)
     row = dict(method=f"alg1_{mode}", status=str(r.status), found=r.status == "found", objective=float(r.objective),
                n_evaluated=int(r.n_evaluated), counts={"samples": int(r.n_evaluated)},
                nominal_checks=int(r.n_checked) * checks, wall_s=warm if warm is not None else cold, cold_s=cold)
     if row["found"]:
-        assess(key, robot, scenario, row, r.q_lb, r.q_ub, args)
+        assess(key, robot, scenario, row, r.box.lower, r.box.upper, args)
     return row
 
 
@@ -264,7 +264,7 @@ def run_grow(key, robot, scenario, budget, args):
                n_tests=int(g.n_checked), n_repairs=int(g.n_repairs), wall_s=warm if warm is not None else cold,
                cold_s=cold, options=_options_record(opts))
     if row["found"]:
-        assess(key, robot, scenario, row, g.q_lb, g.q_ub, args)
+        assess(key, robot, scenario, row, g.box.lower, g.box.upper, args)
     return row
 
 

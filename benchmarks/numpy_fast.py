@@ -124,8 +124,8 @@ class FeasibleModel(NamedTuple):
     sphere_centers: np.ndarray  # (n_sph, 3)
     sphere_radii: np.ndarray  # (n_sph,)
     targets: np.ndarray  # (n_t, 2, 3)
-    q_lower: np.ndarray  # (3n,)
-    q_upper: np.ndarray
+    lower: np.ndarray  # (3n,)
+    upper: np.ndarray
 
 
 def feasible_model(robot, scenario) -> FeasibleModel:
@@ -140,7 +140,7 @@ def feasible_model(robot, scenario) -> FeasibleModel:
         f(robot.delta), force, robot.actuation == "vacuum", f(robot.gravity),
         f(scenario.obstacles).reshape(-1, 2, 3), f(scenario.sphere_centers).reshape(-1, 3),
         f(scenario.sphere_radii).reshape(-1), f(scenario.targets).reshape(-1, 2, 3),
-        f(scenario.q_lower), f(scenario.q_upper),
+        f(scenario.lower), f(scenario.upper),
     )
 
 
@@ -262,7 +262,7 @@ def _margins_chunk(q, mdl: FeasibleModel):
     tip = pts[-1]
     target = (np.stack([-_signed_distance(tip[0], tip[1], tip[2], box) for box in mdl.targets], 1)
               if len(mdl.targets) else np.zeros((B, 0)))
-    limits = np.minimum(q - mdl.q_lower, mdl.q_upper - q)
+    limits = np.minimum(q - mdl.lower, mdl.upper - q)
     return dict(actuation=actuation, clearance=clearance, target=target, limits=limits, max_force=max_force)
 
 
@@ -292,14 +292,14 @@ def verdicts(q, mdl: FeasibleModel, chunk: int = CHUNK):
     return tuple(np.concatenate([pt[i] for pt in parts]) for i in range(4))
 
 
-def inclusion(q, mdl: FeasibleModel, q_lb, q_ub, target_configurations=(), chunk: int = CHUNK) -> dict:
-    """The fields of :class:`pccjax.Inclusion` (Alg. 2) for the box ``[q_lb, q_ub]``
+def inclusion(q, mdl: FeasibleModel, lower, upper, target_configurations=(), chunk: int = CHUNK) -> dict:
+    """The fields of :class:`pccjax.Inclusion` (Alg. 2) for the box ``[lower, upper]``
     evaluated on the samples q (B, 3n)."""
-    q_lb, q_ub = np.asarray(q_lb, np.float64), np.asarray(q_ub, np.float64)
+    lower, upper = np.asarray(lower, np.float64), np.asarray(upper, np.float64)
     feasible, reached, worst, force = verdicts(q, mdl, chunk)
-    qt = np.asarray(target_configurations, np.float64).reshape(-1, q_lb.shape[0])
-    contains = bool(np.all((qt >= q_lb) & (qt <= q_ub)))
-    within = bool(np.all((q_lb >= mdl.q_lower) & (q_ub <= mdl.q_upper) & (q_lb <= q_ub)))
+    qt = np.asarray(target_configurations, np.float64).reshape(-1, lower.shape[0])
+    contains = bool(np.all((qt >= lower) & (qt <= upper)))
+    within = bool(np.all((lower >= mdl.lower) & (upper <= mdl.upper) & (lower <= upper)))
     reached_any = reached.any(0)
     all_feasible = bool(feasible.all())
     return dict(included=all_feasible and bool(reached_any.all()) and contains and within,

@@ -114,7 +114,7 @@ def dense_clearance(key, robot, scenario, box, size: str, *, radius: float, num:
                     extra=None) -> dict:
     """What the check points can miss: the dense-backbone clearance of a box.
 
-    Over ``DENSE_SAMPLES[size]`` uniform samples of ``box`` (a ``(q_lb, q_ub)`` pair),
+    Over ``DENSE_SAMPLES[size]`` uniform samples of ``box`` (a ``(lower, upper)`` pair),
     its corners, face centres, centre and aligned points (:func:`pccjax.box_points`,
     :func:`pccjax.aligned_points`) and the configurations ``extra`` (k, 3n) if given (e.g.
     a certification's violating configuration): the smallest signed distance of ``num`` backbone points

@@ -134,12 +134,12 @@ def task(name: str, size: str, seed: int, profile: str, clearance: str = "points
     robot, scenario, res = task_box(name, size, seed, clearance)
     if res.status != "found":
         return {"status": res.status, "box": None}
-    box = (np.asarray(res.q_lb), np.asarray(res.q_ub))
+    box = (np.asarray(res.box.lower), np.asarray(res.box.upper))
     targets = TASK_TARGETS[name](robot, scenario, box)
     q_start = np.asarray(scenario.target_configurations)[0]
     out = track(robot, scenario, box, targets, q_start, profile=profile, size=size)
     out["status"] = "ok"
-    out["box"] = {"q_lb": box[0].tolist(), "q_ub": box[1].tolist(), "objective": float(res.objective),
+    out["box"] = {"lower": box[0].tolist(), "upper": box[1].tolist(), "objective": float(res.objective),
                   "n_checked": int(res.n_checked), "n_evaluated": int(res.n_evaluated),
                   "budget": int(_common.GROW_BUDGET[size])}
     out["robot"], out["scenario"] = robot, scenario

@@ -37,7 +37,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
 
     import pccjax as p
     from pccjax import plotting
-    from pccjax import find_feasible_box
+    from pccjax import FindBoxOptions, find_feasible_box
     from pccjax import cut_violations, grow_box
     from pccjax import tip_workspace, voxel_volume
 
@@ -45,7 +45,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     mode = "anchored" if np.asarray(scenario.target_configurations).shape[0] else "paper"
     k_box, k_cert, k_ws, k_grow = jax.random.split(key, 4)
     with _common.Stopwatch() as sw:
-        alg1 = find_feasible_box(k_box, robot, scenario, n_trials=b["n_trials"], n_check=b["n_check"], mode=mode)
+        alg1 = find_feasible_box(k_box, robot, scenario, options=FindBoxOptions(n_trials=b["n_trials"], n_check=b["n_check"], mode=mode))
     grow_options = _common.grow_options(size)
     budget = grow_options.n_check_budget
     with _common.Stopwatch() as sw_grow:
@@ -63,7 +63,7 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
                    key=lambda c: -float(c[0].objective))
     tried = []
     for r, name in found:
-        tried.append((r, name, certify(robot, scenario, (r.q_lb, r.q_ub), k_cert, b["n_certify"],
+        tried.append((r, name, certify(robot, scenario, r.box, k_cert, b["n_certify"],
                                        block_size=_common.CERTIFY_BLOCK[size])))
         if tried[-1][2]["certified"]:
             break
@@ -82,11 +82,11 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
             return c, bad, cut + 1
 
         lb, ub, c, m["repairs"], _ = cut_violations(
-            robot, scenario, grown, (grown.anchor_lb, grown.anchor_ub), check,
+            robot, scenario, grown, grown.anchor_box, check,
             graded(next(c for g, n, c in tried if n == "grow")), max_cuts=MAX_REPAIRS, carry=1)
         if c["certified"]:
             d = ub - lb
-            chosen = (grown._replace(q_lb=lb, q_ub=ub, objective=float(0.5 * d @ d)), "grow, repaired", c)
+            chosen = (grown._replace(box=p.Box(lb, ub), objective=float(0.5 * d @ d)), "grow, repaired", c)
             tried.append(chosen)
     res, m["method"], cert = chosen
     m["rejected"] = [{"method": n, "objective": float(r.objective), "min_margin": c["min_margin"]}
@@ -96,17 +96,17 @@ def solve(robot, scenario, key, size, *, title, out: Path, figure: str):
     plotting.draw_scenario(ax, scenario)
     pts = [np.asarray(p.backbone(robot, jnp.zeros(3 * robot.n_segments)))]
     if res.status == "found":
-        m.update(q_lb=np.asarray(res.q_lb).tolist(), q_ub=np.asarray(res.q_ub).tolist(),
+        m.update(lower=np.asarray(res.box.lower).tolist(), upper=np.asarray(res.box.upper).tolist(),
                  objective=float(res.objective))
         m["certification"] = cert
-        tips = np.asarray(tip_workspace(k_ws, robot, (res.q_lb, res.q_ub), n_samples=b["n_workspace"]))
+        tips = np.asarray(tip_workspace(k_ws, robot, res.box, n_samples=b["n_workspace"]))
         m["workspace_volume_m3"] = voxel_volume(tips)
         plotting.draw_points(ax, tips, s=0.5, alpha=0.1)
         pts.append(tips)
-        for q in (res.q_lb, res.q_ub, 0.5 * (res.q_lb + res.q_ub)):
+        for q in (res.box.lower, res.box.upper, 0.5 * (res.box.lower + res.box.upper)):
             pts.append(plotting.draw_robot(ax, robot, q, color="0.3", lw=1.2))
     else:
-        m.update(q_lb=None, q_ub=None, objective=None, certification=None, workspace_volume_m3=0.0)
+        m.update(lower=None, upper=None, objective=None, certification=None, workspace_volume_m3=0.0)
     for lo, hi in np.asarray(scenario.obstacles).reshape(-1, 2, 3):
         pts.append(np.array([lo, hi]))
     for lo, hi in np.asarray(scenario.targets).reshape(-1, 2, 3):
@@ -168,10 +168,11 @@ def certify_file(path: Path, box_file: Path, out: Path, *, seed: int = 0, n_samp
     robot, scenario = load_scenario(path)
     try:
         data = json.loads(Path(box_file).read_text())
-        box = (np.asarray(data["q_lb"], float), np.asarray(data["q_ub"], float))
+        keys = ("lower", "upper") if "lower" in data else ("q_lb", "q_ub")  # q_lb/q_ub: files of pccjax < 0.2
+        box = tuple(np.asarray(data[k], float) for k in keys)
     except (json.JSONDecodeError, KeyError, TypeError, ValueError) as e:
-        raise ValueError(f"--box {box_file}: expected a metrics.json with numeric q_lb and q_ub ({e})") from None
+        raise ValueError(f"--box {box_file}: expected a metrics.json with numeric lower and upper ({e})") from None
     m = certify(robot, scenario, box, jax.random.PRNGKey(seed), n_samples)
-    metrics = {"scenario": str(path), "box_file": str(box_file), "q_lb": box[0].tolist(), "q_ub": box[1].tolist(), **m}
+    metrics = {"scenario": str(path), "box_file": str(box_file), "lower": box[0].tolist(), "upper": box[1].tolist(), **m}
     _common.write_metrics(out, metrics)
     return metrics

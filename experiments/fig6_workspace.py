@@ -51,8 +51,8 @@ def _box_dict(res):
     found = res.status == "found"
     return {
         "status": res.status,
-        "q_lb": np.asarray(res.q_lb).tolist() if found else None,
-        "q_ub": np.asarray(res.q_ub).tolist() if found else None,
+        "lower": np.asarray(res.box.lower).tolist() if found else None,
+        "upper": np.asarray(res.box.upper).tolist() if found else None,
         "objective": float(res.objective) if found else None,
         "n_checked": int(res.n_checked),
         "n_accepted": int(res.n_accepted),
@@ -65,7 +65,7 @@ def _feasible_fraction(key, robot, scenario, n):
     import jax
     import jax.numpy as jnp
 
-    lo, hi = scenario.q_lower, scenario.q_upper
+    lo, hi = scenario.lower, scenario.upper
     q = lo[None, :] + jax.random.uniform(key, (n, lo.shape[0]), dtype=lo.dtype) * (hi - lo)[None, :]
     mm, _ = _common.sample_margins()(robot, scenario, q)  # one executable for the three robots
     return float(jnp.mean(mm >= 0)), np.asarray(q[jnp.argmax(mm)]), float(jnp.max(mm))
@@ -91,7 +91,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
 
     import pccjax as p
     from pccjax import plotting
-    from pccjax import config_margins, find_feasible_box
+    from pccjax import FindBoxOptions, config_margins, find_feasible_box
     from pccjax import make_scenario
     from pccjax import grow_box
     from pccjax import tip_workspace, voxel_volume
@@ -120,8 +120,9 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         case["feasible_fraction_of_limits"] = {"fraction": ok, "n_samples": n_f}
         for mode in ("paper", "anchored"):
             with _common.Stopwatch() as sw:
+                opts = FindBoxOptions(n_trials=budget["n_trials"], n_check=budget["n_check"], mode=mode)
                 res = find_feasible_box(jax.random.fold_in(key, 2 * i + (mode == "anchored")), robot, scenario,
-                                        n_trials=budget["n_trials"], n_check=budget["n_check"], mode=mode)
+                                        options=opts)
             case[mode] = {**_box_dict(res), "wall_time_s": sw.seconds}
             _common.progress(f"  {label} {mode}: {res.status}, objective {case[mode]['objective']}, {sw.seconds:.1f} s")
         grow_options = _common.grow_options(size)
@@ -146,10 +147,10 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         case["best"] = next(k for k in ("grow", "anchored", "paper", "grow_without_target_configuration")
                             if case.get(k) is best)
         if best["status"] == "found":
-            tips = np.asarray(tip_workspace(jax.random.fold_in(key, 100 + i), robot, (jnp.asarray(best["q_lb"]), jnp.asarray(best["q_ub"])), n_samples=budget["n_workspace"]))
+            tips = np.asarray(tip_workspace(jax.random.fold_in(key, 100 + i), robot, (jnp.asarray(best["lower"]), jnp.asarray(best["upper"])), n_samples=budget["n_workspace"]))
             case["workspace_volume_m3"] = voxel_volume(tips, VOXEL)
             case["workspace_extent_m"] = {"min": tips.min(0).tolist(), "max": tips.max(0).tolist()}
-            case["theta_range_rad"] = np.stack([best["q_lb"], best["q_ub"]]).reshape(2, -1, 3)[:, :, 1].T.tolist()
+            case["theta_range_rad"] = np.stack([best["lower"], best["upper"]]).reshape(2, -1, 3)[:, :, 1].T.tolist()
         else:
             tips = np.zeros((0, 3))
             case["workspace_volume_m3"] = 0.0
@@ -184,7 +185,7 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         plotting.draw_robot(ax, robot, jnp.asarray(q_t))
         pts = [np.asarray(p.backbone(robot, jnp.asarray(q_t)))]
         if best["status"] == "found":
-            for q in (best["q_ub"], 0.5 * (np.asarray(best["q_lb"]) + np.asarray(best["q_ub"]))):
+            for q in (best["upper"], 0.5 * (np.asarray(best["lower"]) + np.asarray(best["upper"]))):
                 pts.append(plotting.draw_robot(ax, robot, jnp.asarray(q), color="0.4", lw=1.0))
         plotting.set_equal_3d(ax, np.concatenate([tips.reshape(-1, 3)] + pts))
         vol = metrics["cases"][label]["workspace_volume_m3"]

@@ -57,8 +57,8 @@ def run(out: Path, *, seed: int = 0, size: str = "full", body: bool | None = Non
 
         def dense(mm):
             bad = (mm["certification"] or {}).get("violating_configuration")
-            return None if mm["q_lb"] is None else _common.dense_clearance(
-                jax.random.fold_in(key, 100 + i), robot_b, scenario, (mm["q_lb"], mm["q_ub"]), size, radius=radius,
+            return None if mm["lower"] is None else _common.dense_clearance(
+                jax.random.fold_in(key, 100 + i), robot_b, scenario, (mm["lower"], mm["upper"]), size, radius=radius,
                 extra=None if bad is None else [bad])
 
         m["dense_clearance"] = dense(m)
@@ -89,10 +89,10 @@ def run(out: Path, *, seed: int = 0, size: str = "full", body: bool | None = Non
         metrics["claims"].update({
             "certified body-mode boxes: dense tube clearance >= 0": all(
                 (_dense(mb) is None or _dense(mb) >= 0) for mb in body_m["scenarios"].values()
-                if mb["q_lb"] is not None and mb["certification"]["certified"]),
+                if mb["lower"] is not None and mb["certification"]["certified"]),
             "body-mode boxes not certified": [
                 name for name, mb in body_m["scenarios"].items()
-                if mb["q_lb"] is not None and not mb["certification"]["certified"]],
+                if mb["lower"] is not None and not mb["certification"]["certified"]],
         })
     metrics["body_mode"] = body_m
     metrics["status"] = "ok" if all(m["status"] == "found" for m in metrics["scenarios"].values()) \

@@ -56,7 +56,7 @@ def _box_dense(res, size, seed):
     robot = _common.body_robot(res["robot"])
     radius = float(np.max(np.asarray(robot.radius)))
     return _common.dense_clearance(jax.random.fold_in(jax.random.PRNGKey(seed), 900), robot, res["scenario"],
-                                   (res["box"]["q_lb"], res["box"]["q_ub"]), size, radius=radius)
+                                   (res["box"]["lower"], res["box"]["upper"]), size, radius=radius)
 
 
 def _clearance_claims(res, metrics, out, body_runs=True):

@@ -55,7 +55,7 @@ def uniform_limits(key, scenario, n):
     """``n`` uniform samples (n, 3n) of the scenario's limits (as Fig. 6 draws them)."""
     import jax
 
-    lo, hi = scenario.q_lower, scenario.q_upper
+    lo, hi = scenario.lower, scenario.upper
     return lo[None, :] + jax.random.uniform(key, (n, lo.shape[0]), dtype=lo.dtype) * (hi - lo)[None, :]
 
 
@@ -72,7 +72,7 @@ def bounded_box(keys, robot, q_t, size, anchor=None, *, label=""):
     from the feasible configuration ``anchor`` (3n,) without it (None: no box).
 
     keys: (grow, fallback grow, certify, workspace). Returns the metrics dict; ``box``
-    holds ``(q_lb, q_ub)`` or None."""
+    holds ``(lower, upper)`` or None."""
     import jax.numpy as jnp
 
     from pccjax import CertifyOptions, certify_box, grow_box
@@ -99,7 +99,7 @@ def bounded_box(keys, robot, q_t, size, anchor=None, *, label=""):
                    workspace_volume_m3=0.0, wall_time_s=sw.seconds)
         _common.progress(f"  {label}: {out['method']}, {res.status}")
         return out
-    lb, ub = np.asarray(res.q_lb), np.asarray(res.q_ub)
+    lb, ub = np.asarray(res.box.lower), np.asarray(res.box.upper)
     with _common.Stopwatch() as sw_c:
         c = certify_box(
             k_cert,
@@ -111,7 +111,7 @@ def bounded_box(keys, robot, q_t, size, anchor=None, *, label=""):
     tips = np.asarray(tip_workspace(k_ws, robot, (jnp.asarray(lb), jnp.asarray(ub)), n_samples=b["n_workspace"]))
     theta = np.stack([lb, ub]).reshape(2, -1, 3)[:, :, 1]
     out.update(
-        box={"q_lb": lb.tolist(), "q_ub": ub.tolist()}, objective=float(res.objective),
+        box={"lower": lb.tolist(), "upper": ub.tolist()}, objective=float(res.objective),
         theta_range_rad=theta.T.tolist(),
         max_force_N=float(res.max_force),
         certified=bool(c.certified),

@@ -31,7 +31,7 @@ import numpy as np
 
 import pccjax as p
 from pccjax import plotting
-from pccjax import (CertifyOptions, certify_box, config_margins, find_feasible_box, grow_box, is_feasible,
+from pccjax import (CertifyOptions, FindBoxOptions, certify_box, config_margins, find_feasible_box, grow_box, is_feasible,
                     make_scenario, tip_workspace, voxel_volume)
 
 SMALL = os.environ.get("PCCJAX_NOTEBOOK_SIZE", "full") == "small"
@@ -71,13 +71,13 @@ print("straight pose feasible:", bool(is_feasible(m)))
 # %%
 key = jax.random.PRNGKey(0)
 for mode in ("paper", "anchored"):
-    alg1 = find_feasible_box(key, robot, scenario, n_trials=N_TRIALS, n_check=N_CHECK, mode=mode)
+    alg1 = find_feasible_box(key, robot, scenario, options=FindBoxOptions(n_trials=N_TRIALS, n_check=N_CHECK, mode=mode))
     print(mode, alg1.status, "objective", alg1.objective, "configurations evaluated", alg1.n_evaluated)
 res = grow_box(key, robot, scenario, options=GROW)
 print("grow", res.status, "objective", res.objective, "configurations evaluated", res.n_evaluated)
 if alg1.objective > res.objective:
     res = alg1
-box = (res.q_lb, res.q_ub)
+box = res.box
 
 # %% [markdown]
 # Certification: fresh samples, corners, face centres, and a projected-gradient

@@ -73,6 +73,7 @@ from pccjax._src.feasibility.margins import targets_reached as targets_reached
 from pccjax._src.feasibility.inclusion import Inclusion as Inclusion
 from pccjax._src.feasibility.inclusion import check_inclusion as check_inclusion
 from pccjax._src.feasibility.find_box import BoxResult as BoxResult
+from pccjax._src.feasibility.find_box import FindBoxOptions as FindBoxOptions
 from pccjax._src.feasibility.find_box import find_feasible_box as find_feasible_box
 from pccjax._src.feasibility.find_box import trial_box as trial_box
 from pccjax._src.feasibility.sampling import aligned_points as aligned_points
@@ -103,7 +104,7 @@ from pccjax._src.planning.trajectories import waypoint_trajectory as waypoint_tr
 
 from pccjax import identification as identification  # noqa: E402
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = [
     "Box",
@@ -114,6 +115,7 @@ __all__ = [
     "CertifyOptions",
     "ConstantForces",
     "ControlInfo",
+    "FindBoxOptions",
     "Gains",
     "GrowOptions",
     "GrowResult",

@@ -292,8 +292,8 @@ def robots(draw, n_segments=st.integers(1, 4), actuation=st.just("vacuum"), grav
         force_bound=force_bound,
         radius=radius,
         gravity=g,
-        q_lower=seg_lo,
-        q_upper=seg_hi,
+        lower=seg_lo,
+        upper=seg_hi,
         actuation=draw(actuation),
     )
 

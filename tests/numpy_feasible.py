@@ -42,7 +42,7 @@ def required_force(w, D):
     return np.maximum(np.maximum(ax, ay), (ax + ay - D * tz) / 4) / D
 
 
-def margins(q, *, rest_length, mass, k_bend, k_axial, delta, q_lower, q_upper,
+def margins(q, *, rest_length, mass, k_bend, k_axial, delta, lower, upper,
             obstacles=(), spheres=(), targets=(), g=(0.0, 0.0, -9.81),
             variant="curvature", force_bound=None, singular_force=1e4,
             clearance="points", body_points=16, radius=None):
@@ -118,7 +118,7 @@ def margins(q, *, rest_length, mass, k_bend, k_axial, delta, q_lower, q_upper,
     tip = pts[:, -1]
     tgt = [-box_signed_distance(tip, lo, hi) for lo, hi in targets]
     target = np.stack(tgt, axis=1) if tgt else np.zeros((B, 0))
-    limits = np.minimum(q - np.asarray(q_lower), np.asarray(q_upper) - q)
+    limits = np.minimum(q - np.asarray(lower), np.asarray(upper) - q)
     return dict(actuation=act, clearance=clear, target=target, limits=limits, max_force=need)
 
 

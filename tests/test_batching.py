@@ -16,7 +16,7 @@ import pccjax as p
 def test_batched_equals_vmap_with_padding_and_chunks():
     robot = p.paper_robot()
     rng = np.random.default_rng(0)
-    q = jnp.asarray(rng.uniform(robot.q_lower, robot.q_upper, (1001, 9)))
+    q = jnp.asarray(rng.uniform(robot.lower, robot.upper, (1001, 9)))
     f = lambda r, x: (p.tip_position(r, x), p.gravity_vector(r, x))
     got = p.batched(f, in_axes=(None, 0), chunk_size=64)(robot, q)
     want = jax.vmap(f, in_axes=(None, 0))(robot, q)
@@ -41,7 +41,7 @@ def test_two_host_devices_give_the_same_result():
         import pccjax as p
         assert len(jax.devices()) == 2, jax.devices()
         robot = p.paper_robot()
-        q = np.random.default_rng(0).uniform(robot.q_lower, robot.q_upper, (999, 9))
+        q = np.random.default_rng(0).uniform(robot.lower, robot.upper, (999, 9))
         out = p.batched(lambda r, x: p.mass_matrix(r, x), in_axes=(None, 0), chunk_size=128)(robot, q)
         np.save("OUT", np.asarray(out))
         """
@@ -52,6 +52,6 @@ def test_two_host_devices_give_the_same_result():
     two = np.load(out)
     os.unlink(out)
     robot = p.paper_robot()
-    q = np.random.default_rng(0).uniform(robot.q_lower, robot.q_upper, (999, 9))
+    q = np.random.default_rng(0).uniform(robot.lower, robot.upper, (999, 9))
     one = jax.vmap(lambda x: p.mass_matrix(robot, x))(jnp.asarray(q))
     np.testing.assert_allclose(two, one, rtol=0, atol=1e-13)

@@ -33,7 +33,7 @@ def _configurations(robot, n, seed):
     segment on both sides of the singular band's edge below theta = pi (the second
     segment of BAND_Q, inside the vacuum cone from theta = 2.8 up to pi)."""
     rng = np.random.default_rng(seed)
-    lo, hi = np.asarray(robot.q_lower), np.asarray(robot.q_upper)
+    lo, hi = np.asarray(robot.lower), np.asarray(robot.upper)
     q = rng.uniform(lo, hi, (n, lo.shape[0]))
     q[:10, 1::3] = 0.0
     q[10:40, 1::3] *= 10.0 ** rng.uniform(-9, -1, (30, 1))
@@ -119,7 +119,7 @@ def test_fast_dynamics_equal_library():
     mdl = nfast.dynamics_model(robot)
     rng = np.random.default_rng(2)
     q = _configurations(robot, 200, 2)
-    q[40:80] = rng.uniform(np.asarray(robot.q_lower), np.asarray(robot.q_upper), (40, 9))  # no band here
+    q[40:80] = rng.uniform(np.asarray(robot.lower), np.asarray(robot.upper), (40, 9))  # no band here
     q[0, 1::3] = 0.0  # straight in the paper's chart: phi rows dropped
     qd, tau = rng.normal(size=q.shape), rng.normal(size=q.shape)
     # one executable for all five (one compilation)

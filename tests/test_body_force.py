@@ -91,15 +91,15 @@ def test_body_bound_against_the_reference_and_dense_truth_boxes_and_spheres(radi
     robot = p.paper_robot(radius=radius)
     sc = p.make_scenario(robot, obstacles=OBSTACLES, spheres=SPHERES, clearance="body")
     rng = np.random.default_rng(3)
-    q = rng.uniform(robot.q_lower, robot.q_upper, (48, 9))
+    q = rng.uniform(robot.lower, robot.upper, (48, 9))
     q[0, 1::3] = 0.0
     q[1, 4] = math.pi
     got = jax.jit(jax.vmap(lambda x: p.config_margins(robot, sc, x)))(jnp.asarray(q))
     want = nf.margins(q, clearance="body", body_points=16, radius=radius, obstacles=OBSTACLES, spheres=SPHERES,
                       rest_length=np.asarray(robot.rest_length), mass=np.asarray(robot.mass),
                       k_bend=np.asarray(robot.bend_stiffness), k_axial=np.asarray(robot.axial_stiffness),
-                      delta=np.asarray(robot.delta), q_lower=np.asarray(robot.q_lower),
-                      q_upper=np.asarray(robot.q_upper))
+                      delta=np.asarray(robot.delta), lower=np.asarray(robot.lower),
+                      upper=np.asarray(robot.upper))
     np.testing.assert_allclose(got.clearance, want["clearance"], rtol=0, atol=1e-12)
     seg = got.clearance.min(axis=1)  # (B, n) over obstacles
     true = _dense_clearance(robot, q, OBSTACLES, SPHERES, count=400)
@@ -132,10 +132,10 @@ def test_a_box_found_in_body_mode_has_no_dense_violation():
     wall = [((0.08, -2.0, 0.0), (0.5, 2.0, 3.5))]
     qT = np.array([0.0, 0.0, -0.3] * 3)
     sc = p.make_scenario(robot, obstacles=wall, target_configurations=qT, clearance="body")
-    res = p.find_feasible_box(jax.random.key(0), robot, sc, n_trials=300, n_check=300, mode="anchored", anchor=qT)
+    res = p.find_feasible_box(jax.random.key(0), robot, sc, options=p.FindBoxOptions(n_trials=300, n_check=300, mode="anchored"), anchor=qT)
     assert res.status == p.Status.FOUND
-    qs = np.random.default_rng(0).uniform(res.q_lb, res.q_ub, (2000, 9))
-    corners = p.box_points((res.q_lb, res.q_ub))[: 2**9]
+    qs = np.random.default_rng(0).uniform(res.box.lower, res.box.upper, (2000, 9))
+    corners = p.box_points(res.box)[: 2**9]
     worst = _dense_clearance(robot, np.concatenate([qs, corners]), wall, [], count=200).min()
     assert 0 <= worst < 0.05
 
@@ -152,7 +152,7 @@ def test_max_force_is_the_force_the_allocation_needs():
     max_force is feasible and uses exactly max_force (1e-9); 0.1 % less is infeasible;
     the unbounded least-norm allocation uses at least as much."""
     rng = np.random.default_rng(5)
-    q = rng.uniform(ROBOT.q_lower, ROBOT.q_upper, (400, 9))
+    q = rng.uniform(ROBOT.lower, ROBOT.upper, (400, 9))
     sc = p.make_scenario(ROBOT)
     m = jax.vmap(lambda x: p.config_margins(ROBOT, sc, x))(jnp.asarray(q))
     ok = np.asarray((m.actuation >= 0).all(axis=1))
@@ -205,7 +205,7 @@ def test_finite_force_bound_decides_and_results_report_max_force():
     robot = p.paper_robot(force_bound=20.0)
     sc = p.make_scenario(robot)
     rng = np.random.default_rng(8)
-    q = rng.uniform(robot.q_lower, robot.q_upper, (2000, 9))
+    q = rng.uniform(robot.lower, robot.upper, (2000, 9))
     m = jax.jit(jax.vmap(lambda x: p.config_margins(robot, sc, x)))(jnp.asarray(q))
     feas = np.asarray(p.is_feasible(m))
     assert feas.any() and not feas.all()

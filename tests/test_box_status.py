@@ -1,5 +1,5 @@
 """The one Box type and the one Status vocabulary: every entry point that takes a box
-accepts a Box, a (q_lb, q_ub) pair and a result object, with the same answer; every
+accepts a Box, a (lower, upper) pair and a result object, with the same answer; every
 result reports a Status."""
 
 import json
@@ -19,17 +19,17 @@ LB, UB = np.array([0.0, 0.0, -0.3]), np.array([0.5, 0.3, -0.1])
 
 
 def test_as_box_accepts_every_form_and_rejects_bad_boxes():
-    res = p.GrowResult(LB, UB, 0.0, 0, 0, p.Status.FOUND, 0, LB, UB, 0)
+    res = p.GrowResult(p.Box(LB, UB), 0.0, 0, 0, p.Status.FOUND, 0, p.Box(LB, UB), 0)
     for form in (p.Box(LB, UB), (LB, UB), [LB, UB], res):
         b = as_box(form, ONE)
         assert isinstance(b, p.Box)
         np.testing.assert_array_equal(b.lower, LB)
-        np.testing.assert_array_equal(b.q_ub, UB)
-    with pytest.raises(ValueError, match=r"box: q_lb\[1\] = 0.3 is above q_ub\[1\] = 0.0"):
+        np.testing.assert_array_equal(b.upper, UB)
+    with pytest.raises(ValueError, match=r"box: lower\[1\] = 0.3 is above upper\[1\] = 0.0"):
         as_box((UB * 0 + [0, 0.3, 0], UB * 0), ONE)
-    with pytest.raises(ValueError, match="box: q_lb expected shape"):
+    with pytest.raises(ValueError, match="box: lower expected shape"):
         as_box((np.zeros(6), UB), ONE)
-    with pytest.raises(ValueError, match="box: q_ub contains NaN"):
+    with pytest.raises(ValueError, match="box: upper contains NaN"):
         as_box((LB, np.full(3, np.nan)), ONE)
     with pytest.raises(ValueError, match="expected a Box"):
         as_box(LB, ONE)
@@ -41,7 +41,7 @@ def test_as_box_accepts_every_form_and_rejects_bad_boxes():
 def test_every_box_entry_point_gives_the_same_answer_for_every_form():
     key = jax.random.key(0)
     pair = p.check_inclusion(key, ONE, SCEN, (LB, UB), n_check=256)
-    for form in (p.Box(LB, UB), p.BoxResult(LB, UB, 0.0, 1, 1, p.Status.FOUND, 1, 0)):
+    for form in (p.Box(LB, UB), p.BoxResult(p.Box(LB, UB), 0.0, 1, 1, p.Status.FOUND, 1, 0)):
         new = p.check_inclusion(key, ONE, SCEN, form, n_check=256)
         assert bool(new.included) == bool(pair.included)
         assert float(new.worst_margin) == float(pair.worst_margin)
@@ -68,7 +68,7 @@ def test_every_box_entry_point_gives_the_same_answer_for_every_form():
 
 
 def test_the_older_positional_box_forms_are_gone():
-    """(q_lb, q_ub[, count]) as separate positional arguments: a TypeError (the
+    """(lower, upper[, count]) as separate positional arguments: a TypeError (the
     README's migration note), never a silent other meaning."""
     key = jax.random.key(0)
     with pytest.raises(TypeError):
@@ -97,7 +97,7 @@ def test_status_vocabulary():
 
 def test_results_report_a_status():
     key = jax.random.key(1)
-    r = p.find_feasible_box(key, ONE, SCEN, n_trials=8, n_check=64, mode="anchored")
+    r = p.find_feasible_box(key, ONE, SCEN, options=p.FindBoxOptions(n_trials=8, n_check=64, mode="anchored"))
     assert isinstance(r.status, p.Status) and r.status in (p.Status.FOUND, p.Status.NO_CANDIDATE)
     c = p.certify_box(
         key,
@@ -120,9 +120,9 @@ def test_results_report_a_status():
 def test_results_carry_a_box():
     """BoxResult and GrowResult give their box as a pccjax.Box (and GrowResult its anchor box)."""
     lb, ub = np.array([0.0, 0.1, -0.3]), np.array([0.5, 0.2, -0.2])
-    r = p.BoxResult(lb, ub, 0.0, 1, 1, p.Status.FOUND, 10, 0)
+    r = p.BoxResult(p.Box(lb, ub), 0.0, 1, 1, p.Status.FOUND, 10, 0)
     assert isinstance(r.box, p.Box) and r.box.lower is lb and r.box.upper is ub
-    g = p.GrowResult(lb, ub, 0.0, 1, 1, p.Status.FOUND, 10, lb + 0.01, ub - 0.01, 0)
+    g = p.GrowResult(p.Box(lb, ub), 0.0, 1, 1, p.Status.FOUND, 10, p.Box(lb + 0.01, ub - 0.01), 0)
     np.testing.assert_array_equal(g.box.upper, ub)
     np.testing.assert_array_equal(g.anchor_box.lower, lb + 0.01)
     by_box = p.check_inclusion(jax.random.key(0), ONE, SCEN, r.box, n_check=256)  # accepted where a box is

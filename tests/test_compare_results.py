@@ -40,3 +40,14 @@ def test_a_missing_file_and_a_missing_folder(tmp_path, capsys):
     assert compare_results.main([str(tmp_path / "old"), str(tmp_path / "new")]) == 1
     assert "exp/metrics.json: only in" in capsys.readouterr().out
     assert compare_results.main([str(tmp_path / "old"), str(tmp_path / "nowhere")]) == 2
+
+
+def test_a_renamed_key_is_compared_under_its_new_name(tmp_path, capsys):
+    _run(tmp_path / "old", {"box": {"q_lb": [0.0, 1.0]}}, 1.0)
+    _run(tmp_path / "new", {"box": {"lower": [0.0, 1.5]}}, 1.0)
+    assert compare_results.main([str(tmp_path / "old"), str(tmp_path / "new")]) == 1
+    assert "4 difference(s)" in capsys.readouterr().out  # each entry only in old, only in new
+    assert compare_results.main([str(tmp_path / "old"), str(tmp_path / "new"), "--rename", "q_lb=lower"]) == 1
+    out = capsys.readouterr().out
+    assert "/box/lower[1]: 1.0 -> 1.5" in out and "1 difference(s)" in out
+    assert compare_results.main([str(tmp_path / "old"), str(tmp_path / "new"), "--rename", "q_lb"]) == 2

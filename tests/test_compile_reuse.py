@@ -45,7 +45,7 @@ SCRIPT = textwrap.dedent(
         if not everything:
             return len(compiles) - before
         jax.block_until_ready(p.check_inclusion(key, robot, sc, box, n_check=4096))
-        jax.block_until_ready(p.find_feasible_box(key, robot, sc, n_trials=64, n_check=64))
+        jax.block_until_ready(p.find_feasible_box(key, robot, sc, options=p.FindBoxOptions(n_trials=64, n_check=64)))
         jax.block_until_ready(p.certify_box(key, robot, sc, box, options=p.CertifyOptions(n_samples=4096, block_size=4096, n_starts=2, n_pgd_steps=5)))
         return len(compiles) - before
 

@@ -70,7 +70,7 @@ def robot(request):
 def _par(robot):
     return {k: np.asarray(getattr(robot, k), dtype=np.float64) for k in (
         "rest_length", "mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping",
-        "delta", "force_bound", "gravity", "q_lower", "q_upper")}
+        "delta", "force_bound", "gravity", "lower", "upper")}
 
 
 def _b(x):
@@ -175,10 +175,10 @@ def _ref_margins(robot, scenario, q):
     """numpy_feasible margins (batched over q (N, 3n)) of a robot and a scenario."""
     P = _par(robot)
     sc = {k: np.asarray(getattr(scenario, k), dtype=np.float64) for k in (
-        "obstacles", "sphere_centers", "sphere_radii", "targets", "q_lower", "q_upper")}
+        "obstacles", "sphere_centers", "sphere_radii", "targets", "lower", "upper")}
     return nf.margins(
         _b(q), rest_length=P["rest_length"], mass=P["mass"], k_bend=P["bend_stiffness"],
-        k_axial=P["axial_stiffness"], delta=P["delta"], q_lower=sc["q_lower"], q_upper=sc["q_upper"],
+        k_axial=P["axial_stiffness"], delta=P["delta"], lower=sc["lower"], upper=sc["upper"],
         obstacles=[(b[0], b[1]) for b in sc["obstacles"]],
         spheres=list(zip(sc["sphere_centers"], sc["sphere_radii"])),
         targets=[(b[0], b[1]) for b in sc["targets"]], g=P["gravity"], force_bound=P["force_bound"],
@@ -227,7 +227,7 @@ def test_numpy_threefry_known_answers():
 
 def _inclusion_samples(key, box, n_check=1000):
     """Alg. 2's samples j = 0 .. n_check - 1 of a box (docs of check_inclusion's sampler:
-    ``q_lb + (q_ub - q_lb) u``, ``u = threefry_2x32(key, j m2 + arange(m2))[:3n] 2^-32``,
+    ``lower + (upper - lower) u``, ``u = threefry_2x32(key, j m2 + arange(m2))[:3n] 2^-32``,
     the m2 counters split in halves as the two words)."""
     lb, ub = (np.asarray(b, dtype=np.float64) for b in box)
     m = lb.size
@@ -538,8 +538,8 @@ def test_feasibility_functions_with_defaults(robot, tmp_path):
     sc = p.make_scenario(robot)
     # the documented defaults of make_scenario: nothing but the robot's limits
     assert (sc.n_obstacles, sc.n_spheres, sc.n_targets, sc.n_target_configurations) == (0, 0, 0, 0)
-    np.testing.assert_array_equal(sc.q_lower, robot.q_lower)
-    np.testing.assert_array_equal(sc.q_upper, robot.q_upper)
+    np.testing.assert_array_equal(sc.lower, robot.lower)
+    np.testing.assert_array_equal(sc.upper, robot.upper)
     assert (sc.clearance, sc.body_points, float(sc.singular_force)) == ("points", 16, p.SINGULAR_FORCE)
 
     # margins of one configuration against numpy_feasible: the default scenario, and one
@@ -612,7 +612,7 @@ def test_feasibility_functions_with_defaults(robot, tmp_path):
     # Alg. 1's trial box (default mode "paper"): jax.random.fold_in(key, t), split into
     # box and check keys, u = bits(box key, (2, 3n)) 2^-32, lb = lo + (hi - lo) u0,
     # ub = lb + (hi - lb) u1
-    lo, hi = np.asarray(sc.q_lower), np.asarray(sc.q_upper)
+    lo, hi = np.asarray(sc.lower), np.asarray(sc.upper)
     for trial in (0, 7):
         t_lb, t_ub, t_key = p.trial_box(key, sc, trial)
         box_key, check_key = jax.random.split(jax.random.fold_in(key, trial))
@@ -671,13 +671,13 @@ def test_feasibility_functions_with_defaults(robot, tmp_path):
     r_file, s_file = p.load_scenario(path)
     paper = p.paper_robot()
     for field in ("rest_length", "mass", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping",
-                  "delta", "force_bound", "radius", "gravity", "q_lower", "q_upper"):
+                  "delta", "force_bound", "radius", "gravity", "lower", "upper"):
         np.testing.assert_array_equal(getattr(r_file, field), getattr(paper, field), err_msg=field)
     assert (r_file.actuation, r_file.quad_order, r_file.n_segments) == ("vacuum", paper.quad_order, 3)
-    np.testing.assert_array_equal(r_file.q_upper, np.tile([2 * np.pi, 2 * np.pi, 0.0], 3))
+    np.testing.assert_array_equal(r_file.upper, np.tile([2 * np.pi, 2 * np.pi, 0.0], 3))
     s_paper = p.make_scenario(paper)
-    for field in ("obstacles", "sphere_centers", "sphere_radii", "targets", "target_configurations", "q_lower",
-                  "q_upper", "singular_force"):
+    for field in ("obstacles", "sphere_centers", "sphere_radii", "targets", "target_configurations", "lower",
+                  "upper", "singular_force"):
         a, b = np.asarray(getattr(s_file, field)), np.asarray(getattr(s_paper, field))
         assert a.shape == b.shape, field
         np.testing.assert_array_equal(a, b, err_msg=field)
@@ -691,10 +691,10 @@ def test_feasibility_functions_with_defaults(robot, tmp_path):
 # --------------------------------------------------------------------------- searches
 
 
-def _assert_no_violation(robot, scenario, box, seed, n_samples=2000):
+def _assert_no_violation(robot, scenario, result, seed, n_samples=2000):
     """numpy_feasible finds every corner, face centre, aligned point and ``n_samples``
-    fresh uniform samples of the box feasible."""
-    lb, ub = (np.asarray(x, dtype=np.float64) for x in (box.q_lb, box.q_ub))
+    fresh uniform samples of the result's box feasible."""
+    lb, ub = (np.asarray(x, dtype=np.float64) for x in result.box)
     rng = np.random.default_rng(seed)
     qs = np.concatenate([p.box_points((lb, ub)), p.aligned_points((lb, ub)),
                          lb + (ub - lb) * rng.random((n_samples, lb.size))])
@@ -711,31 +711,31 @@ def test_searches_with_full_defaults(robot):
     contains its anchor (feasible for numpy_feasible), is certified, and numpy_feasible
     finds no violation on fresh samples of it."""
     sc = p.make_scenario(robot)
-    lo, hi = np.asarray(sc.q_lower), np.asarray(sc.q_upper)
+    lo, hi = np.asarray(sc.lower), np.asarray(sc.upper)
     key = jax.random.key(0)
     res = p.find_feasible_box(key, robot, sc)
     if res.status == p.Status.FOUND:
         t_lb, t_ub, t_key = p.trial_box(key, sc, res.index)
-        np.testing.assert_array_equal(res.q_lb, t_lb)
-        np.testing.assert_array_equal(res.q_ub, t_ub)
-        assert np.all(lo <= res.q_lb) and np.all(res.q_lb <= res.q_ub) and np.all(res.q_ub <= hi)
-        d = np.asarray(res.q_ub) - np.asarray(res.q_lb)
+        np.testing.assert_array_equal(res.box.lower, t_lb)
+        np.testing.assert_array_equal(res.box.upper, t_ub)
+        assert np.all(lo <= res.box.lower) and np.all(res.box.lower <= res.box.upper) and np.all(res.box.upper <= hi)
+        d = np.asarray(res.box.upper) - np.asarray(res.box.lower)
         assert res.objective == pytest.approx(0.5 * d @ d, rel=1e-12)
         assert 1 <= res.n_accepted <= res.n_checked <= 1000
-        samples = _inclusion_samples(jax.random.wrap_key_data(np.asarray(t_key)), (res.q_lb, res.q_ub))
+        samples = _inclusion_samples(jax.random.wrap_key_data(np.asarray(t_key)), res.box)
         assert nf.is_feasible(_ref_margins(robot, sc, samples)).all()
     else:  # every trial was checked (none had an optimum to beat) and failed: for the
         # first trials, numpy_feasible finds an infeasible check sample too
         assert res.status == p.Status.NO_CANDIDATE and res.index == -1 and res.objective == -np.inf
-        assert np.isnan(res.q_lb).all() and res.n_accepted == 0 and res.n_checked == 1000
+        assert np.isnan(res.box.lower).all() and res.n_accepted == 0 and res.n_checked == 1000
         for trial in range(4):
             t_lb, t_ub, t_key = p.trial_box(key, sc, trial)
             samples = _inclusion_samples(jax.random.wrap_key_data(np.asarray(t_key)), (t_lb, t_ub))
             assert not nf.is_feasible(_ref_margins(robot, sc, samples)).all()
     g = p.grow_box(key, robot, sc)
     assert g.status == p.Status.FOUND and g.anchor is not None
-    assert np.all(g.q_lb <= g.anchor) and np.all(g.anchor <= g.q_ub)
-    assert np.all(lo <= g.q_lb) and np.all(g.q_ub <= hi) and g.objective > 0
+    assert np.all(g.box.lower <= g.anchor) and np.all(g.anchor <= g.box.upper)
+    assert np.all(lo <= g.box.lower) and np.all(g.box.upper <= hi) and g.objective > 0
     assert nf.is_feasible(_ref_margins(robot, sc, g.anchor)).all()
     c = p.certify_box(jax.random.key(1), robot, sc, g)
     assert c.certified and c.status == p.Status.CERTIFIED and c.n_samples >= 10**6, c
@@ -756,8 +756,8 @@ def test_grow_box_finds_its_own_anchor_one_segment():
         options=p.GrowOptions(final=p.CertifyOptions(n_samples=512, n_pgd_steps=20, n_starts=2)),
     )
     assert g.status == p.Status.FOUND and g.anchor is not None
-    assert np.all(g.q_lb <= g.anchor) and np.all(g.anchor <= g.q_ub) and g.objective > 0
-    assert np.all(np.asarray(sc.q_lower) <= g.q_lb) and np.all(g.q_ub <= np.asarray(sc.q_upper))
+    assert np.all(g.box.lower <= g.anchor) and np.all(g.anchor <= g.box.upper) and g.objective > 0
+    assert np.all(np.asarray(sc.lower) <= g.box.lower) and np.all(g.box.upper <= np.asarray(sc.upper))
     assert g.n_evaluated == sum(g.counts.values()) > 0  # the budget spent, by kind (GrowResult docs)
     want = _ref_margins(robot, sc, g.anchor)
     assert nf.is_feasible(want).all() and bool(p.is_feasible(p.config_margins(robot, sc, jnp.asarray(g.anchor))))

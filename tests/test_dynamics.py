@@ -23,7 +23,7 @@ ROBOTS = {
         axial_stiffness=[50.0, 80.0, 120.0, 60.0],
         bend_damping=[0.01, 0.02, 0.0, 0.05],
         axial_damping=[0.1, 0.0, 0.2, 0.3],
-        segment_lower=(0.0, 0.0, -0.2),
+        lower=(0.0, 0.0, -0.2),
         quad_order=7,
     ),
     # non-uniform like "four", cheap enough to compile for the default tier
@@ -35,12 +35,12 @@ ROBOTS = {
         axial_stiffness=[90.0, 40.0],
         bend_damping=[0.03, 0.0],
         axial_damping=[0.0, 0.25],
-        segment_lower=(0.0, 0.0, -0.2),
+        lower=(0.0, 0.0, -0.2),
         quad_order=6,
     ),
     # one segment with damping on both coordinates: the implicit derivatives' default case
     "one": p.make_robot(1, rest_length=0.6, mass=0.35, bend_stiffness=0.12, axial_stiffness=70.0, bend_damping=0.02,
-                        axial_damping=0.15, segment_lower=(0.0, 0.0, -0.2), quad_order=6),
+                        axial_damping=0.15, lower=(0.0, 0.0, -0.2), quad_order=6),
 }
 
 
@@ -58,7 +58,7 @@ CASES = [
 
 def random_states(robot, count, seed, zero_segment=None):
     rng = np.random.default_rng(seed)
-    q = rng.uniform(np.asarray(robot.q_lower), np.asarray(robot.q_upper), (count, robot.q_lower.shape[0]))
+    q = rng.uniform(np.asarray(robot.lower), np.asarray(robot.upper), (count, robot.lower.shape[0]))
     q[:, 1::3] = rng.uniform(0.1, 2.5, (count, robot.n_segments))  # away from theta = pi
     if zero_segment is not None:
         q[:, 3 * zero_segment + 1] = 0.0

@@ -70,7 +70,7 @@ def test_fig6_boxes_and_workspaces(reproduced):
             continue
         best = case[case["best"]]
         assert best["status"] == "found", label
-        lb, ub, q_t = best["q_lb"], best["q_ub"], case["target_configuration"]
+        lb, ub, q_t = best["lower"], best["upper"], case["target_configuration"]
         assert all(l <= q <= u for l, q, u in zip(lb, q_t, ub))  # contains the straight pose
         assert case["workspace_volume_m3"] > 0
 
@@ -89,10 +89,10 @@ def test_fig7_boxes_are_certified(reproduced):
     assert set(m["scenarios"]) == set(FIG7_EXPECTED)
     for name, expected in FIG7_EXPECTED.items():
         s = m["scenarios"][name]
-        assert s["status"] == "found" and s["q_lb"] is not None, (name, s["status"])  # a box where one is expected
+        assert s["status"] == "found" and s["lower"] is not None, (name, s["status"])  # a box where one is expected
         c = s["certification"]
         assert c["n_samples"] > 0 and c["n_points"] > 0, name
-        lb, ub = np.asarray(s["q_lb"]), np.asarray(s["q_ub"])
+        lb, ub = np.asarray(s["lower"]), np.asarray(s["upper"])
         if expected == "certified":
             assert c["certified"], (name, c["min_margin"], c["violating_configuration"])
             assert c["all_feasible"] and c["contains_targets"] and all(c["targets_reached"]), name
@@ -160,7 +160,7 @@ def test_fig7_dense_clearance_of_the_boxes(reproduced):
     m = metrics(reproduced, "fig7_obstacles")
     for name, s in m["scenarios"].items():
         d = s["dense_clearance"]
-        if s["q_lb"] is None:
+        if s["lower"] is None:
             assert d is None
             continue
         assert d["points_per_segment"] == 200 and d["radius_m"] == 0.2
@@ -179,7 +179,7 @@ def test_body_clearance_runs_small(tmp_path):
     assert body["radius_m"] == 0.2 and set(body["scenarios"]) == set(m["scenarios"])
     for name, mb in body["scenarios"].items():
         assert (tmp_path / "fig7" / f"{name}_body.png").stat().st_size > 10_000
-        if mb["q_lb"] is not None and mb["certification"]["certified"]:
+        if mb["lower"] is not None and mb["certification"]["certified"]:
             d = mb["dense_clearance"]["min_body_m"]
             assert d is None or d >= 0, name  # the certified tube bound holds on a dense backbone
     assert m["claims"]["certified body-mode boxes: dense tube clearance >= 0"]
@@ -262,7 +262,7 @@ def test_cli_error_paths(tmp_path, capsys):
     box.write_text("{}")
     good = ROOT / "experiments" / "scenarios" / "fig7_a.toml"
     assert cli.main(["certify", "--scenario", str(good), "--box", str(box), "--out", str(tmp_path)]) == 2
-    assert "q_lb" in _one_error_line(capsys)
+    assert "lower" in _one_error_line(capsys)
     assert cli.main(["reproduce", "--only", "fig99"]) == 2
     assert "fig99" in _one_error_line(capsys)
     assert cli.main(["track", "--task", "circle"]) == 2  # argparse: usage + one error line
@@ -278,8 +278,8 @@ NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.py"))
 # last cell, whose value (plain numbers, lists, strings) the tests check
 NOTEBOOK_OUTPUTS = {
     "model_tour": "dict(q=q, J=J, B=B, G=G, T=T, V=V, grid=grid, margins=margins, f=f, feasible=feasible)",
-    "feasible_set": "dict(straight=straight, straight_feasible=is_feasible(m), status=res.status, q_lb=box[0], "
-                    "q_ub=box[1], certified=cert.certified, min_margin=cert.min_margin, n_samples=cert.n_samples, "
+    "feasible_set": "dict(straight=straight, straight_feasible=is_feasible(m), status=res.status, lower=box[0], "
+                    "upper=box[1], certified=cert.certified, min_margin=cert.min_margin, n_samples=cert.n_samples, "
                     "contains_targets=cert.contains_targets, volume=voxel_volume(tips), n_tips=len(tips))",
     "tracking": "dict(status=res['status'], box=res['box'], metrics=res['metrics'], f_max=res['f'].max())",
     "identify": "dict(err={k: experiment.rel_errors(r.robot, true) for k, r in fits.items()}, "
@@ -356,7 +356,7 @@ def _check_model_tour(out, size, request):
 
 def _check_feasible_set(out, size, request):
     assert out["straight_feasible"] and out["status"] == "found", out["status"]
-    lb, ub, straight = (np.asarray(out[k]) for k in ("q_lb", "q_ub", "straight"))
+    lb, ub, straight = (np.asarray(out[k]) for k in ("lower", "upper", "straight"))
     assert np.all((lb <= straight) & (straight <= ub))  # the box contains the target configuration
     assert out["certified"] and out["min_margin"] >= 0 and out["contains_targets"], out
     assert out["n_samples"] >= (2**12 if size == "small" else 10**6)
@@ -371,8 +371,8 @@ def _check_tracking(out, size, request):
     assert all(m["ik_reached"]) and m["saturated_steps"] == 0 and m["max_chamber_force_N"] == out["f_max"]
     if size == "small":
         ref = metrics(request.getfixturevalue("reproduced"), "fig8_square")
-        assert out["box"]["q_lb"] == pytest.approx(ref["box"]["q_lb"], rel=1e-9, abs=1e-12)
-        assert out["box"]["q_ub"] == pytest.approx(ref["box"]["q_ub"], rel=1e-9, abs=1e-12)
+        assert out["box"]["lower"] == pytest.approx(ref["box"]["lower"], rel=1e-9, abs=1e-12)
+        assert out["box"]["upper"] == pytest.approx(ref["box"]["upper"], rel=1e-9, abs=1e-12)
         assert m["steps"] == ref["steps"]
         for k in ("rms_tip_error_m", "max_tip_error_m", "max_chamber_force_N", "min_chamber_force_N"):
             assert m[k] == pytest.approx(ref[k], rel=1e-6), k

@@ -43,8 +43,8 @@ def _ref_kwargs(robot, scenario_lists):
         k_bend=np.asarray(robot.bend_stiffness),
         k_axial=np.asarray(robot.axial_stiffness),
         delta=np.asarray(robot.delta),
-        q_lower=np.asarray(robot.q_lower),
-        q_upper=np.asarray(robot.q_upper),
+        lower=np.asarray(robot.lower),
+        upper=np.asarray(robot.upper),
         obstacles=obstacles,
         spheres=spheres,
         targets=targets,
@@ -99,7 +99,7 @@ def _assert_margins_close(got: Margins, want: dict, tol=1e-9):
 @pytest.mark.parametrize("variant", ["curvature", "paper"])
 def test_margins_match_numpy_reference_on_random_configurations(variant):
     rng = np.random.default_rng(1)
-    q = rng.uniform(ROBOT.q_lower, ROBOT.q_upper, (64, 9))
+    q = rng.uniform(ROBOT.lower, ROBOT.upper, (64, 9))
     q[0, 1] = q[1, 4] = math.pi  # singular segments among them
     q[2, 7] = 2 * math.pi
     q[3, 1] = q[3, 4] = 0.0  # straight segments
@@ -134,7 +134,7 @@ def test_kernel_gravity_equals_the_energy_gradient(variant):
     reverse-mode autodiff of the potential energy, to 1e-12, also at theta = 0
     exactly, just off it, and across the series/closed-form switch."""
     rng = np.random.default_rng(7)
-    q = rng.uniform(ROBOT.q_lower, ROBOT.q_upper, (64, 9))
+    q = rng.uniform(ROBOT.lower, ROBOT.upper, (64, 9))
     q[:8, 1::3] = 0.0  # straight segments
     q[8:16, 1::3] = 1e-7
     q[16:24, 1::3] = rng.uniform(0.99, 1.01, (8, 3))  # u = theta^2 around the switch at 1
@@ -207,7 +207,7 @@ SMOOTH_LISTS = ([([2.5, -0.4, 0.3], [3.0, 0.1, 0.9]), ([-2.0, 1.5, 2.2], [-1.5, 
                 [([1.5, 1.5, 1.0], 0.3)], TARGETS)
 SMOOTH = make_scenario(ROBOT, obstacles=SMOOTH_LISTS[0], spheres=SMOOTH_LISTS[1], targets=SMOOTH_LISTS[2],
                        lower=(-9.0, -10.0, -8.0), upper=(11.5, 12.5, 9.0))
-SMOOTH_KW = {**_ref_kwargs(ROBOT, SMOOTH_LISTS), "q_lower": np.asarray(SMOOTH.q_lower), "q_upper": np.asarray(SMOOTH.q_upper)}
+SMOOTH_KW = {**_ref_kwargs(ROBOT, SMOOTH_LISTS), "lower": np.asarray(SMOOTH.lower), "upper": np.asarray(SMOOTH.upper)}
 NEAR_SINGULAR = 1e-6  # |sin theta| below which nf's direct division loses > ~1e-10 relative
 EXTRAP_STEP = 3e-5  # quadratic extrapolation from theta -+ 1, 2, 3 steps: error ~1e-11 relative
 EXTRAP_TOL = 1e-10  # relative, the actuation margin at or next to a singular alpha
@@ -358,13 +358,13 @@ def test_empty_scenario_shapes_and_bad_input():
 # Algorithms 1 and 2
 # ---------------------------------------------------------------------------------------
 
-from pccjax._src.feasibility.find_box import _rounds, find_feasible_box, trial_box  # noqa: E402
+from pccjax._src.feasibility.find_box import FindBoxOptions, _rounds, find_feasible_box, trial_box  # noqa: E402
 from pccjax._src.feasibility.inclusion import check_inclusion  # noqa: E402
 from pccjax._src.common.status import Status  # noqa: E402
 
 STATUS_FOUND, STATUS_NONE = Status.FOUND, Status.NO_CANDIDATE
 
-ONE = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+ONE = p.make_robot(1, upper=(2 * math.pi, 1.5, 0.0))
 ONE_OBSTACLE = ([0.3, -1.0, 0.0], [1.0, 1.0, 0.4])
 ONE_TARGET = ([-1.0, -1.0, 0.0], [1.0, 1.0, 0.95])
 # anchored scenario: the box must contain the compressed straight pose
@@ -402,20 +402,20 @@ def test_rounds_cover_every_sample_once():
 def test_parallel_alg1_equals_sequential(mode, scenario):
     key = jax.random.PRNGKey(3)
     n_trials = 150
-    got = find_feasible_box(key, ONE, scenario, n_trials=n_trials, mode=mode, progress=False, **SMALL)
+    got = find_feasible_box(key, ONE, scenario, options=FindBoxOptions(n_trials=n_trials, mode=mode, **SMALL), progress=False)
     best, opt, checked, accepted = sequential_alg1(key, ONE, scenario, n_trials, N_CHECK, mode)
     assert got.status == STATUS_FOUND and opt is not None
     assert accepted >= 2  # the optimum moved at least once after the first acceptance
     assert (got.n_checked, got.n_accepted, got.index) == (checked, accepted, opt[2])
-    np.testing.assert_array_equal(got.q_lb, opt[0])
-    np.testing.assert_array_equal(got.q_ub, opt[1])
+    np.testing.assert_array_equal(got.box.lower, opt[0])
+    np.testing.assert_array_equal(got.box.upper, opt[1])
     np.testing.assert_allclose(got.objective, best, rtol=1e-15)
     assert got.n_evaluated < n_trials * N_CHECK  # early rejection did skip work
     # the returned box is what check_inclusion accepts, and it contains the target configurations
     _, _, ck = trial_box(key, scenario, got.index, mode=mode)
-    assert bool(check_inclusion(ck, ONE, scenario, (got.q_lb, got.q_ub), n_check=N_CHECK, chunk_size=64).included)
+    assert bool(check_inclusion(ck, ONE, scenario, got.box, n_check=N_CHECK, chunk_size=64).included)
     qt = np.asarray(scenario.target_configurations)
-    assert ((qt >= got.q_lb) & (qt <= got.q_ub)).all()
+    assert ((qt >= got.box.lower) & (qt <= got.box.upper)).all()
 
 
 def test_check_inclusion_agrees_with_numpy_reference():
@@ -483,7 +483,7 @@ def test_check_inclusion_box_conditions():
     # outside the limits (theta above 1.5)
     inc = check_inclusion(key, ONE, ONE_PAPER, ([1.0, 0.3, -0.3], [1.1, 1.6, -0.25]), n_check=N_CHECK, chunk_size=64)
     assert not bool(inc.within_limits) and not bool(inc.included)
-    with pytest.raises(ValueError, match=r"box: q_lb\[1\] = 0.5 is above q_ub\[1\]"):
+    with pytest.raises(ValueError, match=r"box: lower\[1\] = 0.5 is above upper\[1\]"):
         check_inclusion(key, ONE, ONE_PAPER, ([0.0, 0.5, -0.3], [1.0, 0.4, -0.2]), n_check=N_CHECK)
     with pytest.raises(ValueError, match="n_check"):
         check_inclusion(key, ONE, ONE_PAPER, ([0.0, 0.1, -0.3], [1.0, 0.4, -0.2]), n_check=0)
@@ -493,27 +493,34 @@ def test_no_candidate_passed_returns_no_box():
     # an obstacle around the whole workspace: every sample collides. The printed
     # initialization (optimum = the limits) would return the unchecked limits.
     sc = make_scenario(ONE, obstacles=[([-5.0, -5.0, -5.0], [5.0, 5.0, 5.0])], targets=[ONE_TARGET])
-    r = find_feasible_box(jax.random.PRNGKey(0), ONE, sc, n_trials=40, mode="paper", progress=False, **SMALL)
+    r = find_feasible_box(jax.random.PRNGKey(0), ONE, sc, options=FindBoxOptions(n_trials=40, mode="paper", **SMALL), progress=False)
     assert r.status == STATUS_NONE and r.objective == -np.inf and r.index == -1
-    assert np.isnan(r.q_lb).all() and np.isnan(r.q_ub).all() and r.q_lb.shape == (3,)
+    assert np.isnan(r.box.lower).all() and np.isnan(r.box.upper).all() and r.box.lower.shape == (3,)
     assert r.n_accepted == 0 and r.n_checked == 40  # every candidate beats "no box"
     # paper-mode boxes never contain the straight pose at the theta lower limit
-    r = find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_ANCHORED, n_trials=40, mode="paper", progress=False, **SMALL)
+    r = find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_ANCHORED, options=FindBoxOptions(n_trials=40, mode="paper", **SMALL), progress=False)
     assert r.status == STATUS_NONE and r.n_evaluated == 0
 
 
 def test_find_feasible_box_validates_arguments():
     key = jax.random.PRNGKey(0)
-    with pytest.raises(ValueError, match="n_trials"):
-        find_feasible_box(key, ONE, ONE_PAPER, n_trials=0, n_check=10)
-    with pytest.raises(ValueError, match="mode"):
-        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="grow")
+    with pytest.raises(ValueError, match="options.n_trials"):
+        find_feasible_box(key, ONE, ONE_PAPER, options=FindBoxOptions(n_trials=0, n_check=10))
+    with pytest.raises(ValueError, match="options.mode"):
+        find_feasible_box(key, ONE, ONE_PAPER, options=FindBoxOptions(n_trials=1, n_check=10, mode="grow"))
+    with pytest.raises(ValueError, match="options.variant"):
+        find_feasible_box(key, ONE, ONE_PAPER, options=FindBoxOptions(variant="exact"))
+    with pytest.raises(ValueError, match="options: expected a pccjax.FindBoxOptions"):
+        find_feasible_box(key, ONE, ONE_PAPER, options=dict(n_trials=1))
+    with pytest.raises(TypeError):  # the keywords that became FindBoxOptions fields
+        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10)
     with pytest.raises(ValueError, match="anchor: mode 'anchored' needs"):
-        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="anchored")
+        find_feasible_box(key, ONE, ONE_PAPER, options=FindBoxOptions(n_trials=1, n_check=10, mode="anchored"))
     with pytest.raises(ValueError, match="anchor: must lie inside"):
-        find_feasible_box(key, ONE, ONE_PAPER, n_trials=1, n_check=10, mode="anchored", anchor=[0.0, 2.0, -0.1])
+        find_feasible_box(key, ONE, ONE_PAPER, [0.0, 2.0, -0.1],
+                          options=FindBoxOptions(n_trials=1, n_check=10, mode="anchored"))
     with pytest.raises(ValueError, match="scenario: limits have 9 entries"):
-        find_feasible_box(key, ONE, SCENARIO, n_trials=1, n_check=10)
+        find_feasible_box(key, ONE, SCENARIO, options=FindBoxOptions(n_trials=1, n_check=10))
 
 
 def test_two_host_devices_give_the_same_box():
@@ -524,12 +531,12 @@ def test_two_host_devices_give_the_same_box():
         jax.config.update("jax_enable_x64", True)
         import pccjax as p
         from pccjax._src.feasibility.scenario import make_scenario
-        from pccjax import find_feasible_box
+        from pccjax import FindBoxOptions, find_feasible_box
         assert len(jax.devices()) == 2, jax.devices()
-        one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+        one = p.make_robot(1, upper=(2 * math.pi, 1.5, 0.0))
         sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
-        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, n_trials=150, mode="anchored", progress=False, **SMALL)
-        print(json.dumps(dict(lb=r.q_lb.tolist(), ub=r.q_ub.tolist(), obj=r.objective, c=r.n_checked, a=r.n_accepted, i=r.index)))
+        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, options=FindBoxOptions(n_trials=150, mode="anchored", **SMALL), progress=False)
+        print(json.dumps(dict(lb=r.box.lower.tolist(), ub=r.box.upper.tolist(), obj=r.objective, c=r.n_checked, a=r.n_accepted, i=r.index)))
         """
     ).replace("OBST", repr(ONE_OBSTACLE)).replace("TARGET", repr(ONE_TARGET)).replace("SMALL", repr(SMALL))
     flags = os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=2"
@@ -538,10 +545,10 @@ def test_two_host_devices_give_the_same_box():
     import json
 
     two = json.loads(out.stdout.strip().splitlines()[-1])
-    one = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, n_trials=150, mode="anchored", progress=False, **SMALL)
+    one = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, options=FindBoxOptions(n_trials=150, mode="anchored", **SMALL), progress=False)
     assert (two["c"], two["a"], two["i"]) == (one.n_checked, one.n_accepted, one.index)
-    np.testing.assert_array_equal(two["lb"], one.q_lb)
-    np.testing.assert_array_equal(two["ub"], one.q_ub)
+    np.testing.assert_array_equal(two["lb"], one.box.lower)
+    np.testing.assert_array_equal(two["ub"], one.box.upper)
     assert two["obj"] == one.objective
 
 
@@ -556,31 +563,31 @@ def test_float32_run_agrees_with_float64():
         jax.config.update("jax_enable_x64", False)
         import pccjax as p
         from pccjax._src.feasibility.scenario import make_scenario
-        from pccjax import find_feasible_box, check_inclusion, config_margins
-        one = p.make_robot(1, segment_upper=(2 * math.pi, 1.5, 0.0))
+        from pccjax import FindBoxOptions, find_feasible_box, check_inclusion, config_margins
+        one = p.make_robot(1, upper=(2 * math.pi, 1.5, 0.0))
         assert one.dtype == np.float32
         sc = make_scenario(one, obstacles=[OBST], targets=[TARGET], target_configurations=[[0.0, 0.0, -0.2]])
-        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, n_trials=150, mode="anchored", progress=False, **SMALL)
+        r = find_feasible_box(jax.random.PRNGKey(3), one, sc, options=FindBoxOptions(n_trials=150, mode="anchored", **SMALL), progress=False)
         m = config_margins(one, sc, np.array([0.3, 0.7, -0.2], np.float32))
-        print(json.dumps(dict(i=r.index, c=r.n_checked, a=r.n_accepted, lb=r.q_lb.tolist(), act=float(m.actuation[0]))))
+        print(json.dumps(dict(i=r.index, c=r.n_checked, a=r.n_accepted, lb=r.box.lower.tolist(), act=float(m.actuation[0]))))
         """
     ).replace("OBST", repr(ONE_OBSTACLE)).replace("TARGET", repr(ONE_TARGET)).replace("SMALL", repr(SMALL))
     out = subprocess.run([sys.executable, "-c", code], check=True, timeout=600, capture_output=True, text=True)
     import json
 
     f32 = json.loads(out.stdout.strip().splitlines()[-1])
-    f64 = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, n_trials=150, mode="anchored", progress=False, **SMALL)
+    f64 = find_feasible_box(jax.random.PRNGKey(3), ONE, ONE_ANCHORED, options=FindBoxOptions(n_trials=150, mode="anchored", **SMALL), progress=False)
     assert (f32["i"], f32["c"], f32["a"]) == (f64.index, f64.n_checked, f64.n_accepted)
-    np.testing.assert_allclose(f32["lb"], f64.q_lb, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(f32["lb"], f64.box.lower, rtol=1e-6, atol=1e-6)
     m64 = config_margins(ONE, ONE_ANCHORED, jnp.array([0.3, 0.7, -0.2]))
     np.testing.assert_allclose(f32["act"], m64.actuation[0], rtol=1e-5, atol=1e-6)
 
 
 def test_progress_line_on_stderr(capsys):
-    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, n_trials=100, mode="paper", progress=True, **SMALL)
+    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, options=FindBoxOptions(n_trials=100, mode="paper", **SMALL), progress=True)
     err = capsys.readouterr().err
     assert "find_feasible_box: trial 48/100" in err and "trial 100/100 (100.0%)" in err and err.endswith("\n")
-    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, n_trials=10, mode="paper", progress=False, **SMALL)
+    find_feasible_box(jax.random.PRNGKey(0), ONE, ONE_PAPER, options=FindBoxOptions(n_trials=10, mode="paper", **SMALL), progress=False)
     assert capsys.readouterr().err == ""
 
 
@@ -592,7 +599,7 @@ def test_inert_padding_leaves_verdicts_unchanged():
     sc = make_scenario(ONE, obstacles=boxes, targets=targets, spheres=[((0.0, 0.0, 1.2), 0.1)] * 3)
     padded = _padded_for_evaluation(sc)
     assert (padded.n_obstacles, padded.n_spheres, padded.n_targets) == (4, 4, 4)
-    q = np.random.default_rng(5).uniform(ONE.q_lower, ONE.q_upper, (32, 3))
+    q = np.random.default_rng(5).uniform(ONE.lower, ONE.upper, (32, 3))
     f = jax.jit(jax.vmap(lambda s, x: config_margins(ONE, s, x), in_axes=(None, 0)))
     a, b = f(sc, q), f(padded, q)
     np.testing.assert_array_equal(min_margin(a), min_margin(b))
@@ -615,7 +622,7 @@ def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     sc4 = make_scenario(ONE, obstacles=boxes + boxes[:1], spheres=[((0.0, 0.0, 1.2), 0.1)] * 4, targets=[ONE_TARGET])
     padded = padded_for_evaluation(sc3)
     assert padded_for_evaluation(padded).n_obstacles == padded.n_obstacles == 4  # idempotent
-    qs = jnp.asarray(np.random.default_rng(7).uniform(ONE.q_lower, ONE.q_upper, (8, 3)))
+    qs = jnp.asarray(np.random.default_rng(7).uniform(ONE.lower, ONE.upper, (8, 3)))
     padded_m = jax.vmap(lambda x: config_margins(ONE, sc3, x))(qs)
     raw = jax.jit(jax.vmap(lambda x: _margins(ONE, sc3, x, "curvature")))(qs)  # unpadded
     assert padded_m.clearance.shape == (8, 6, 2) and padded_m.target.shape == (8, 1)

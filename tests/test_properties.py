@@ -426,7 +426,7 @@ def _sweep_robot(n):
         bend_stiffness=rng.uniform(0.05, 0.5, n),
         axial_stiffness=rng.uniform(20.0, 200.0, n),
         gravity=(1.0, -2.0, -9.5),
-        segment_lower=(0.0, 0.0, -0.1),
+        lower=(0.0, 0.0, -0.1),
     )
 
 

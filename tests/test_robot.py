@@ -26,8 +26,8 @@ DATA_FIELDS = (
     "force_bound",
     "radius",
     "gravity",
-    "q_lower",
-    "q_upper",
+    "lower",
+    "upper",
 )
 ROBOT = pccjax.paper_robot()
 Q = jnp.array([0.3, 0.8, -0.1, 2.0, 0.0, -0.2, 4.5, 1.7, -0.3])
@@ -55,8 +55,8 @@ def test_paper_robot_values():
         "force_bound": [math.inf] * 3,
         "radius": [0.0] * 3,
         "gravity": [0.0, 0.0, -9.81],
-        "q_lower": [0.0, 0.0, -0.5] * 3,
-        "q_upper": [TWO_PI, TWO_PI, 0.0] * 3,
+        "lower": [0.0, 0.0, -0.5] * 3,
+        "upper": [TWO_PI, TWO_PI, 0.0] * 3,
     }
     for name, value in expect.items():
         leaf = getattr(r, name)
@@ -74,7 +74,7 @@ def test_paper_robot_scaled():
     np.testing.assert_array_equal(heavy.rest_length, ROBOT.rest_length)
     short = pccjax.paper_robot(length_scale=0.5)
     np.testing.assert_array_equal(short.rest_length, 0.5 * np.asarray(ROBOT.rest_length))
-    np.testing.assert_array_equal(short.q_lower[2::3], -0.25)
+    np.testing.assert_array_equal(short.lower[2::3], -0.25)
     np.testing.assert_array_equal(short.mass, ROBOT.mass)
     for bad in (0.0, -1.0, math.nan, math.inf):
         with pytest.raises(ValueError, match="mass_scale"):
@@ -90,8 +90,8 @@ def test_make_robot_broadcasts_and_tiles():
     assert r.n_segments == 4
     np.testing.assert_array_equal(r.rest_length, [0.7, 1.3, 0.9, 1.6])
     np.testing.assert_array_equal(r.mass, [0.2] * 4)
-    assert r.q_lower.shape == (12,) and r.q_upper.shape == (12,)
-    np.testing.assert_array_equal(r.q_upper[1::3], TWO_PI)
+    assert r.lower.shape == (12,) and r.upper.shape == (12,)
+    np.testing.assert_array_equal(r.upper[1::3], TWO_PI)
 
 
 # ---------------------------------------------------------------------------------------
@@ -116,11 +116,11 @@ BAD_MAKE_ROBOT = [
     ("mass", dict(mass=[0.4, 0.4])),  # 2 values for 3 segments
     ("rest_length", dict(rest_length=[1.0, 1.0, 1.0, 1.0])),
     ("gravity", dict(gravity=(0.0, -9.81))),
-    ("q_lower", dict(q_lower=np.zeros(8), q_upper=np.ones(9))),
-    ("q_upper", dict(q_lower=np.zeros(9), q_upper=np.ones(10))),
-    ("segment_lower", dict(segment_lower=(0.0, 0.0))),
-    ("q_lower", dict(segment_lower=(0.0, 1.0, -0.5), segment_upper=(1.0, 0.5, 0.0))),  # lo > hi
-    ("q_lower", dict(segment_lower=(0.0, 0.0, -1.5))),  # the dL limit would allow L0 + dL <= 0
+    ("lower", dict(lower=np.zeros(8), upper=np.ones(9))),
+    ("upper", dict(lower=np.zeros(9), upper=np.ones(10))),
+    ("lower", dict(lower=(0.0, 0.0))),
+    ("lower", dict(lower=(0.0, 1.0, -0.5), upper=(1.0, 0.5, 0.0))),  # lo > hi
+    ("lower", dict(lower=(0.0, 0.0, -1.5))),  # the dL limit would allow L0 + dL <= 0
     ("actuation", dict(actuation="hydraulic")),
     ("quad_order", dict(quad_order=0)),
     ("quad_order", dict(quad_order=2.5)),
@@ -170,8 +170,8 @@ def test_replace_validates_like_the_constructor():
         ROBOT.replace(mass=-ROBOT.mass)
     with pytest.raises(ValueError, match="mass"):
         dataclasses.replace(ROBOT, mass=-ROBOT.mass)
-    with pytest.raises(ValueError, match="q_lower"):
-        ROBOT.replace(q_lower=ROBOT.q_upper + 1.0)
+    with pytest.raises(ValueError, match="lower"):
+        ROBOT.replace(lower=ROBOT.upper + 1.0)
     with pytest.raises(ValueError, match="actuation"):
         ROBOT.replace(actuation="foo")
     with pytest.raises(ValueError, match="quad_order"):

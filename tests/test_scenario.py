@@ -46,15 +46,15 @@ def test_issue_example_loads_with_its_values(tmp_path):
     np.testing.assert_array_equal(sc.obstacles, [[[0.5, -0.2, 0.0], [0.9, 0.2, 2.0]]])
     np.testing.assert_array_equal(sc.targets, [[[-1.0, -0.2, 1.5], [-0.6, 0.2, 2.0]]])
     np.testing.assert_array_equal(sc.target_configurations, [[0, 0, -0.3] * 3])
-    np.testing.assert_array_equal(sc.q_lower, [0.0, 0.0, -0.5] * 3)
-    np.testing.assert_array_equal(sc.q_upper, [2 * math.pi, 2 * math.pi, 0.0] * 3)
+    np.testing.assert_array_equal(sc.lower, [0.0, 0.0, -0.5] * 3)
+    np.testing.assert_array_equal(sc.upper, [2 * math.pi, 2 * math.pi, 0.0] * 3)
     assert (sc.n_obstacles, sc.n_spheres, sc.n_targets, sc.n_target_configurations) == (1, 0, 1, 1)
     assert sc.sphere_centers.shape == (0, 3) and sc.sphere_radii.shape == (0,)
 
 
 def test_defaults_presets_and_full_limits(tmp_path):
     robot, sc = load_scenario(_write(tmp_path, ""))  # everything optional
-    np.testing.assert_array_equal(sc.q_lower, p.paper_robot().q_lower)
+    np.testing.assert_array_equal(sc.lower, p.paper_robot().lower)
     assert sc.obstacles.shape == (0, 2, 3) and sc.targets.shape == (0, 2, 3)
     assert sc.target_configurations.shape == (0, 9)
     text = """
@@ -71,8 +71,8 @@ def test_defaults_presets_and_full_limits(tmp_path):
     robot, sc = load_scenario(_write(tmp_path, text))
     np.testing.assert_allclose(robot.mass, [4.0] * 3, rtol=1e-15)
     np.testing.assert_allclose(robot.rest_length, [0.5] * 3, rtol=1e-15)
-    np.testing.assert_array_equal(sc.q_lower, [0, 0, -0.1, 0, 0, -0.2, 0, 0, -0.25])
-    np.testing.assert_array_equal(sc.q_upper, robot.q_upper)  # upper from the robot
+    np.testing.assert_array_equal(sc.lower, [0, 0, -0.1, 0, 0, -0.2, 0, 0, -0.25])
+    np.testing.assert_array_equal(sc.upper, robot.upper)  # upper from the robot
     np.testing.assert_array_equal(sc.sphere_centers, [[1.0, 2.0, 3.0]])
     np.testing.assert_array_equal(sc.sphere_radii, [0.5])
 
@@ -80,7 +80,7 @@ def test_defaults_presets_and_full_limits(tmp_path):
 @pytest.mark.parametrize("path", EXAMPLES, ids=os.path.basename)
 def test_example_files_load(path):
     robot, sc = load_scenario(path)
-    assert isinstance(sc, Scenario) and sc.q_lower.shape == (3 * robot.n_segments,)
+    assert isinstance(sc, Scenario) and sc.lower.shape == (3 * robot.n_segments,)
 
 
 def test_examples_exist():
@@ -97,7 +97,7 @@ def test_examples_exist():
         ("[robot]\nwheels = 3", "robot: unknown key"),
         ("[limits]\nlower = [0.0, 0.0]", "limits.lower: expected 3 or 9 numbers, got 2"),
         ("[limits]\nlower = [0.0, nan, -0.5]", r"limits.lower\[1\]: is NaN"),
-        ("[limits]\nlower = [0.0, 0.0, 0.5]", r"q_lower\[2\] = 0.5 is above q_upper\[2\] = 0.0"),
+        ("[limits]\nlower = [0.0, 0.0, 0.5]", r"lower\[2\] = 0.5 is above upper\[2\] = 0.0"),
         ("[[obstacles]]\nmin = [1, 0, 0]\nmax = [0, 1, 1]", r"obstacles\[0\].min: min\[0\] = 1.0 > max\[0\] = 0.0"),
         ("[[obstacles]]\nmin = [0, 0, 0]", r"obstacles\[0\]: missing key 'max'"),
         ("[[obstacles]]\nmin = [0, 0, 0]\nmax = [1, 1, 1]\nside = 2", r"obstacles\[0\]: unknown key"),
@@ -132,8 +132,8 @@ def test_make_scenario_broadcast_and_validation():
         target_configurations=[0.1, 0.1, -0.1] * 2,
         lower=[0.0, 0.0, -0.4],
     )
-    np.testing.assert_array_equal(sc.q_lower, [0.0, 0.0, -0.4] * 2)
-    np.testing.assert_array_equal(sc.q_upper, robot.q_upper)
+    np.testing.assert_array_equal(sc.lower, [0.0, 0.0, -0.4] * 2)
+    np.testing.assert_array_equal(sc.upper, robot.upper)
     assert sc.target_configurations.shape == (1, 6)
     assert sc.sphere_centers.shape == (2, 3)
     with pytest.raises(ValueError, match="obstacles: expected shape"):

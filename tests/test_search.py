@@ -28,6 +28,7 @@ from pccjax import (
     certify_box,
     check_inclusion,
     config_margins,
+    FindBoxOptions,
     find_feasible_box,
     grow_box,
     singular_inside, CertifyOptions, GrowOptions,
@@ -55,8 +56,8 @@ def _ref_margins(robot, scenario_obstacles, q, targets=()):
         k_bend=np.asarray(robot.bend_stiffness),
         k_axial=np.asarray(robot.axial_stiffness),
         delta=np.asarray(robot.delta),
-        q_lower=np.asarray(robot.q_lower),
-        q_upper=np.asarray(robot.q_upper),
+        lower=np.asarray(robot.lower),
+        upper=np.asarray(robot.upper),
         obstacles=scenario_obstacles,
         targets=targets,
     )
@@ -77,13 +78,13 @@ def _fresh(rng, lb, ub, m):
 
 @pytest.fixture(scope="module")
 def alg1_box():
-    res = find_feasible_box(jax.random.key(0), ONE, SCEN, n_trials=256, n_check=256, mode="anchored")
+    res = find_feasible_box(jax.random.key(0), ONE, SCEN, options=FindBoxOptions(n_trials=256, n_check=256, mode="anchored"))
     assert res.status == "found"
     return res
 
 
 def test_alg1_box_certified_and_fresh_samples_feasible(alg1_box):
-    box = (alg1_box.q_lb, alg1_box.q_ub)
+    box = alg1_box.box
     cert = certify_box(jax.random.key(11), ONE, SCEN, box, options=CERT._replace(n_samples=2**15))
     assert isinstance(cert, Certificate)
     assert cert.n_samples == 2**15 and cert.n_points == 2**3 + 6 + 1 + 32 and cert.n_gradient > 0
@@ -226,13 +227,13 @@ def test_grow_box_contains_the_anchor_and_is_certified(alg1_box):
         options=GrowOptions(n_check_budget=budget, n_slab=32, n_pgd=16, n_bisect=4, costs="checks", final=CertifyOptions(n_samples=2**11, n_starts=4, n_pgd_steps=40)),
     )  # the budget's arithmetic: one check each
     assert isinstance(g, GrowResult) and g.status == STATUS_FOUND
-    assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
-    assert np.all(g.q_lb >= np.asarray(SCEN.q_lower)) and np.all(g.q_ub <= np.asarray(SCEN.q_upper))
-    np.testing.assert_allclose(g.objective, 0.5 * np.sum((g.q_ub - g.q_lb) ** 2), rtol=1e-12)
+    assert np.all(g.box.lower <= Q_T) and np.all(Q_T <= g.box.upper)
+    assert np.all(g.box.lower >= np.asarray(SCEN.lower)) and np.all(g.box.upper <= np.asarray(SCEN.upper))
+    np.testing.assert_allclose(g.objective, 0.5 * np.sum((g.box.upper - g.box.lower) ** 2), rtol=1e-12)
     assert g.n_evaluated <= budget  # final checks included
-    cert = certify_box(jax.random.key(12), ONE, SCEN, (g.q_lb, g.q_ub), options=CERT._replace(n_samples=2**15))
+    cert = certify_box(jax.random.key(12), ONE, SCEN, g.box, options=CERT._replace(n_samples=2**15))
     assert cert.certified, cert
-    q = _fresh(np.random.default_rng(6), g.q_lb, g.q_ub, 10**5)
+    q = _fresh(np.random.default_rng(6), g.box.lower, g.box.upper, 10**5)
     assert np.all(np.asarray(_batch_feasible(ONE, SCEN, jnp.asarray(q))) >= 0)
     # larger than Alg. 1's box (256 trials x 256 checks) with fewer checks
     assert g.objective > alg1_box.objective
@@ -261,7 +262,7 @@ def test_grow_box_reports_an_infeasible_anchor():
         bad,
         options=GrowOptions(n_check_budget=500, n_slab=32, n_pgd=16, final=CertifyOptions(n_samples=0)),
     )
-    assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb)) and g.objective == -np.inf
+    assert g.status == "anchor infeasible" and np.all(np.isnan(g.box.lower)) and g.objective == -np.inf
 
 
 def test_grow_box_anchor_box_must_pass_a_final_check():
@@ -279,7 +280,7 @@ def test_grow_box_anchor_box_must_pass_a_final_check():
     assert careless.status == STATUS_FOUND
     g = grow_box(jax.random.key(0), ONE, scen, options=opts._replace(
         n_check_budget=20000, final=p.CertifyOptions(n_samples=2**11, n_starts=4, n_pgd_steps=40)))
-    assert g.status == "anchor infeasible" and np.all(np.isnan(g.q_lb))
+    assert g.status == "anchor infeasible" and np.all(np.isnan(g.box.lower))
     assert g.n_evaluated < 2 * (2**11 + 15 + 32 + 8 * 41)  # stopped after the anchor box's final check
 
 
@@ -350,7 +351,7 @@ def test_certify_without_corners_and_a_small_budget_growth():
     g = grow_box(jax.random.key(1), ONE, SCEN,
                  options=opts._replace(n_check_budget=budget, final=final._replace(corners=False)))
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
-    assert np.all(g.q_lb <= Q_T) and np.all(Q_T <= g.q_ub)
+    assert np.all(g.box.lower <= Q_T) and np.all(Q_T <= g.box.upper)
     with pytest.raises(ValueError, match="n_check_budget"):
         grow_box(jax.random.key(1), ONE, SCEN, options=opts._replace(n_check_budget=budget))  # with the corners it cannot
 
@@ -397,8 +398,8 @@ def test_grow_box_shrinks_towards_the_anchor_when_cuts_do_not_clear_it():
     )
     assert g.status == STATUS_FOUND and g.n_evaluated <= budget
     assert g.n_repairs == 4  # the growth was infeasible, so the bisection ran
-    assert np.all(g.anchor_lb >= g.q_lb) and np.all(g.q_ub >= g.anchor_ub)
-    cert = certify_box(jax.random.key(13), ONE, SCEN, (g.q_lb, g.q_ub), options=CERT._replace(n_samples=2**15))
+    assert np.all(g.anchor_box.lower >= g.box.lower) and np.all(g.box.upper >= g.anchor_box.upper)
+    cert = certify_box(jax.random.key(13), ONE, SCEN, g.box, options=CERT._replace(n_samples=2**15))
     assert cert.all_feasible, cert
 
 

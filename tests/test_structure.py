@@ -12,17 +12,14 @@ PACKAGE = ROOT / "pccjax"
 MAX_LINES = 500
 # modules (paths from the repository root) longer than MAX_LINES, with their length when
 # listed: remove an entry once its module is split
-OVER_500 = {
-    "pccjax/_src/actuation/allocation.py": 678,
-    "pccjax/_src/control/simulation.py": 564,
-    "pccjax/_src/feasibility/grow.py": 783,
-    "pccjax/_src/feasibility/scenario.py": 609,
-}
+OVER_500 = {}
 KNOWN_CYCLES = set()
 # pccjax/_src/<layer>/: each layer may import itself and the layers before it in this list
-LAYERS = ("common", "model", "actuation", "control", "planning", "feasibility", "identification", "app")
+LAYERS = ("common", "model", "actuation", "control", "planning", "feasibility", "identification", "verification",
+          "app")
 # ...except these pairs of layers side by side, which must not import each other
-INDEPENDENT = {frozenset({"control", "planning"}), frozenset({"feasibility", "identification"})}
+INDEPENDENT = {frozenset({"control", "planning"}), frozenset({"feasibility", "identification"}),
+               frozenset({"identification", "verification"})}
 
 
 def _modules():
@@ -72,6 +69,8 @@ def test_no_module_over_500_lines_but_the_listed_ones_and_none_longer():
     assert not new, f"modules over {MAX_LINES} lines: {new}"
     grown = {m: (n, OVER_500[m]) for m, n in long.items() if n > OVER_500[m]}
     assert not grown, f"listed modules longer than when listed (now, then): {grown}"
+    stale = sorted(set(OVER_500) - set(long))
+    assert not stale, f"listed modules now at most {MAX_LINES} lines (remove them from OVER_500): {stale}"
 
 
 def test_no_private_name_imported_across_modules():
@@ -184,3 +183,51 @@ def test_one_chart_default_and_counts_named_n():
                 bad_count.append(name)
     assert not bad_chart, bad_chart
     assert not bad_count, bad_count
+
+
+MAX_PARAMETERS = 9
+# constructors whose keywords are the fields of the type they build (plus the names
+# listed here, which are not fields): (type, non-field keywords)
+FIELD_CONSTRUCTORS = {"make_robot": ("Robot", {"n_segments"}),
+                      "make_scenario": ("Scenario", {"robot", "spheres"})}
+# the things several functions take, in the order every public function takes them
+ORDER = ("fn", "key", "robot", "robot0", "controller", "gains", "scenario", "box", "anchor", "anchor_box", "q",
+         "x_ref", "x_targets", "q0", "options", "progress", "devices")
+
+
+def _public_functions():
+    import inspect
+
+    import pccjax
+    import pccjax.identification
+    import pccjax.plotting
+
+    for module in (pccjax, pccjax.identification, pccjax.plotting):
+        for name in module.__all__:
+            f = getattr(module, name)
+            if inspect.isfunction(f):
+                yield f"{module.__name__}.{name}", name, inspect.signature(f).parameters
+
+
+def test_public_functions_take_few_parameters_in_one_order():
+    """At most MAX_PARAMETERS parameters (option objects hold the rest), but the field
+    constructors, each keyword of which (but the listed ones) is a field of the type
+    they build; the parameters of ORDER in that order wherever they appear."""
+    import dataclasses
+
+    import pccjax
+
+    long, not_fields, order = [], [], []
+    for full, name, params in _public_functions():
+        if name in FIELD_CONSTRUCTORS:
+            kind, extra = FIELD_CONSTRUCTORS[name]
+            fields = {f.name for f in dataclasses.fields(getattr(pccjax, kind))}
+            not_fields += [f"{name}({k})" for k in params if k not in fields | extra]
+        elif len(params) > MAX_PARAMETERS:
+            long.append(f"{full}: {len(params)}")
+        seen = [k for k in params if k in ORDER]
+        if seen != sorted(seen, key=ORDER.index):
+            order.append(f"{full}{tuple(seen)}")
+    assert not long, f"public functions with over {MAX_PARAMETERS} parameters: {long}"
+    assert not not_fields, f"constructor keywords that are not fields: {not_fields}"
+    assert not order, f"parameters out of the order {ORDER}: {order}"

@@ -2,6 +2,10 @@
 ``<experiment>/metrics.json`` and ``summary.json``, wall times and the machine aside.
 
     python tools/compare_results.py results /tmp/new_results [--rtol 1e-9] [--atol 0]
+        [--rename q_lb=lower ...]
+
+``--rename OLD=NEW`` reads a key OLD of the old run as NEW (a renamed field: the numbers
+under it are still compared).
 
 Prints one line per difference (path, old, new, relative difference) and a summary;
 exit status 0 when every number agrees within the tolerances and nothing is missing
@@ -19,14 +23,15 @@ from pathlib import Path
 IGNORED = {"wall_time_s", "machine"}  # what changes from one run to the next
 
 
-def _leaves(d, path=""):
+def _leaves(d, path="", rename=None):
+    rename = rename or {}
     if isinstance(d, dict):
         for k, v in d.items():
             if k not in IGNORED:
-                yield from _leaves(v, f"{path}/{k}")
+                yield from _leaves(v, f"{path}/{rename.get(k, k)}", rename)
     elif isinstance(d, list):
         for i, v in enumerate(d):
-            yield from _leaves(v, f"{path}[{i}]")
+            yield from _leaves(v, f"{path}[{i}]", rename)
     else:
         yield path, d
 
@@ -41,9 +46,9 @@ def _close(a, b, rtol, atol) -> bool:
     return abs(a - b) <= atol + rtol * max(abs(a), abs(b))
 
 
-def compare(old: Path, new: Path, rtol: float, atol: float, label: str = "") -> list[str]:
+def compare(old: Path, new: Path, rtol: float, atol: float, label: str = "", rename=None) -> list[str]:
     """The differences between the runs in ``old`` and ``new``, one line each (paths
-    prefixed by ``label``)."""
+    prefixed by ``label``; ``rename``: {old key: new key} applied to ``old``'s keys)."""
     out = []
     files = sorted({p.relative_to(old) for p in old.rglob("*.json")} | {p.relative_to(new) for p in new.rglob("*.json")})
     for rel in files:
@@ -52,7 +57,7 @@ def compare(old: Path, new: Path, rtol: float, atol: float, label: str = "") -> 
         if not a.is_file() or not b.is_file():
             out.append(f"{rel}: only in {new if b.is_file() else old}")
             continue
-        la, lb = dict(_leaves(json.loads(a.read_text()))), dict(_leaves(json.loads(b.read_text())))
+        la, lb = dict(_leaves(json.loads(a.read_text()), rename=rename)), dict(_leaves(json.loads(b.read_text())))
         for key in sorted(set(la) | set(lb)):
             if key not in la or key not in lb:
                 out.append(f"{rel}{key}: only in {new if key in lb else old}")
@@ -72,14 +77,20 @@ def main(argv=None) -> int:
     ap.add_argument("--rtol", type=float, default=0.0, help="relative tolerance (default 0: equal)")
     ap.add_argument("--atol", type=float, default=0.0)
     ap.add_argument("--only", default="", help="comma-separated experiments (sub-folders) to compare")
+    ap.add_argument("--rename", action="append", default=[], metavar="OLD=NEW",
+                    help="read the old run's key OLD as NEW (repeatable)")
     args = ap.parse_args(argv)
+    if any(r.count("=") != 1 or not all(r.split("=")) for r in args.rename):
+        print(f"compare_results: --rename expects OLD=NEW, got {args.rename}", file=sys.stderr)
+        return 2
+    rename = dict(r.split("=") for r in args.rename)
     for d in (args.old, args.new):
         if not d.is_dir():
             print(f"compare_results: no such folder: {d}", file=sys.stderr)
             return 2
     names = [n for n in args.only.split(",") if n]
     pairs = [(args.old / n, args.new / n, f"{n}/") for n in names] if names else [(args.old, args.new, "")]
-    diffs = [line for a, b, label in pairs for line in compare(a, b, args.rtol, args.atol, label)]
+    diffs = [line for a, b, label in pairs for line in compare(a, b, args.rtol, args.atol, label, rename)]
     for line in diffs:
         print(line)
     print(f"{len(diffs)} difference(s) between {args.old} and {args.new} (rtol {args.rtol:g}, atol {args.atol:g}; "

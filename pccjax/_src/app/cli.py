@@ -320,7 +320,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     c = sub.add_parser("certify", help="certify the box in a metrics.json written by `feasible`")
     c.add_argument("--scenario", required=True)
-    c.add_argument("--box", required=True, help="metrics.json with q_lb and q_ub")
+    c.add_argument("--box", required=True, help="metrics.json with lower and upper")
     c.add_argument("--samples", type=int, default=10**6)
     _common_flags(c, "results/certify")
     c.set_defaults(func=_cmd_certify)

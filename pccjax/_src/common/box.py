@@ -1,8 +1,12 @@
-"""The configuration box ``I(q_lb, q_ub)`` (paper eq. 19) as one type, and its validation.
+"""The configuration box (the paper's ``I(q_lb, q_ub)``, eq. 19) as one type, and its
+validation.
 
-Every function that takes a box accepts a :class:`Box`, a ``(q_lb, q_ub)`` pair, or
-a result that carries one (``BoxResult``, ``GrowResult``: anything with ``q_lb`` and
-``q_ub`` attributes) and turns it into a :class:`Box` with :func:`as_box`.
+A box is ``Box(lower, upper)`` everywhere: the results of the searches carry one in
+their ``box`` field, and the limits ``I_q`` of a robot or a scenario are its ``lower``
+and ``upper`` fields (``.limits`` gives them as a :class:`Box`). Every function that
+takes a box accepts a :class:`Box`, a ``(lower, upper)`` pair, or a result that carries
+one (anything with a ``box`` attribute) and turns it into a :class:`Box` with
+:func:`as_box`.
 """
 
 from __future__ import annotations
@@ -17,20 +21,12 @@ class Box(NamedTuple):
     """An axis-aligned box in configuration space (paper chart), a pytree.
 
     Attributes:
-      lower: (3n,) lower corner ``q_lb`` [rad, rad, m per segment].
-      upper: (3n,) upper corner ``q_ub``.
+      lower: (3n,) lower corner (the paper's ``q_lb``) [rad, rad, m per segment].
+      upper: (3n,) upper corner (``q_ub``).
     """
 
     lower: Any
     upper: Any
-
-    @property
-    def q_lb(self):
-        return self.lower
-
-    @property
-    def q_ub(self):
-        return self.upper
 
 
 def is_concrete(x) -> bool:
@@ -41,11 +37,11 @@ def is_concrete(x) -> bool:
 def _pair(box, name: str):
     if isinstance(box, Box):
         return box.lower, box.upper
-    if hasattr(box, "q_lb") and hasattr(box, "q_ub"):
-        return box.q_lb, box.q_ub
+    if hasattr(box, "box"):  # a result (BoxResult, GrowResult, ...)
+        return _pair(box.box, name)
     if isinstance(box, (tuple, list)) and len(box) == 2:
         return box[0], box[1]
-    raise ValueError(f"{name}: expected a Box, a pair (q_lb, q_ub) or a result with q_lb/q_ub, "
+    raise ValueError(f"{name}: expected a Box, a pair (lower, upper) or a result with a box, "
                      f"got {type(box).__name__}")
 
 
@@ -64,19 +60,19 @@ def as_box(box, robot=None, name: str = "box") -> Box:
     lb = lb if not is_concrete(lb) or isinstance(lb, (np.ndarray, jax.Array)) else np.asarray(lb, dtype=np.float64)
     ub = ub if not is_concrete(ub) or isinstance(ub, (np.ndarray, jax.Array)) else np.asarray(ub, dtype=np.float64)
     m = 3 * robot.n_segments if robot is not None else np.shape(lb)[0] if np.ndim(lb) == 1 else None
-    for field, x in (("q_lb", lb), ("q_ub", ub)):
+    for field, x in (("lower", lb), ("upper", ub)):
         if m is None or np.shape(x) != (m,):
             want = f"({m},)" if m is not None else "(3n,)"
             raise ValueError(f"{name}: {field} expected shape {want}, got {np.shape(x)}")
     if is_concrete(lb) and is_concrete(ub):
         lo, hi = np.asarray(lb, dtype=np.float64), np.asarray(ub, dtype=np.float64)
-        for field, x in (("q_lb", lo), ("q_ub", hi)):
+        for field, x in (("lower", lo), ("upper", hi)):
             if not np.all(np.isfinite(x)):
                 raise ValueError(f"{name}: {field} contains NaN or inf")
         bad = np.nonzero(lo > hi)[0]
         if bad.size:
             i = int(bad[0])
-            raise ValueError(f"{name}: q_lb[{i}] = {lo[i]} is above q_ub[{i}] = {hi[i]}")
+            raise ValueError(f"{name}: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}")
     return Box(lb, ub)
 
 
@@ -85,3 +81,19 @@ def positive_int(name: str, v, low: int = 1) -> int:
     if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:
         raise ValueError(f"{name}: must be an int >= {low}, got {v!r}")
     return int(v)
+
+
+def tiled_limits(name: str, value: Any, default: Any, n: int) -> np.ndarray:
+    """Configuration limits (3n,) float64 from ``value``: ``None`` (then ``default``),
+    3 per-segment values ``[phi, theta, dL]`` tiled to the n segments, or 3n values;
+    a ValueError naming ``name`` otherwise."""
+    if value is None:
+        return np.asarray(default, dtype=np.float64)
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (3,):
+        return np.tile(a, n)
+    if a.shape != (3 * n,):
+        raise ValueError(
+            f"{name}: expected 3 per-segment values [phi, theta, dL] or {3 * n} values, got shape {a.shape}"
+        )
+    return a

@@ -47,10 +47,10 @@ def singular_inside(robot: Robot, box, *, pad: float = 1e-6) -> bool:
     eq. 7). ``box``: a :class:`pccjax.Box`, a pair ``(lower, upper)`` or a result."""
     if isinstance(pad, bool) or not isinstance(pad, (int, float, np.floating)) or not pad >= 0:
         raise ValueError(f"pad: must be a number >= 0, got {pad!r}")
-    q_lb, q_ub = as_box(box, robot)
+    lower, upper = as_box(box, robot)
     n = robot.n_segments
-    lo = np.asarray(q_lb, dtype=np.float64).reshape(n, 3)[:, 1] - pad
-    hi = np.asarray(q_ub, dtype=np.float64).reshape(n, 3)[:, 1] + pad
+    lo = np.asarray(lower, dtype=np.float64).reshape(n, 3)[:, 1] - pad
+    hi = np.asarray(upper, dtype=np.float64).reshape(n, 3)[:, 1] + pad
     k_lo, k_hi = np.ceil(lo / np.pi), np.floor(hi / np.pi)
     return bool(np.any((k_lo <= k_hi) & ~((k_lo == 0) & (k_hi == 0))))
 
@@ -106,14 +106,14 @@ def singular_point(robot: Robot, box, pad: float = 1e-6):
     """A configuration of the box (its centre, with the theta of the first segment
     whose interval widened by ``pad`` holds a nonzero multiple of pi set to that
     multiple, clipped into the box), or None if :func:`singular_inside` is False."""
-    q_lb, q_ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))
+    lower, upper = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))
     n = robot.n_segments
-    lo, hi = q_lb.reshape(n, 3)[:, 1], q_ub.reshape(n, 3)[:, 1]
+    lo, hi = lower.reshape(n, 3)[:, 1], upper.reshape(n, 3)[:, 1]
     for i in range(n):
         k_lo, k_hi = np.ceil((lo[i] - pad) / np.pi), np.floor((hi[i] + pad) / np.pi)
         for k in range(int(k_lo), int(k_hi) + 1):
             if k != 0:
-                q = 0.5 * (q_lb + q_ub)
+                q = 0.5 * (lower + upper)
                 q[3 * i + 1] = np.clip(k * np.pi, lo[i], hi[i])
                 return q
     return None
@@ -166,8 +166,8 @@ class _Setup(NamedTuple):
     key: np.ndarray  # raw (2,) uint32
     lb: np.ndarray  # (3n,) float64
     ub: np.ndarray
-    q_lb: np.ndarray  # (3n,) in the robot's dtype
-    q_ub: np.ndarray
+    lower: np.ndarray  # (3n,) in the robot's dtype
+    upper: np.ndarray
     k: int  # worst points kept per family
     rows: dict  # rows_calls' options: the rows executable's chunk and k, the worst rows wanted, devices
     threads: int  # host threads for the sample calls
@@ -196,7 +196,7 @@ def _tally_samples(setup: _Setup, tally: _Tally, n_samples: int) -> _Tally:
     sample order, so the tally does not depend on the thread count or the block size)."""
     if not n_samples:
         return tally
-    run, calls = rows_calls(setup.robot, setup.scenario, n_samples, key=setup.key, lo=setup.q_lb, hi=setup.q_ub,
+    run, calls = rows_calls(setup.robot, setup.scenario, n_samples, key=setup.key, lo=setup.lower, hi=setup.upper,
                             **setup.rows)
 
     def call(a):
@@ -222,7 +222,7 @@ def _gradient_phase(setup: _Setup, tally: _Tally, n_starts: int, pgd_steps: int,
     starts = np.concatenate(starts)
     if not starts.shape[0]:
         return tally, 0
-    v, q, _ = pgd_search(setup.robot, setup.scenario, setup.q_lb, setup.q_ub, starts,
+    v, q, _ = pgd_search(setup.robot, setup.scenario, setup.lower, setup.upper, starts,
                          np.asarray(families, dtype=np.int32), eta[0], eta[1], pgd_steps)
     fam = np.asarray(families)
     force = np.max(eval_points(setup.robot, setup.scenario, np.asarray(q))[3])  # at the search's end points
@@ -239,7 +239,7 @@ def _verdict(setup: _Setup, scenario: Scenario, tally: _Tally, n_samples: int, n
     min_m = min(act_v, clear_v)
     worst_q = tally.points[f_min][0] if tally.points[f_min].size else 0.5 * (lb + ub)
     all_feasible = bool(min_m >= 0)
-    within = bool(np.all(lb >= np.asarray(scenario.q_lower)) and np.all(ub <= np.asarray(scenario.q_upper)))
+    within = bool(np.all(lb >= np.asarray(scenario.lower)) and np.all(ub <= np.asarray(scenario.upper)))
     sing = singular_inside(robot, (lb, ub))
     qt = np.asarray(scenario.target_configurations, dtype=np.float64)
     contains = bool(np.all((qt >= lb[None, :]) & (qt <= ub[None, :])))
@@ -338,8 +338,8 @@ def certify_box(
       key: a PRNG key (the samples are independent of those of Alg. 1 and 2 for a
         different key).
       robot, scenario: the robot and the scenario.
-      box: a :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result with
-        ``q_lb``/``q_ub``; (3n,) each, paper chart.
+      box: a :class:`pccjax.Box`, a ``(lower, upper)`` pair or a result with a
+        ``box``; (3n,) each, paper chart.
       options: :class:`CertifyOptions` (default ``CertifyOptions()``).
       devices: devices to shard the samples over (default ``jax.devices()``).
 
@@ -359,7 +359,7 @@ def certify_box(
     devs = None if devices is None else tuple(devices)
     setup = _Setup(
         robot=robot, scenario=padded_for_evaluation(jax.tree.map(lambda x: jnp.asarray(x, dtype=dtype), scenario)),
-        key=key_data(key), lb=lb, ub=ub, q_lb=lb.astype(dtype), q_ub=ub.astype(dtype), k=k,
+        key=key_data(key), lb=lb, ub=ub, lower=lb.astype(dtype), upper=ub.astype(dtype), k=k,
         rows=dict(chunk=chunk_size, k=max(k, TOP_K), n_low=k, devices=devs),  # one executable for n_starts <= TOP_K
         threads=host_threads(devs),
     )

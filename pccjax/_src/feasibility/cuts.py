@@ -51,8 +51,8 @@ def cut_violations(robot: Robot, scenario: Scenario, box, anchor_box, check, fir
     Args:
       robot, scenario: the robot and the scenario.
       box, anchor_box: the box to repair and the box it must keep containing (each a
-        :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result).
-      check: ``check(q_lb, q_ub, carry) -> (result, violating configuration (3n,) or
+        :class:`pccjax.Box`, a ``(lower, upper)`` pair or a result).
+      check: ``check(lower, upper, carry) -> (result, violating configuration (3n,) or
         None, carry)``; ``carry`` is threaded through the checks (e.g. a budget or a
         key counter).
       first: ``(result, violating configuration or None)``, the check's verdict on ``box``.
@@ -62,7 +62,7 @@ def cut_violations(robot: Robot, scenario: Scenario, box, anchor_box, check, fir
         (default: always).
 
     Returns:
-      ``(q_lb, q_ub, result, cuts, carry)`` of the last box checked (NumPy float64
+      ``(lower, upper, result, cuts, carry)`` of the last box checked (NumPy float64
       arrays).
     """
     lb, ub = (np.asarray(b, dtype=np.float64) for b in as_box(box, robot))

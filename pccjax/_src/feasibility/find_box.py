@@ -39,9 +39,10 @@ class BoxResult(NamedTuple):
     """Result of :func:`find_feasible_box` (Algorithm 1).
 
     Attributes:
-      q_lb, q_ub: (3n,) the largest accepted box; NaN-filled when no candidate passed
-        (the corrected initialization: there is no box to return).
-      objective: ``1/2 ||q_ub - q_lb||^2`` of that box, ``-inf`` when none passed.
+      box: the largest accepted box, a :class:`pccjax.Box` of (3n,) corners; NaN-filled
+        when no candidate passed (the corrected initialization: there is no box to
+        return).
+      objective: ``1/2 ||upper - lower||^2`` of that box, ``-inf`` when none passed.
       n_checked: candidate boxes that the sequential algorithm passes to Alg. 2
         (those larger than the optimum so far, line 6).
       n_accepted: of those, how many passed (each became the new optimum).
@@ -54,8 +55,7 @@ class BoxResult(NamedTuple):
         evaluated samples (NaN when none).
     """
 
-    q_lb: np.ndarray
-    q_ub: np.ndarray
+    box: Box
     objective: float
     n_checked: int
     n_accepted: int
@@ -64,16 +64,11 @@ class BoxResult(NamedTuple):
     index: int
     max_force: float = float("nan")
 
-    @property
-    def box(self) -> Box:
-        """The box as a :class:`pccjax.Box` (``lower = q_lb``, ``upper = q_ub``)."""
-        return Box(self.q_lb, self.q_ub)
-
 
 # --------------------------------------------------------------------------- candidate boxes
 
 
-def _trial_box(key, trial, q_lower, q_upper, anchor, mode: str):
+def _trial_box(key, trial, lower, upper, anchor, mode: str):
     """Candidate box of trial ``trial`` (Alg. 1 lines 4-5 or anchored) and its check key.
 
     The trial key ``fold_in(key, trial)`` is split into a box key and a check key;
@@ -83,31 +78,31 @@ def _trial_box(key, trial, q_lower, q_upper, anchor, mode: str):
     ``ub = qT + (qhi - qT) u1``.
     """
     box_key, check_key = _threefry.split2(_threefry.fold_in(key, trial))
-    u = bits_to_uniform(_threefry.bits(box_key, (2,) + q_lower.shape), q_lower.dtype)
+    u = bits_to_uniform(_threefry.bits(box_key, (2,) + lower.shape), lower.dtype)
     if mode == "paper":
-        lb = q_lower + (q_upper - q_lower) * u[0]
-        ub = lb + (q_upper - lb) * u[1]
+        lb = lower + (upper - lower) * u[0]
+        ub = lb + (upper - lb) * u[1]
     else:
-        lb = q_lower + (anchor - q_lower) * u[0]
-        ub = anchor + (q_upper - anchor) * u[1]
+        lb = lower + (anchor - lower) * u[0]
+        ub = anchor + (upper - anchor) * u[1]
     return lb, ub, check_key
 
 
-def objective(q_lb, q_ub):
-    """The paper's objective ``1/2 ||q_ub - q_lb||^2`` over the last axis."""
-    d = q_ub - q_lb
+def objective(lower, upper):
+    """The paper's objective ``1/2 ||upper - lower||^2`` over the last axis."""
+    d = upper - lower
     return 0.5 * jnp.sum(d * d, axis=-1)
 
 
 def _trial_boxes(key, trials, scenario: Scenario, anchor, mode: str):
     """Boxes (T, 3n) x 2, check keys (T, 2), objectives (T,), contain flags (T,)."""
-    return _trial_boxes_jit(key, trials, scenario.q_lower, scenario.q_upper, scenario.target_configurations, anchor, mode)
+    return _trial_boxes_jit(key, trials, scenario.lower, scenario.upper, scenario.target_configurations, anchor, mode)
 
 
 @functools.partial(jax.jit, static_argnames=("mode",))
-def _trial_boxes_jit(key, trials, q_lower, q_upper, qt, anchor, mode: str):
+def _trial_boxes_jit(key, trials, lower, upper, qt, anchor, mode: str):
     # only the arrays it needs: scenarios that differ in obstacles share the executable
-    lb, ub, ck = jax.vmap(lambda t: _trial_box(key, t, q_lower, q_upper, anchor, mode))(trials)
+    lb, ub, ck = jax.vmap(lambda t: _trial_box(key, t, lower, upper, anchor, mode))(trials)
     contains = jax.vmap(lambda a, b: jnp.all((qt >= a[None, :]) & (qt <= b[None, :])))(lb, ub)
     return lb, ub, ck, objective(lb, ub), contains
 
@@ -115,12 +110,12 @@ def _trial_boxes_jit(key, trials, q_lower, q_upper, qt, anchor, mode: str):
 def trial_box(key, scenario: Scenario, trial: int, *, mode: str = "paper", anchor=None):
     """The candidate box and check key of one trial of :func:`find_feasible_box`.
 
-    ``check_inclusion(check_key, robot, scenario, Box(q_lb, q_ub), n_check=...)`` then
+    ``check_inclusion(check_key, robot, scenario, Box(lower, upper), n_check=...)`` then
     gives that trial's Alg. 2 verdict; this is how the sequential reference
     reproduces the draws.
 
     Returns:
-      ``(q_lb (3n,), q_ub (3n,), check_key)``.
+      ``(lower (3n,), upper (3n,), check_key)``.
     """
     anchor = _resolve_anchor(scenario, mode, anchor)
     lb, ub, ck, _, _ = _trial_boxes(key_data(key), jnp.array([trial], dtype=jnp.uint32), scenario, anchor, mode)
@@ -130,8 +125,8 @@ def trial_box(key, scenario: Scenario, trial: int, *, mode: str = "paper", ancho
 def _resolve_anchor(scenario: Scenario, mode: str, anchor):
     if mode not in MODES:
         raise ValueError(f"mode: must be one of {MODES}, got {mode!r}")
-    m = jnp.shape(scenario.q_lower)[0]
-    dtype = np.asarray(scenario.q_lower).dtype
+    m = jnp.shape(scenario.lower)[0]
+    dtype = np.asarray(scenario.lower).dtype
     if mode == "paper":
         return np.zeros((m,), dtype=dtype)
     if anchor is None:
@@ -141,7 +136,7 @@ def _resolve_anchor(scenario: Scenario, mode: str, anchor):
     a = np.asarray(anchor, dtype=np.float64)
     if a.shape != (m,):
         raise ValueError(f"anchor: expected shape ({m},), got {a.shape}")
-    lo, hi = np.asarray(scenario.q_lower), np.asarray(scenario.q_upper)
+    lo, hi = np.asarray(scenario.lower), np.asarray(scenario.upper)
     if np.isnan(a).any() or (a < lo).any() or (a > hi).any():
         raise ValueError("anchor: must lie inside the scenario's limits (and not be NaN)")
     return a.astype(dtype)
@@ -273,36 +268,71 @@ def _replay(state: _State, trials: _Trials, included, max_force) -> _State:
 def _result(state: _State, m: int) -> BoxResult:
     if state.index < 0:
         nan = np.full((m,), np.nan)
-        return BoxResult(nan, nan.copy(), -np.inf, state.n_checked, state.n_accepted, Status.NO_CANDIDATE,
+        return BoxResult(Box(nan, nan.copy()), -np.inf, state.n_checked, state.n_accepted, Status.NO_CANDIDATE,
                          state.n_evaluated, -1)
-    return BoxResult(state.lb, state.ub, state.best, state.n_checked, state.n_accepted, Status.FOUND,
+    return BoxResult(Box(state.lb, state.ub), state.best, state.n_checked, state.n_accepted, Status.FOUND,
                      state.n_evaluated, state.index, state.max_force)
 
 
 # --------------------------------------------------------------------------- driver
 
 
+class FindBoxOptions(NamedTuple):
+    """Settings of :func:`find_feasible_box` (Algorithm 1).
+
+    Attributes:
+      n_trials: N_trials, candidate boxes drawn (>= 1; default 1000, the paper's).
+      n_check: N_check, Alg. 2 samples per candidate (>= 1; default 1000, the
+        paper's; the same field as :func:`pccjax.check_inclusion`'s ``n_check``).
+      mode: ``"paper"`` (lines 4-5 over the limits) or ``"anchored"`` (around an
+        anchor configuration).
+      variant: steady-state wrench variant (see :func:`pccjax.config_margins`).
+      chunk_size: samples per ``vmap`` chunk on each device.
+      trials_per_step: trials drawn per host step.
+      samples_per_call: samples per device call (one compiled shape).
+    """
+
+    n_trials: int = 1000
+    n_check: int = 1000
+    mode: str = "paper"
+    variant: str = "curvature"
+    chunk_size: int = 1024
+    trials_per_step: int = 4096
+    samples_per_call: int = 32768
+
+
+def check_find_box_options(options, name: str = "options") -> FindBoxOptions:
+    """``options`` (a :class:`FindBoxOptions`, or None for the defaults) validated,
+    else a ValueError naming the field."""
+    if options is None:
+        return FindBoxOptions()
+    if not isinstance(options, FindBoxOptions):
+        raise ValueError(f"{name}: expected a pccjax.FindBoxOptions, got {type(options).__name__}")
+    for field in ("n_trials", "n_check", "chunk_size", "trials_per_step", "samples_per_call"):
+        positive_int(f"{name}.{field}", getattr(options, field))
+    if options.mode not in MODES:
+        raise ValueError(f"{name}.mode: must be one of {MODES}, got {options.mode!r}")
+    if options.variant not in VARIANTS:
+        raise ValueError(f"{name}.variant: must be one of {VARIANTS}, got {options.variant!r}")
+    return options
+
+
 def find_feasible_box(
     key,
     robot: Robot,
     scenario: Scenario,
-    *,
-    n_trials: int = 1000,
-    n_check: int = 1000,
-    mode: str = "paper",
     anchor=None,
-    variant: str = "curvature",
-    chunk_size: int = 1024,
-    trials_per_step: int = 4096,
-    samples_per_call: int = 32768,
+    *,
+    options: FindBoxOptions | None = None,
     progress: bool | None = None,
     devices=None,
 ) -> BoxResult:
     """Algorithm 1 (corrected): a large feasible box.
 
     For trial ``t = 0 .. n_trials - 1`` a candidate box is drawn (:func:`trial_box`;
-    ``mode="paper"``: lines 4-5, ``lb ~ U(q_lower, q_upper)``, ``ub ~ U(lb, q_upper)``;
-    ``mode="anchored"``: ``lb ~ U(q_lower, q_T)``, ``ub ~ U(q_T, q_upper)`` around the
+    ``mode="paper"``: lines 4-5, ``lb ~ U(lower, upper)``, ``ub ~ U(lb, upper)`` over the
+    scenario's limits;
+    ``mode="anchored"``: ``lb ~ U(lower, q_T)``, ``ub ~ U(q_T, upper)`` around the
     anchor ``q_T``); if it is larger than the optimum so far (line 6) it is checked by
     Algorithm 2 (:func:`pccjax.check_inclusion` with the trial's check key) and, if
     included, becomes the optimum (lines 9-10, with the erratum ``q_ub^opt <- q~_ub``).
@@ -320,15 +350,10 @@ def find_feasible_box(
     Args:
       key: a PRNG key.
       robot, scenario: the robot and the scenario.
-      n_trials: N_trials (>= 1; default 1000, the paper's).
-      n_check: N_check per box (>= 1; default 1000, the paper's).
-      mode: ``"paper"`` or ``"anchored"``.
-      anchor: (3n,) q_T for ``"anchored"``; default the scenario's first target
+      anchor: (3n,) q_T for ``mode="anchored"``; default the scenario's first target
         configuration.
-      variant: steady-state wrench variant (see :func:`pccjax.config_margins`).
-      chunk_size: samples per ``vmap`` chunk on each device.
-      trials_per_step: trials drawn per host step.
-      samples_per_call: samples per device call (one compiled shape).
+      options: a :class:`FindBoxOptions` (default ``FindBoxOptions()``: the paper's
+        1000 trials of 1000 samples, ``mode="paper"``).
       progress: print a progress line to stderr after each step: ``True``, ``False``,
         or ``None`` (default: only once the run has taken 2 s).
       devices: devices to shard over (default ``jax.devices()``).
@@ -336,20 +361,17 @@ def find_feasible_box(
     Returns:
       :class:`BoxResult` (NumPy arrays and Python numbers).
     """
-    for name, v in (("n_trials", n_trials), ("n_check", n_check), ("chunk_size", chunk_size),
-                    ("trials_per_step", trials_per_step), ("samples_per_call", samples_per_call)):
-        positive_int(name, v)
-    if variant not in VARIANTS:
-        raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
-    check_sample_count(robot, n_check)
+    o = check_find_box_options(options)
+    n_trials, mode = o.n_trials, o.mode
+    check_sample_count(robot, o.n_check)
     check_scenario(robot, scenario)
     scenario = jax.tree.map(lambda x: np.asarray(x, dtype=robot.dtype), scenario)
     setup = _Setup(
         robot=robot, scenario=scenario, padded=padded_for_evaluation(scenario), key=key_data(key),
         anchor=_resolve_anchor(scenario, mode, anchor), mode=mode,
-        evaluate=sample_evaluator(variant, int(chunk_size), None if devices is None else tuple(devices)),
-        rounds=tuple(_rounds(int(n_check))), samples_per_call=int(samples_per_call),
-        trials_per_step=int(trials_per_step),
+        evaluate=sample_evaluator(o.variant, int(o.chunk_size), None if devices is None else tuple(devices)),
+        rounds=tuple(_rounds(int(o.n_check))), samples_per_call=int(o.samples_per_call),
+        trials_per_step=int(o.trials_per_step),
     )
     state = _State()
     bar = Progress(progress, n_trials, "find_feasible_box")
@@ -360,4 +382,4 @@ def find_feasible_box(
         state = _replay(state._replace(n_evaluated=state.n_evaluated + n_evaluated), trials, included, max_force)
         bar.update(t0 + trials.objective.size, f"checked {state.n_checked}, best {state.best:.4g}")
     bar.close()
-    return _result(state, jnp.shape(scenario.q_lower)[0])
+    return _result(state, jnp.shape(scenario.lower)[0])

@@ -25,7 +25,7 @@ was charged for each kind of it (``counts``); ``n_evaluated`` is their total.
 
 The driver passes one explicit state (:class:`Search`: the box, the counters, the
 index of the next random draw and the :class:`Budget`) through named phases:
-anchors (:func:`ik_anchors`, :func:`anchor_box`), growth (:func:`_grow_rounds` or
+anchors (:func:`ik_anchors`, :func:`anchor_hull`), growth (:func:`_grow_rounds` or
 :func:`_grow_greedy`) and the final repair (:func:`_repair`).
 
 Compile budget: a search compiles four executables per scenario shape, the
@@ -56,25 +56,26 @@ from pccjax._src.common.status import Status
 from pccjax._src.feasibility.grow_options import GrowOptions, check_grow_options
 from pccjax._src.feasibility.budget import Budget, CHECKS, WORK, check_costs, work_cost
 from pccjax._src.feasibility.grow_state import Search, Setup, final_check, graded_check, passes, try_slab
-from pccjax._src.feasibility.grow_anchors import ANCHOR_SAMPLES, anchor_box, given_anchors, ik_anchors, sampled_anchor
+from pccjax._src.feasibility.grow_anchors import ANCHOR_SAMPLES, anchor_hull, given_anchors, ik_anchors, sampled_anchor
 
 
 
 
 class GrowResult(NamedTuple):
     """Result of :func:`grow_box`; the fields of :class:`pccjax.BoxResult`
-    (``q_lb, q_ub, objective, n_checked, n_accepted, status, n_evaluated``) plus the
-    anchor box.
+    (``box, objective, n_checked, n_accepted, status, n_evaluated``) plus the anchor
+    box.
 
     Attributes:
-      q_lb, q_ub: (3n,) the grown box (NaN-filled if the anchor box is infeasible).
-      objective: ``1/2 ||q_ub - q_lb||^2`` (``-inf`` when no box).
+      box: the grown box, a :class:`pccjax.Box` of (3n,) corners (NaN-filled if the
+        anchor box is infeasible).
+      objective: ``1/2 ||upper - lower||^2`` (``-inf`` when no box).
       n_checked: slab tests run (candidate extensions checked).
       n_accepted: slab tests passed.
       status: :class:`pccjax.Status`, ``FOUND`` or ``ANCHOR_INFEASIBLE``.
       n_evaluated: the budget spent, in evaluation equivalents (module docstring):
         ``sum(counts.values())``.
-      anchor_lb, anchor_ub: (3n,) the starting box (hull of the anchors).
+      anchor_box: the starting box (hull of the anchors), a :class:`pccjax.Box`.
       n_repairs: shrinks made by the final check (cuts and bisection steps).
       max_force: the largest chamber force [N] needed by the points of the returned
         box's final check (NaN without final checks).
@@ -103,30 +104,18 @@ class GrowResult(NamedTuple):
         value-and-gradient evaluations, counted alike).
     """
 
-    q_lb: np.ndarray
-    q_ub: np.ndarray
+    box: Box
     objective: float
     n_checked: int
     n_accepted: int
     status: Status
     n_evaluated: int
-    anchor_lb: np.ndarray
-    anchor_ub: np.ndarray
+    anchor_box: Box
     n_repairs: int
     max_force: float = float("nan")
     anchor: np.ndarray | None = None
     counts: dict | None = None
     work: dict | None = None
-
-    @property
-    def box(self) -> Box:
-        """The box as a :class:`pccjax.Box` (``lower = q_lb``, ``upper = q_ub``)."""
-        return Box(self.q_lb, self.q_ub)
-
-    @property
-    def anchor_box(self) -> Box:
-        """The anchor box as a :class:`pccjax.Box`."""
-        return Box(self.anchor_lb, self.anchor_ub)
 
 
 def _room(setup: Setup, st: Search, face) -> float:
@@ -269,8 +258,9 @@ def _tallies(setup: Setup, st: Search) -> dict:
 
 def _no_box(setup: Setup, st: Search, m: int, a_lb=None, a_ub=None, anchor=None) -> GrowResult:
     nan = np.full((m,), np.nan)
-    return GrowResult(nan, nan.copy(), -np.inf, st.n_tests, st.n_pass, Status.ANCHOR_INFEASIBLE, st.budget.spent,
-                      nan if a_lb is None else a_lb, nan if a_ub is None else a_ub, 0, anchor=anchor,
+    return GrowResult(Box(nan, nan.copy()), -np.inf, st.n_tests, st.n_pass, Status.ANCHOR_INFEASIBLE,
+                      st.budget.spent, Box(nan if a_lb is None else a_lb, nan if a_ub is None else a_ub), 0,
+                      anchor=anchor,
                       **_tallies(setup, st))
 
 
@@ -321,10 +311,10 @@ def _setup(key, robot: Robot, scenario: Scenario, anchor, o: GrowOptions) -> Set
                          f"centres + aligned points + gradient steps, costs {costs!r}): {need} in "
                          f"all; raise it or lower options.final's n_samples, n_starts or n_pgd_steps (or "
                          f"options.n_ik_starts, options.ik.n_steps)")
-    if np.shape(scenario.q_lower) != (m,):
-        raise ValueError(f"scenario: limits have {np.shape(scenario.q_lower)[0]} entries for a "
+    if np.shape(scenario.lower) != (m,):
+        raise ValueError(f"scenario: limits have {np.shape(scenario.lower)[0]} entries for a "
                          f"{robot.n_segments}-segment robot (expected {m})")
-    lo, hi = (np.asarray(b, dtype=np.float64) for b in as_box((scenario.q_lower, scenario.q_upper), robot,
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in as_box((scenario.lower, scenario.upper), robot,
                                                                "scenario limits"))
     setup = Setup(
         robot=robot, scenario=scenario,
@@ -415,7 +405,7 @@ def grow_box(
     anchors, st = ik_anchors(setup, st, anchors, n_ik_starts, max_hull_tests)
     if not anchors:
         return _no_box(setup, st, m)
-    ok, a_lb, a_ub, a_check, st = anchor_box(setup, st, anchors)
+    ok, a_lb, a_ub, a_check, st = anchor_hull(setup, st, anchors)
     if not ok:
         return _no_box(setup, st, m, a_lb, a_ub, found)
     st = st._replace(lb=a_lb.copy(), ub=a_ub.copy())
@@ -427,8 +417,8 @@ def grow_box(
         st, n_repairs, c = _repair(setup, st, a_lb, a_ub, a_check, max_repairs, n_shrink)
         force = c.max_force
     d = st.ub - st.lb
-    return GrowResult(st.lb, st.ub, float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,
-                      a_lb, a_ub, n_repairs, force, found, **_tallies(setup, st))
+    return GrowResult(Box(st.lb, st.ub), float(0.5 * d @ d), st.n_tests, st.n_pass, Status.FOUND, st.budget.spent,
+                      Box(a_lb, a_ub), n_repairs, force, found, **_tallies(setup, st))
 
 
 def grow_prices(robot: Robot, scenario: Scenario, anchor=None, options: GrowOptions | None = None) -> dict:

@@ -21,7 +21,7 @@ def ik_candidates(robot, scenario, key, t, bases, n_starts, ik: IKOptions):
     starts near the base anchors (theta nudged off 0, where the paper chart is
     singular; the straight segments bent towards the target, the best of 8
     directions phi) and random ones: (k, 3n), only those that reached it."""
-    lo, hi = np.asarray(scenario.q_lower, dtype=np.float64), np.asarray(scenario.q_upper, dtype=np.float64)
+    lo, hi = np.asarray(scenario.lower, dtype=np.float64), np.asarray(scenario.upper, dtype=np.float64)
     m = lo.size
     box = np.asarray(scenario.targets, dtype=np.float64)[t]
     x = 0.5 * (box[0] + box[1])
@@ -71,7 +71,7 @@ def ik_anchors(setup: Setup, st: Search, anchors: list, n_ik_starts: int, max_hu
     return anchors, st
 
 
-def anchor_box(setup: Setup, st: Search, anchors: list):
+def anchor_hull(setup: Setup, st: Search, anchors: list):
     """The anchors' hull, checked: the anchors themselves, a slab test of the hull and
     (with final checks) its final check: (passed, a_lb, a_ub, state)."""
     A = np.stack(anchors)

@@ -49,19 +49,19 @@ class Inclusion(NamedTuple):
     max_force: jax.Array
 
 
-def sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub):
+def sample_verdict(robot, scenario, variant, check_key, j, lower, upper):
     """(feasible bool, reached (n_t,) bool, min margin, max force) of sample j of a box."""
-    q = check_sample(check_key, j, q_lb, q_ub)
+    q = check_sample(check_key, j, lower, upper)
     m = margins(robot, scenario, q, variant)
     worst = min_margin(m)
     return worst >= 0, targets_reached(m), worst, jnp.max(m.max_force)
 
 
-def box_checks(scenario, q_lb, q_ub):
+def box_checks(scenario, lower, upper):
     """(contains the target configurations, within the limits) of a box."""
     qt = scenario.target_configurations
-    contains = jnp.all((qt >= q_lb[None, :]) & (qt <= q_ub[None, :]))
-    within = jnp.all((q_lb >= scenario.q_lower) & (q_ub <= scenario.q_upper) & (q_lb <= q_ub))
+    contains = jnp.all((qt >= lower[None, :]) & (qt <= upper[None, :]))
+    within = jnp.all((lower >= scenario.lower) & (upper <= scenario.upper) & (lower <= upper))
     return contains, within
 
 
@@ -73,8 +73,8 @@ def sample_evaluator(variant: str, chunk_size: int, devices: tuple | None, one_b
     are shared by all samples (not batched): memory is O(S) bytes, not O(S n).
     Called from the host it compiles with :func:`pccjax.compiler_options`
     (:func:`pccjax._src.common.batching.host_jit`)."""
-    def one(robot, scenario, check_key, j, q_lb, q_ub):
-        feasible, reached, worst, force = sample_verdict(robot, scenario, variant, check_key, j, q_lb, q_ub)
+    def one(robot, scenario, check_key, j, lower, upper):
+        feasible, reached, worst, force = sample_verdict(robot, scenario, variant, check_key, j, lower, upper)
         # one extra always-True column: lax.map(batch_size=...) fails on zero-size outputs
         return feasible, jnp.concatenate([reached, jnp.ones((1,), bool)]), worst, force
 
@@ -100,7 +100,7 @@ def check_inclusion(
     chunk_size: int = 1024,
     devices=None,
 ) -> Inclusion:
-    """Algorithm 2 (corrected): is the box ``I(q_lb, q_ub)`` feasible?
+    """Algorithm 2 (corrected): is the box ``I(lower, upper)`` feasible?
 
     Draws ``n_check`` configurations uniformly in the box (sample ``j``:
     :func:`pccjax._src.feasibility.sampling.check_sample`) and accepts the box iff every sample
@@ -117,8 +117,8 @@ def check_inclusion(
     Args:
       key: a PRNG key.
       robot, scenario: the robot and the scenario.
-      box: a :class:`pccjax.Box`, a ``(q_lb, q_ub)`` pair or a result with
-        ``q_lb``/``q_ub``; (3n,) corners, paper chart.
+      box: a :class:`pccjax.Box`, a ``(lower, upper)`` pair or a result with a
+        ``box``; (3n,) corners, paper chart.
       n_check: number of samples N_check (static int >= 1; default 1000, the paper's).
       variant: steady-state wrench variant (see :func:`pccjax.config_margins`).
       chunk_size: samples per ``vmap`` chunk on each device.
@@ -134,17 +134,17 @@ def check_inclusion(
     if variant not in VARIANTS:
         raise ValueError(f"variant: must be one of {VARIANTS}, got {variant!r}")
     check_scenario(robot, scenario)
-    q_lb, q_ub = as_box(box, robot)
-    scenario, padded, q_lb, q_ub = _inclusion_inputs(scenario, q_lb, q_ub, jnp.dtype(robot.dtype))
+    lower, upper = as_box(box, robot)
+    scenario, padded, lower, upper = _inclusion_inputs(scenario, lower, upper, jnp.dtype(robot.dtype))
     devs = None if devices is None else tuple(devices)
     threads = host_threads(devs) if n_check >= THREADED_MIN else 1
     if threads == 1:
         check = _inclusion_checker(variant, int(chunk_size), devs)
-        return check(robot, scenario, padded, key_data(key), q_lb, q_ub, n_check=int(n_check))
+        return check(robot, scenario, padded, key_data(key), lower, upper, n_check=int(n_check))
     part = _inclusion_part(variant, int(chunk_size), devs)
     size = -(-int(n_check) // threads)
     k = key_data(key)
-    parts = thread_map(lambda j0: part(robot, scenario, padded, k, q_lb, q_ub, np.uint32(j0), np.uint32(n_check),
+    parts = thread_map(lambda j0: part(robot, scenario, padded, k, lower, upper, np.uint32(j0), np.uint32(n_check),
                                        size=size), [t * size for t in range(threads)], threads)
     return _combine(*zip(*parts))
 
@@ -159,15 +159,15 @@ def _inclusion_part(variant: str, chunk_size: int, devices: tuple | None):
     evaluate = sample_evaluator(variant, chunk_size, devices, True)
 
     @functools.partial(host_jit, static_argnames=("size",))
-    def part(robot, scenario, padded, key, q_lb, q_ub, j0, n_check, size):
+    def part(robot, scenario, padded, key, lower, upper, j0, n_check, size):
         j = j0 + jnp.arange(size, dtype=jnp.uint32)
         valid = j < n_check
-        feasible, reached, worst, force = evaluate(robot, padded, key, jnp.minimum(j, n_check - 1), q_lb, q_ub)
+        feasible, reached, worst, force = evaluate(robot, padded, key, jnp.minimum(j, n_check - 1), lower, upper)
         feasible = feasible | ~valid
         reached = reached & valid[:, None]
         worst = jnp.where(valid, worst, jnp.inf)
         force = jnp.where(valid, force, 0.0)
-        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force)
+        return _inclusion_verdict(scenario, lower, upper, feasible, reached, worst, force)
 
     return part
 
@@ -191,25 +191,25 @@ def _inclusion_checker(variant: str, chunk_size: int, devices: tuple | None):
     evaluate = sample_evaluator(variant, chunk_size, devices, True)
 
     @functools.partial(host_jit, static_argnames=("n_check",))
-    def check(robot, scenario, padded, key, q_lb, q_ub, n_check):
+    def check(robot, scenario, padded, key, lower, upper, n_check):
         j = jnp.arange(n_check, dtype=jnp.uint32)
-        feasible, reached, worst, force = evaluate(robot, padded, key, j, q_lb, q_ub)
-        return _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force)
+        feasible, reached, worst, force = evaluate(robot, padded, key, j, lower, upper)
+        return _inclusion_verdict(scenario, lower, upper, feasible, reached, worst, force)
 
     return check
 
 
-def _inclusion_inputs(scenario, q_lb, q_ub, dtype):
+def _inclusion_inputs(scenario, lower, upper, dtype):
     """The inputs of the executables, in ``dtype``: the verdict's scenario
-    (:func:`_verdict_scenario`), the evaluator's (:func:`padded_for_evaluation`), q_lb,
-    q_ub. In NumPy on the host (eager jnp conversions and pads would each compile a
+    (:func:`_verdict_scenario`), the evaluator's (:func:`padded_for_evaluation`), lower,
+    upper. In NumPy on the host (eager jnp conversions and pads would each compile a
     tiny executable, and a jit of them one per scenario shape), in jnp under a
     transformation."""
-    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((scenario, q_lb, q_ub)))
+    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((scenario, lower, upper)))
     xp = jnp if traced else np
     scenario = jax.tree.map(lambda x: xp.asarray(x, dtype=dtype), scenario)
-    return _verdict_scenario(scenario), padded_for_evaluation(scenario), xp.asarray(q_lb, dtype=dtype), \
-        xp.asarray(q_ub, dtype=dtype)
+    return _verdict_scenario(scenario), padded_for_evaluation(scenario), xp.asarray(lower, dtype=dtype), \
+        xp.asarray(upper, dtype=dtype)
 
 
 _UNREAD = ("obstacles", "sphere_centers", "sphere_radii")  # the verdict reads the limits and targets only
@@ -224,9 +224,9 @@ def _verdict_scenario(scenario):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
-def _inclusion_verdict(scenario, q_lb, q_ub, feasible, reached, worst, force):
+def _inclusion_verdict(scenario, lower, upper, feasible, reached, worst, force):
     reached = reached[:, : scenario.n_targets]
-    contains, within = box_checks(scenario, q_lb, q_ub)
+    contains, within = box_checks(scenario, lower, upper)
     all_feasible = jnp.all(feasible)
     reached_any = jnp.any(reached, axis=0)
     included = all_feasible & jnp.all(reached_any) & contains & within

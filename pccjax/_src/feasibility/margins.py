@@ -7,7 +7,7 @@ kernel behind every feasibility verdict.
 of every segment, ``clearance`` (n_obs + n_sph, 2n) the signed distance [m] of every
 check point (middle and end of each segment) outside every obstacle box then sphere,
 ``target`` (n_t,) the signed depth [m] of the tip inside every target box, and
-``limits`` (3n,) ``min(q - q_lower, q_upper - q)``; every margin is >= 0 where its
+``limits`` (3n,) ``min(q - lower, upper - q)``; every margin is >= 0 where its
 constraint holds. :func:`is_feasible` / :func:`min_margin` reduce the actuation,
 clearance and limit margins (not the target ones: a target is reached by *some*
 configuration of a box) over trailing axes, so they also take batched margins.
@@ -68,7 +68,7 @@ class Margins(NamedTuple):
         bound on the clearance of each segment's tube (:func:`body_clearance`).
       target: (n_t,) signed depth [m] of the tip inside each target box: positive
         inside, negative outside (minus the signed distance).
-      limits: (3n,) ``min(q - q_lower, q_upper - q)`` [rad or m].
+      limits: (3n,) ``min(q - lower, upper - q)`` [rad or m].
       max_force: (n,) the chamber force [N] each segment's steady state needs
         (:func:`pccjax.required_force`); ``inf`` where no force bound produces its
         wrench (outside the cone of unbounded chambers) or ``sin(theta)`` is exactly 0.
@@ -82,7 +82,7 @@ class Margins(NamedTuple):
 
 
 def check_scenario(robot: Robot, scenario: Scenario):
-    m = jnp.shape(scenario.q_lower)[0]
+    m = jnp.shape(scenario.lower)[0]
     if m != 3 * robot.n_segments:
         raise ValueError(
             f"scenario: limits have {m} entries for a {robot.n_segments}-segment robot "
@@ -261,7 +261,7 @@ def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, 
         actuation=actuation,
         clearance=clear,
         target=-jax.vmap(lambda b: box_signed_distance(pts[-1], b))(scenario.targets),
-        limits=jnp.minimum(q - scenario.q_lower, scenario.q_upper - q),
+        limits=jnp.minimum(q - scenario.lower, scenario.upper - q),
         max_force=max_force,
     )
 

@@ -5,7 +5,7 @@ and the growth's slab test (samples of a box, then the gradient search).
 Both evaluate configurations with the differentiable margins of
 :func:`pccjax.config_margins` and reduce them to two constraint families: 0, the
 actuation margin (N m), and 1, the obstacle clearance (m). Their scales differ, so the
-gradient search takes scale-free steps: ``q <- clip(q - eta_k (q_ub - q_lb) *
+gradient search takes scale-free steps: ``q <- clip(q - eta_k (upper - lower) *
 sign(grad m(q)))``, ``eta_k`` decreasing geometrically.
 
 Compile budget: every margin evaluation of the box searches — the IK
@@ -342,7 +342,7 @@ PGD_STARTS = 2  # starts per call of the gradient search: one executable for eve
 
 
 @jax.jit
-def pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
+def pgd(robot, scenario, lower, upper, starts, families, eta0, eta1, steps):
     """Projected sign-gradient descent of each start's family margin; returns the best
     (value, configuration) seen along each path and the gradient at the start:
     (S,), (S, 3n), (S, 3n).
@@ -361,8 +361,8 @@ def pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
     ``lax.switch`` runs both families' branches for every start: a value-and-gradient
     costs about two to three margin evaluations (``pccjax._src.feasibility.grow.EVALUATION_COSTS``).
     """
-    width = q_ub - q_lb
-    span = jnp.maximum(steps - 1, 1).astype(q_lb.dtype)
+    width = upper - lower
+    span = jnp.maximum(steps - 1, 1).astype(lower.dtype)
     value = [functools.partial(_family_min, robot, scenario, family=f) for f in (0, 1)]
     value_grad = [jax.value_and_grad(v) for v in value]
 
@@ -375,8 +375,8 @@ def pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
             best_v, best_q = jnp.where(better, v, best_v), jnp.where(better, q, best_q)
             g0 = jnp.where(first, g, g0)
             g = jnp.where(jnp.isfinite(g), g, 0.0)
-            eta = eta0 * (eta1 / eta0) ** (k.astype(q_lb.dtype) / span)
-            q = jnp.where(steps > 0, jnp.clip(q - eta * width * jnp.sign(g), q_lb, q_ub), q)  # steps = 0: stay
+            eta = eta0 * (eta1 / eta0) ** (k.astype(lower.dtype) / span)
+            q = jnp.where(steps > 0, jnp.clip(q - eta * width * jnp.sign(g), lower, upper), q)  # steps = 0: stay
             return q, best_v, best_q, g0
 
         init = (q0, jnp.asarray(jnp.inf, q0.dtype), q0, jnp.zeros_like(q0))
@@ -388,13 +388,13 @@ def pgd(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps):
     return jax.vmap(one)(starts, families)
 
 
-def pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps: int):
+def pgd_search(robot, scenario, lower, upper, starts, families, eta0, eta1, steps: int):
     """:func:`pgd` over any number of starts, :data:`PGD_STARTS` per call (the last
     call padded by repeating its last start; the padding on the host, so that no call
     site compiles executables of its own): host arrays (S,), (S, 3n) and the gradients
     at the starts (S, 3n)."""
     dtype = _dtype(robot)
-    q_lb, q_ub = np.asarray(q_lb, dtype=dtype), np.asarray(q_ub, dtype=dtype)
+    lower, upper = np.asarray(lower, dtype=dtype), np.asarray(upper, dtype=dtype)
     starts, families = np.asarray(starts, dtype=dtype), np.asarray(families, dtype=np.int32)
     S = starts.shape[0]
     out = []
@@ -403,7 +403,7 @@ def pgd_search(robot, scenario, q_lb, q_ub, starts, families, eta0, eta1, steps:
         pad = PGD_STARTS - st.shape[0]
         if pad:
             st, fa = np.concatenate([st, np.repeat(st[-1:], pad, 0)]), np.concatenate([fa, np.repeat(fa[-1:], pad)])
-        res = pgd(robot, scenario, q_lb, q_ub, st, fa, eta0, eta1, steps)
+        res = pgd(robot, scenario, lower, upper, st, fa, eta0, eta1, steps)
         out.append([np.asarray(r, dtype=np.float64)[:PGD_STARTS - pad] for r in res])
     return tuple(np.concatenate(parts) for parts in zip(*out))
 

@@ -6,7 +6,7 @@ CPU), so a sample is a pure function of (key, index) and any subset of a box's
 samples can be evaluated in any order, on any device:
 
 - :func:`check_sample`, Algorithm 2's sample ``j`` with check key ``c``:
-  ``q_lb + (q_ub - q_lb) * u``, ``u = threefry_2x32(c, j m2 + arange(m2))[:3n] * 2^-32``
+  ``lower + (upper - lower) * u``, ``u = threefry_2x32(c, j m2 + arange(m2))[:3n] * 2^-32``
   (``m2`` = 3n rounded up to even; 32 random bits per coordinate, float32 keeps the top
   24), so ``n_check * m2`` must stay below 2^32 (:func:`check_sample_count`);
 - :func:`uniform_in_box`, the certification's and the growth's sample ``j``:
@@ -77,19 +77,19 @@ def bits_to_uniform(bits, dtype):
     return bits.astype(dtype) * jnp.asarray(2.0**-32, dtype)
 
 
-def check_sample(check_key, j, q_lb, q_ub):
-    """Sample j of Alg. 2 for a box: ``q_lb + (q_ub - q_lb) u`` (3n,).
+def check_sample(check_key, j, lower, upper):
+    """Sample j of Alg. 2 for a box: ``lower + (upper - lower) u`` (3n,).
 
     ``u = threefry_2x32(check_key, j m2 + [0, ..., m2 - 1])[:3n] * 2^-32`` with
     ``m2 = 3n`` rounded up to even: one counter-mode Threefry hash per sample (as
     ``jax.random.bits`` does internally, without its key derivation), 32 random bits
     per coordinate (float32 keeps the top 24).
     """
-    m = q_lb.shape[0]
+    m = lower.shape[0]
     m2 = m + (m % 2)
     counters = jnp.asarray(j, jnp.uint32) * jnp.uint32(m2) + jnp.arange(m2, dtype=jnp.uint32)
     bits = _threefry.threefry_2x32(check_key, counters)[:m]
-    return q_lb + (q_ub - q_lb) * bits_to_uniform(bits, q_lb.dtype)
+    return lower + (upper - lower) * bits_to_uniform(bits, lower.dtype)
 
 
 def check_sample_count(robot: Robot, n_check: int):
@@ -99,11 +99,11 @@ def check_sample_count(robot: Robot, n_check: int):
 
 
 
-def uniform_in_box(key, j, q_lb, q_ub):
+def uniform_in_box(key, j, lower, upper):
     """Sample j of a box: ``jax.random.uniform(jax.random.fold_in(key, j), ...)`` bit for
     bit, by the unrolled Threefry of :mod:`pccjax._src.feasibility.threefry` (faster to compile and run)."""
-    u = _threefry.uniform(_threefry.fold_in(key, j), q_lb.shape, q_lb.dtype)
-    return q_lb + (q_ub - q_lb) * u
+    u = _threefry.uniform(_threefry.fold_in(key, j), lower.shape, lower.dtype)
+    return lower + (upper - lower) * u
 
 
 

@@ -9,7 +9,7 @@ A :class:`Scenario` holds the environment and task of problem (19):
 - target configurations that the box must contain (e.g. the straight robot; a target
   of measure zero such as the paper's ``{theta_i = 0}`` is never hit by random samples,
   docs/feasibility.md §1);
-- the configuration limits ``I_q = I(q_lower, q_upper)`` (default: the robot's).
+- the configuration limits ``I_q = I(lower, upper)`` (default: the robot's).
 
 It is a frozen dataclass registered as a pytree (like :class:`pccjax.Robot`): the arrays
 are leaves, so changing an obstacle never recompiles a jitted function; the counts of
@@ -30,6 +30,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pccjax._src.common.box import Box, tiled_limits
 from pccjax._src.model.robot import Robot, is_concrete_data
 
 
@@ -39,8 +40,8 @@ _FIELDS = (
     "sphere_radii",
     "targets",
     "target_configurations",
-    "q_lower",
-    "q_upper",
+    "lower",
+    "upper",
 )
 _LEAVES = _FIELDS + ("singular_force",)  # the pytree's arrays
 _STATIC = ("clearance", "body_points")
@@ -71,8 +72,9 @@ class Scenario:
       targets: (n_t, 2, 3) tip target boxes (min, max corners) [m].
       target_configurations: (n_tc, 3n) configurations (paper chart) that an
         accepted box must contain.
-      q_lower, q_upper: (3n,) the configuration limits I_q, ordered
-        ``[phi_1, theta_1, dL_1, ...]`` [rad, rad, m].
+      lower, upper: (3n,) the configuration limits I_q, ordered
+        ``[phi_1, theta_1, dL_1, ...]`` [rad, rad, m]; :attr:`limits` gives them as a
+        :class:`pccjax.Box`.
       clearance: ``"points"`` (default, the paper's check points) or ``"body"``
         (the whole tube of radius ``robot.radius`` around every arc, certified with
         ``body_points`` backbone points per segment); static.
@@ -93,8 +95,8 @@ class Scenario:
     sphere_radii: jax.Array
     targets: jax.Array
     target_configurations: jax.Array
-    q_lower: jax.Array
-    q_upper: jax.Array
+    lower: jax.Array
+    upper: jax.Array
     clearance: str = "points"
     body_points: int = 16
     singular_force: jax.Array = SINGULAR_FORCE
@@ -111,12 +113,12 @@ class Scenario:
         if not all(is_concrete_data(v) for v in values.values()):
             return  # traced or abstract values: trust the caller
         a = {name: np.asarray(v, dtype=np.float64) for name, v in values.items()}
-        lo = a["q_lower"]
+        lo = a["lower"]
         if lo.ndim != 1 or lo.shape[0] < 3 or lo.shape[0] % 3:
-            raise ValueError(f"q_lower: expected shape (3n,) with n >= 1, got {lo.shape}")
+            raise ValueError(f"lower: expected shape (3n,) with n >= 1, got {lo.shape}")
         m = lo.shape[0]
         expected = {
-            "q_upper": (m,),
+            "upper": (m,),
             "obstacles": (None, 2, 3),
             "sphere_centers": (None, 3),
             "sphere_radii": (None,),
@@ -151,10 +153,10 @@ class Scenario:
                 )
         if (a["sphere_radii"] < 0).any():
             raise ValueError(f"sphere_radii: must be >= 0, got {a['sphere_radii']}")
-        hi = a["q_upper"]
+        hi = a["upper"]
         if (lo > hi).any():
             i = int(np.argmax(lo > hi))
-            raise ValueError(f"q_lower: q_lower[{i}] = {lo[i]} is above q_upper[{i}] = {hi[i]}")
+            raise ValueError(f"lower: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}")
         qt = a["target_configurations"]
         outside = (qt < lo) | (qt > hi)
         if outside.any():
@@ -186,6 +188,11 @@ class Scenario:
     def n_target_configurations(self) -> int:
         """Number of target configurations (static)."""
         return int(jnp.shape(self.target_configurations)[0])
+
+    @property
+    def limits(self) -> Box:
+        """The configuration limits I_q as a :class:`pccjax.Box` (``lower``, ``upper``)."""
+        return Box(self.lower, self.upper)
 
     def replace(self, **changes) -> "Scenario":
         """A copy with some fields changed (validated like the constructor)."""
@@ -230,7 +237,7 @@ def padded_for_evaluation(scenario: Scenario) -> Scenario:
     # on every first call of find_feasible_box / check_inclusion
     concrete = not any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves(scenario))
     xp = np if concrete else jnp
-    dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.asarray(scenario.q_lower).dtype if concrete else scenario.q_lower.dtype))
+    dtype = np.dtype(jax.dtypes.canonicalize_dtype(np.asarray(scenario.lower).dtype if concrete else scenario.lower.dtype))
     inf = xp.asarray(np.inf, dtype)
 
     def pad(x, k, fill):
@@ -304,19 +311,6 @@ def _boxes(name: str, boxes: Any) -> np.ndarray:
     return a
 
 
-def _limits(name: str, value: Any, default: np.ndarray, n: int) -> np.ndarray:
-    if value is None:
-        return np.asarray(default, dtype=np.float64)
-    a = np.asarray(value, dtype=np.float64)
-    if a.shape == (3,):
-        return np.tile(a, n)
-    if a.shape != (3 * n,):
-        raise ValueError(
-            f"{name}: expected 3 per-segment values [phi, theta, dL] or {3 * n} values, got shape {a.shape}"
-        )
-    return a
-
-
 def make_scenario(
     robot: Robot,
     *,
@@ -340,7 +334,7 @@ def make_scenario(
       targets: tip target boxes, like ``obstacles``.
       target_configurations: (n_tc, 3n) (or one (3n,)) configurations the box must
         contain.
-      lower, upper: the limits I_q: ``None`` (the robot's ``q_lower``/``q_upper``),
+      lower, upper: the limits I_q: ``None`` (the robot's ``lower``/``upper``),
         3 per-segment values ``[phi, theta, dL]`` tiled to every segment, or (3n,).
       clearance, body_points, singular_force: the clearance mode, backbone points
         per segment of the ``"body"`` mode and the singular band's safety force [N]
@@ -372,16 +366,16 @@ def make_scenario(
             qt = np.zeros((0, 3 * n))
         if qt.ndim != 2 or qt.shape[1] != 3 * n:
             raise ValueError(f"target_configurations: expected shape (k, {3 * n}), got {qt.shape}")
-    lo = _limits("lower", lower, np.asarray(robot.q_lower), n)
-    hi = _limits("upper", upper, np.asarray(robot.q_upper), n)
+    lo = tiled_limits("lower", lower, np.asarray(robot.lower), n)
+    hi = tiled_limits("upper", upper, np.asarray(robot.upper), n)
     return Scenario(
         obstacles=obs,
         sphere_centers=centers,
         sphere_radii=radii,
         targets=tgt,
         target_configurations=qt,
-        q_lower=lo,
-        q_upper=hi,
+        lower=lo,
+        upper=hi,
         clearance=clearance,
         body_points=body_points,
         singular_force=singular_force,

@@ -15,6 +15,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from pccjax._src.common.box import Box, tiled_limits
+
 ACTUATIONS = ("vacuum", "pressure")
 
 _PER_SEGMENT = (
@@ -28,7 +30,7 @@ _PER_SEGMENT = (
     "force_bound",
     "radius",
 )
-_DATA_FIELDS = _PER_SEGMENT + ("gravity", "q_lower", "q_upper")
+_DATA_FIELDS = _PER_SEGMENT + ("gravity", "lower", "upper")
 _STATIC_FIELDS = ("actuation", "quad_order")
 
 
@@ -61,8 +63,9 @@ class Robot:
         0 is the paper's centreline (only used by the ``"body"`` clearance mode of a
         :class:`pccjax.Scenario`).
       gravity: (3,) gravity acceleration in the base frame [m / s^2].
-      q_lower, q_upper: (3n,) configuration limits I_q, ordered
-        ``[phi_1, theta_1, dL_1, phi_2, ...]`` [rad, rad, m].
+      lower, upper: (3n,) configuration limits I_q, ordered
+        ``[phi_1, theta_1, dL_1, phi_2, ...]`` [rad, rad, m]; :attr:`limits` gives
+        them as a :class:`pccjax.Box`.
       actuation: ``"vacuum"`` (f <= 0) or ``"pressure"`` (f >= 0); static.
       quad_order: number of Gauss-Legendre nodes per segment for the kinetic
         energy; static.
@@ -84,8 +87,8 @@ class Robot:
     force_bound: jax.Array
     radius: jax.Array
     gravity: jax.Array
-    q_lower: jax.Array
-    q_upper: jax.Array
+    lower: jax.Array
+    upper: jax.Array
     actuation: str = "vacuum"
     quad_order: int = 8
 
@@ -109,7 +112,7 @@ class Robot:
                 f"rest_length: must have shape (n,) with n >= 1, got {arrays['rest_length'].shape}"
             )
         expected = {name: (n,) for name in _PER_SEGMENT}
-        expected.update(gravity=(3,), q_lower=(3 * n,), q_upper=(3 * n,))
+        expected.update(gravity=(3,), lower=(3 * n,), upper=(3 * n,))
         for name, a in arrays.items():
             if a.shape != expected[name]:
                 raise ValueError(f"{name}: expected shape {expected[name]}, got {a.shape}")
@@ -127,17 +130,13 @@ class Robot:
         for name in ("mass", "radius", "bend_stiffness", "axial_stiffness", "bend_damping", "axial_damping"):
             if (arrays[name] < 0).any():
                 raise ValueError(f"{name}: must be >= 0, got {arrays[name]}")
-        lo, hi = arrays["q_lower"], arrays["q_upper"]
+        lo, hi = arrays["lower"], arrays["upper"]
         if (lo > hi).any():
             i = int(np.argmax(lo > hi))
-            raise ValueError(
-                f"q_lower: q_lower[{i}] = {lo[i]} is above q_upper[{i}] = {hi[i]}"
-            )
+            raise ValueError(f"lower: lower[{i}] = {lo[i]} is above upper[{i}] = {hi[i]}")
         dL_lo = lo[2::3]
         if (arrays["rest_length"] + dL_lo <= 0).any():
-            raise ValueError(
-                "q_lower: the length limit dL must keep rest_length + dL > 0"
-            )
+            raise ValueError("lower: the length limit dL must keep rest_length + dL > 0")
         dtype = jnp.zeros(()).dtype  # float64 with x64 on, float32 otherwise
         for name, a in arrays.items():
             object.__setattr__(self, name, jnp.asarray(a, dtype=dtype))
@@ -146,6 +145,11 @@ class Robot:
     def n_segments(self) -> int:
         """Number of segments n (static: the leading dimension of ``rest_length``)."""
         return int(jnp.shape(self.rest_length)[0])
+
+    @property
+    def limits(self) -> Box:
+        """The configuration limits I_q as a :class:`pccjax.Box` (``lower``, ``upper``)."""
+        return Box(self.lower, self.upper)
 
     @property
     def dtype(self):
@@ -191,10 +195,8 @@ def make_robot(
     force_bound: float | Any = math.inf,
     radius: float | Any = 0.0,
     gravity: Any = (0.0, 0.0, -9.81),
-    segment_lower: Any = (0.0, 0.0, -0.5),
-    segment_upper: Any = (2 * math.pi, 2 * math.pi, 0.0),
-    q_lower: Any = None,
-    q_upper: Any = None,
+    lower: Any = (0.0, 0.0, -0.5),
+    upper: Any = (2 * math.pi, 2 * math.pi, 0.0),
     actuation: str = "vacuum",
     quad_order: int = 8,
 ) -> Robot:
@@ -203,8 +205,8 @@ def make_robot(
     Args:
       n_segments: number of segments n.
       rest_length, mass, ...: scalars (shared by all segments) or (n,) arrays.
-      segment_lower, segment_upper: (3,) per-segment limits ``[phi, theta, dL]``
-        tiled to (3n,) unless ``q_lower`` / ``q_upper`` (3n,) are given.
+      lower, upper: the configuration limits I_q: 3 per-segment values
+        ``[phi, theta, dL]`` tiled to every segment, or (3n,) [rad, rad, m].
       actuation: ``"vacuum"`` or ``"pressure"``.
       quad_order: Gauss-Legendre nodes per segment for the kinetic energy.
     """
@@ -219,14 +221,6 @@ def make_robot(
             raise ValueError(f"{name}: expected a scalar or shape ({n_segments},), got {a.shape}")
         return a
 
-    def tiled(name, seg, full):
-        if full is not None:
-            return np.asarray(full, dtype=np.float64)
-        s = np.asarray(seg, dtype=np.float64)
-        if s.shape != (3,):
-            raise ValueError(f"{name}: expected shape (3,), got {s.shape}")
-        return np.tile(s, n_segments)
-
     return Robot(
         rest_length=per_segment("rest_length", rest_length),
         mass=per_segment("mass", mass),
@@ -238,8 +232,8 @@ def make_robot(
         force_bound=per_segment("force_bound", force_bound),
         radius=per_segment("radius", radius),
         gravity=np.asarray(gravity, dtype=np.float64),
-        q_lower=tiled("segment_lower", segment_lower, q_lower),
-        q_upper=tiled("segment_upper", segment_upper, q_upper),
+        lower=tiled_limits("lower", lower, None, n_segments),
+        upper=tiled_limits("upper", upper, None, n_segments),
         actuation=actuation,
         quad_order=quad_order,
     )
@@ -266,8 +260,8 @@ def paper_robot(mass_scale: float = 1.0, length_scale: float = 1.0, **overrides)
         bend_stiffness=0.1,
         axial_stiffness=100.0,
         delta=0.2,
-        segment_lower=(0.0, 0.0, -0.5 * length_scale),
-        segment_upper=(2 * math.pi, 2 * math.pi, 0.0),
+        lower=(0.0, 0.0, -0.5 * length_scale),
+        upper=(2 * math.pi, 2 * math.pi, 0.0),
         actuation="vacuum",
     )
     kwargs.update(overrides)

@@ -1,6 +1,6 @@
 """Constrained inverse kinematics (paper eq. 20) and trajectories inside a box.
 
-Given the feasible box ``I_ref = I(q_lb, q_ub)`` (paper chart, Alg. 1) and a tip
+Given the feasible box ``I_ref = I(lower, upper)`` (paper chart, Alg. 1) and a tip
 target ``x_ref``, the paper takes the configuration ``q_bar`` as the steady state of
 
     qdot = J_set^+ e_set + (I - J_set^+ J_set) J^+ (x_ref - h(q))         (eq. 20)
@@ -249,8 +249,8 @@ def constrained_ik(
 
     Args:
       robot: the robot.
-      box: :class:`pccjax.Box`, a pair ``(q_lb, q_ub)`` or a result with ``q_lb`` and
-        ``q_ub`` (e.g. from Alg. 1), (3n,) each, paper chart.
+      box: :class:`pccjax.Box`, a pair ``(lower, upper)`` or a result with a ``box``
+        (e.g. from Alg. 1), (3n,) each, paper chart.
       x_ref: (3,) or (m, 3) tip target(s) [m], base frame.
       q0: (3n,) or (m, 3n) initial configuration(s), paper chart.
       options: :class:`IKOptions` (default ``IKOptions()``).

@@ -106,8 +106,8 @@ def waypoint_trajectory(
       profile: ``"quintic"`` (zero velocity and acceleration at both ends of every
         move) or ``"linear"`` (the paper's constant-velocity interpolation).
       t_start: start time [s].
-      box: optional :class:`pccjax.Box` (or a pair ``(q_lb, q_ub)``, or a result with
-        ``q_lb``/``q_ub``); if given, every waypoint must lie inside it (then the
+      box: optional :class:`pccjax.Box` (or a pair ``(lower, upper)``, or a result with
+        a ``box``); if given, every waypoint must lie inside it (then the
         whole trajectory does, by convexity).
 
     Returns:
@@ -130,7 +130,7 @@ def waypoint_trajectory(
         raise ValueError(f"t_start: must be finite, got {t_start!r}")
     if box is not None:
         box = as_box(box)
-        for field, b in zip(("q_lb", "q_ub"), box):
+        for field, b in zip(("lower", "upper"), box):
             if np.shape(b) != (w.shape[1],):
                 raise ValueError(f"box: {field} expected shape ({w.shape[1]},), got {np.shape(b)}")
         check_inside(w, box, "waypoints")

@@ -1,4 +1,4 @@
-"""Tip workspace of a configuration box, ``h([q_lb, q_ub])`` (paper Fig. 6), by sampling.
+"""Tip workspace of a configuration box, ``h([lower, upper])`` (paper Fig. 6), by sampling.
 
 The workspace of a box is estimated from uniform samples of the box (paper chart)
 mapped through :func:`pccjax.tip_position`; its volume by counting occupied voxels
@@ -32,8 +32,8 @@ def tip_workspace(key, robot: Robot, box, *, n_samples: int = 100_000):
     Args:
       key: PRNG key.
       robot: the robot (n segments).
-      box: :class:`pccjax.Box`, a pair ``(q_lb, q_ub)`` or a result with ``q_lb`` and
-        ``q_ub``, (3n,) each [rad, rad, m].
+      box: :class:`pccjax.Box`, a pair ``(lower, upper)`` or a result with a ``box``,
+        (3n,) each [rad, rad, m].
       n_samples: sample count (static), default 100 000.
 
     Returns:
@@ -42,11 +42,11 @@ def tip_workspace(key, robot: Robot, box, *, n_samples: int = 100_000):
     n = n_samples
     if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
         raise ValueError(f"n_samples: must be a positive int, got {n!r}")
-    q_lb, q_ub = as_box(box, robot)
+    lower, upper = as_box(box, robot)
     # through NumPy float64 to the robot's dtype: the samples depend on the box's
     # values only, not on how (or in which dtype) it was passed
-    lb = jnp.asarray(np.asarray(q_lb, dtype=float), robot.dtype)
-    ub = jnp.asarray(np.asarray(q_ub, dtype=float), robot.dtype)
+    lb = jnp.asarray(np.asarray(lower, dtype=float), robot.dtype)
+    ub = jnp.asarray(np.asarray(upper, dtype=float), robot.dtype)
     return _tips(key, robot, lb, ub, int(n))
 
 

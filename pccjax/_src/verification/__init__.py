@@ -1,0 +1,1 @@
+"""Sound verification of boxes: interval enclosures and branch and bound (docs/feasibility.md)."""
