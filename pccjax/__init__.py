@@ -102,6 +102,10 @@ from pccjax._src.planning.ik import plan_waypoints
 from pccjax._src.planning.trajectories import quintic_trajectory as quintic_trajectory
 from pccjax._src.planning.trajectories import waypoint_trajectory as waypoint_trajectory
 
+from pccjax._src.verification.verify import Verification as Verification
+from pccjax._src.verification.verify import VerifyOptions as VerifyOptions
+from pccjax._src.verification.verify import verify_box as verify_box
+
 from pccjax import identification as identification  # noqa: E402
 
 __version__ = "0.2.0"
@@ -136,6 +140,8 @@ __all__ = [
     "State",
     "Status",
     "Trajectory",
+    "Verification",
+    "VerifyOptions",
     "WaypointPath",
     "actuation_matrix",
     "admissible_margin",
@@ -202,6 +208,7 @@ __all__ = [
     "to_curvature",
     "trajectory_reference",
     "trial_box",
+    "verify_box",
     "voxel_volume",
     "waypoint_trajectory",
 ]

@@ -659,6 +659,7 @@ def test_forward_dynamics_paper_chart_theta_zero_phi_row_has_zero_derivative():
         np.testing.assert_allclose(got, num, rtol=1e-6, atol=1e-7 * np.abs(num).max())
 
 
+@pytest.mark.slow  # 33 s of compiling Jacobians for one edge case (a guard tested at three points)
 def test_forward_dynamics_paper_chart_below_the_underflow_of_theta_squared():
     """0 < theta < 1.5e-154 (float64): theta^2 underflows, B's phi row is 0 in floating
     point, and the segment is treated as straight (qdd_phi = 0 up to couplings of order

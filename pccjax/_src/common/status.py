@@ -10,6 +10,7 @@ result                field                  statuses
 :class:`Certificate`  ``status``             ``CERTIFIED``, ``NOT_CERTIFIED``
 :class:`IKResult`     ``status`` (int array) ``REACHED``, ``NOT_REACHED``, ``NONFINITE``
 ``FitStatus``         ``status``             ``CONVERGED``, ``NOT_CONVERGED``, ``NONFINITE``
+:class:`Verification` ``status``             ``PROVEN``, ``VIOLATED``, ``UNDECIDED``
 ====================  =====================  ==========================================
 
 A member is a ``str`` (its value, e.g. ``"found"``, compares equal to the string and
@@ -41,6 +42,9 @@ class Status(str, enum.Enum):
     NOT_CERTIFIED = "not certified"
     CONVERGED = "converged"
     NOT_CONVERGED = "not converged"
+    PROVEN = "proven"
+    VIOLATED = "violated"
+    UNDECIDED = "undecided"
 
     def __str__(self) -> str:
         return self.value
@@ -71,7 +75,7 @@ class Status(str, enum.Enum):
 
 _CODES = {s: i for i, s in enumerate(Status)}
 _BY_CODE = {i: s for s, i in _CODES.items()}
-_OK = frozenset({Status.REACHED, Status.FOUND, Status.CERTIFIED, Status.CONVERGED})
+_OK = frozenset({Status.REACHED, Status.FOUND, Status.CERTIFIED, Status.CONVERGED, Status.PROVEN})
 _MESSAGES = {
     Status.REACHED: "reached: tip error <= tol",
     Status.NOT_REACHED: "not reached: returned the closest point found inside the box "
@@ -85,4 +89,8 @@ _MESSAGES = {
     Status.NOT_CERTIFIED: "the certification found a violation (see the certificate's fields)",
     Status.CONVERGED: "converged: the gradient or the step fell below its tolerance",
     Status.NOT_CONVERGED: "not converged: the step budget ran out",
+    Status.PROVEN: "proven: interval enclosures show every configuration of the box feasible and "
+                   "every target reached by some configuration of it",
+    Status.VIOLATED: "violated: a configuration of the box violates a margin (the counterexample)",
+    Status.UNDECIDED: "undecided: the budget ran out before every sub-box was proven",
 }
