@@ -608,6 +608,7 @@ def _central_jacobian(robot, q, qd, tau, arg, h):
     return np.asarray((_FD_BATCH(robot, *args_p) - _FD_BATCH(robot, *args_m)) / (2 * h)).T
 
 
+@pytest.mark.slow  # 34 s of compiling in the default tier (tier time)
 def test_forward_dynamics_implicit_paper_chart_finite_differences():
     """Paper chart (D(q) = d_bend theta^2 depends on q there): the reverse-mode Jacobian
     of forward_dynamics in (q, qd, tau) and its parameter gradient equal central

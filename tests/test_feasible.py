@@ -608,6 +608,7 @@ def test_inert_padding_leaves_verdicts_unchanged():
     assert 0 < np.mean(is_feasible(a)) < 1  # both verdicts occur
 
 
+@pytest.mark.slow  # 37 s of compiling in the default tier (tier time)
 def test_padding_is_exact_in_values_and_gradients_and_shares_the_executable():
     from pccjax._src.feasibility.margins import _margins_jit, box_signed_distance, margins as _margins
     from pccjax._src.feasibility.scenario import padded_for_evaluation

@@ -109,6 +109,7 @@ def test_bad_gradient_and_forward_mode():
         jax.jvp(f, (ONE.mass,), (jnp.ones(1),))
 
 
+@pytest.mark.slow  # 31 s of compiling in the default tier (tier time)
 def test_open_loop_one_segment_sampled_reference():
     """A controller other than the fused PD step (here constant forces, themselves
     differentiated) goes through its own reverse mode, the plant through the per-stage

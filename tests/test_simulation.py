@@ -143,6 +143,7 @@ class Spring(NamedTuple):
         return f, t
 
 
+@pytest.mark.slow  # 46 s of compiling in the default tier (tier time)
 def test_fused_pd_step_equals_controller_then_rk4():
     """closed_loop_step shares the chain evaluation at x_i between eq. 17 and the
     first RK4 stage for PDController(model=None): the same f, info and next state as
@@ -252,6 +253,7 @@ def _rollout_from_theta_pi(exact: bool):
     np.testing.assert_allclose(ad, fd, rtol=0, atol=PI_GRAD_TOL * np.abs(np.asarray(fd)).max())
 
 
+@pytest.mark.slow  # 34 s of compiling in the default tier (tier time)
 def test_closed_loop_through_theta_pi_is_finite():
     """A segment started at theta = pi exactly (alpha singular; the controller used to
     ask for ~5e17 N there and the next state was NaN): the controller releases its
