@@ -236,7 +236,7 @@ def _band_edge(robot, sc, q, i, lo, hi):
     return 0.5 * (lo + hi)
 
 
-@pytest.mark.parametrize("singular_force", [1e4, 500.0])
+@pytest.mark.parametrize("singular_force", [pytest.param(1e4, marks=pytest.mark.slow), 500.0])  # 1e4: 20 s, slow tier
 def test_band_edge_is_continuous_with_finite_differences_on_both_sides(singular_force):
     """Across the band's edge (max_force = singular_force) below pi: the margin is
     continuous (the jump over 2e-9 rad is below 1e-5 N m), 0 or negative there, and its

@@ -11,6 +11,8 @@ import subprocess
 import sys
 import textwrap
 
+import pytest
+
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 SCRIPT = textwrap.dedent(
@@ -54,6 +56,7 @@ SCRIPT = textwrap.dedent(
 )
 
 
+@pytest.mark.slow  # 29 s (tier time)
 def test_a_scenario_in_the_same_bucket_compiles_nothing_new():
     env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""), PCCJAX_NO_CACHE="1")
     env.pop("JAX_COMPILATION_CACHE_DIR", None)

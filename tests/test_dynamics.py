@@ -51,7 +51,7 @@ ROBOTS = {
 CASES = [
     pytest.param("paper", "paper", marks=pytest.mark.slow),
     ("paper", "curvature"),
-    ("two", "paper"),
+    pytest.param("two", "paper", marks=pytest.mark.slow),  # 21 s (tier time)
     pytest.param("four", "paper", marks=pytest.mark.slow),
 ]
 
@@ -419,7 +419,7 @@ def test_gravity_vector_is_the_exact_gradient_of_the_potential(name, chart):
 FINITE_AT_ZERO = [
     # the curvature chart is regular at theta = 0: checked there in the slow tier
     pytest.param(name, chart, marks=[pytest.mark.slow]
-                 if name in ("coriolis", "fd") or chart == "curvature" else [])
+                 if name in ("coriolis", "fd", "energy") or chart == "curvature" else [])
     for name in ("mass", "coriolis", "gravity", "damping", "energy", "fd")
     for chart in ("paper", "curvature")
 ]
@@ -517,6 +517,7 @@ def test_gradients_with_respect_to_parameters():
         np.testing.assert_allclose(getattr(g, field)[0], fd, rtol=1e-6)
 
 
+@pytest.mark.slow  # 18 s (tier time)
 def test_float32_dynamics():
     robot32 = jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), ROBOTS["paper"])
     q, qd, tau = random_states(ROBOTS["paper"], 4, 12)

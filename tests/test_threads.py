@@ -35,6 +35,7 @@ def test_thread_count_setting(monkeypatch):
     assert host_threads() >= 1
 
 
+@pytest.mark.slow  # 16 s (tier time)
 def test_certify_box_is_independent_of_the_thread_count(monkeypatch):
     out = {}
     for t in ("1", "2"):
