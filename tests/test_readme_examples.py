@@ -17,7 +17,7 @@ CHECKS = '''
 import json, numpy as np
 out = {}
 out["tip_is_vmapped_tip"] = bool(np.allclose(tips[0], tip, rtol=0, atol=1e-14))
-out["block1_forces_vacuum"] = bool(np.all(np.asarray(f) <= 0)) and bool(feasible)
+out["block1_forces_vacuum"] = bool(np.all(np.asarray(f) <= 0)) and bool(np.all(feasible))
 lb, ub = (np.asarray(x) for x in grown.box)
 qt = np.asarray(scenario.target_configurations)
 out["grown_found"] = bool(grown.status == p.Status.FOUND)
