@@ -39,6 +39,7 @@ from pccjax._src.model.robot import Robot
 from pccjax._src.feasibility.sampling import aligned_points, box_points, key_data
 from pccjax._src.feasibility.scenario import Scenario, padded_for_evaluation
 from pccjax._src.common.status import Status
+from pccjax._src.common.options import options_or_default
 
 
 def singular_inside(robot: Robot, box, *, pad: float = 1e-6) -> bool:
@@ -302,11 +303,7 @@ class CertifyOptions(NamedTuple):
 def check_certify_options(options, name: str = "options") -> CertifyOptions:
     """``options`` (a :class:`CertifyOptions`, or None for the defaults) validated,
     else a ValueError naming the field."""
-    if options is None:
-        return CertifyOptions()
-    if not isinstance(options, CertifyOptions):
-        raise ValueError(f"{name}: expected a pccjax.CertifyOptions, got {type(options).__name__}")
-    o = options
+    o = options_or_default(options, CertifyOptions, name)
     for field, low in (("n_samples", 0), ("n_starts", 0), ("n_pgd_steps", 0), ("block_size", 1)):
         positive_int(f"{name}.{field}", getattr(o, field), low)
     if o.chunk_size is not None:

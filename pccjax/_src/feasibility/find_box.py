@@ -31,6 +31,7 @@ from pccjax._src.model.robot import Robot
 from pccjax._src.feasibility.sampling import bits_to_uniform, check_sample_count, key_data
 from pccjax._src.feasibility.scenario import Scenario, padded_for_evaluation
 from pccjax._src.common.status import Status
+from pccjax._src.common.options import options_or_default
 
 MODES = ("paper", "anchored")
 
@@ -304,10 +305,7 @@ class FindBoxOptions(NamedTuple):
 def check_find_box_options(options, name: str = "options") -> FindBoxOptions:
     """``options`` (a :class:`FindBoxOptions`, or None for the defaults) validated,
     else a ValueError naming the field."""
-    if options is None:
-        return FindBoxOptions()
-    if not isinstance(options, FindBoxOptions):
-        raise ValueError(f"{name}: expected a pccjax.FindBoxOptions, got {type(options).__name__}")
+    options = options_or_default(options, FindBoxOptions, name)
     for field in ("n_trials", "n_check", "chunk_size", "trials_per_step", "samples_per_call"):
         positive_int(f"{name}.{field}", getattr(options, field))
     if options.mode not in MODES:

@@ -8,6 +8,7 @@ from typing import NamedTuple
 
 from pccjax._src.feasibility.certify import CertifyOptions, check_certify_options
 from pccjax._src.planning.ik import IKOptions, check_ik_options
+from pccjax._src.common.options import options_or_default
 
 SCHEDULES = ("rounds", "greedy")
 
@@ -63,10 +64,7 @@ def check_grow_options(options, name: str = "options") -> GrowOptions:
     """``options`` (a :class:`GrowOptions`, or None for the defaults) with its
     sub-options validated, else a ValueError naming the field (the counts are checked
     where they are priced, :func:`pccjax.grow_box`)."""
-    if options is None:
-        return GrowOptions()
-    if not isinstance(options, GrowOptions):
-        raise ValueError(f"{name}: expected a pccjax.GrowOptions, got {type(options).__name__}")
+    options = options_or_default(options, GrowOptions, name)
     if options.schedule not in SCHEDULES:
         raise ValueError(f"{name}.schedule: must be one of {SCHEDULES}, got {options.schedule!r}")
     check_certify_options(options.final, f"{name}.final")

@@ -8,6 +8,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 from pccjax._src.identification.params import DEFAULT_PARAMETERS
+from pccjax._src.common.options import options_or_default
 
 
 class FitOptions(NamedTuple):
@@ -65,8 +66,4 @@ class FitOptions(NamedTuple):
 def check_fit_options(options, name: str = "options") -> FitOptions:
     """``options`` (a :class:`FitOptions`, or None for the defaults); its fields are
     validated where they are used, with errors naming them."""
-    if options is None:
-        return FitOptions()
-    if not isinstance(options, FitOptions):
-        raise ValueError(f"{name}: expected a pccjax.identification.FitOptions, got {type(options).__name__}")
-    return options
+    return options_or_default(options, FitOptions, name, module="pccjax.identification")

@@ -56,6 +56,7 @@ from pccjax._src.model.kinematics import tip_position
 from pccjax._src.model.robot import Robot
 from pccjax._src.common.status import Status
 from pccjax._src.planning.trajectories import WaypointPath, waypoint_trajectory
+from pccjax._src.common.options import options_or_default
 
 
 # IKResult.status codes: the Status codes of the IK outcomes (an int32 array can hold
@@ -218,10 +219,7 @@ class IKOptions(NamedTuple):
 def check_ik_options(options, name: str = "options") -> IKOptions:
     """``options`` (an :class:`IKOptions`, or None for the defaults) validated, else a
     ValueError naming the field."""
-    if options is None:
-        return IKOptions()
-    if not isinstance(options, IKOptions):
-        raise ValueError(f"{name}: expected a pccjax.IKOptions, got {type(options).__name__}")
+    options = options_or_default(options, IKOptions, name)
     for field, low in (("n_steps", 1), ("n_backtrack", 1), ("n_passes", 0)):
         v = getattr(options, field)
         if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < low:

@@ -100,23 +100,28 @@ def _iv(x) -> Interval:
     return x if isinstance(x, Interval) else Interval(x, x)
 
 
+def _finfo(x, field: str):
+    return jnp.asarray(getattr(jnp.finfo(x.dtype), field), x.dtype)
+
+
+def _pad(x, n: int):
+    """``max(n eps |x|, tiny)``, the outward step of :func:`_down` and :func:`_up`."""
+    return jnp.maximum(jnp.abs(x) * (n * _finfo(x, "eps")), _finfo(x, "tiny"))
+
+
 def _down(x, n: int = PAD_ULPS):
     """x moved towards -inf by ``max(n eps |x|, tiny)``: at least n ulps (ulp(x) <= eps
     |x|) and at most 2n + 1 for a normal x, never less than tiny (flush to zero: a
     subnormal step would read as 0). A multiply and a max, not ``nextafter``, whose bit
     manipulations made the enclosure of the margins a graph of 10^5 operations.
     -inf stays; +inf (an overflow) becomes the largest float."""
-    f = jnp.finfo(x.dtype)
-    pad = jnp.maximum(jnp.abs(x) * jnp.asarray(n * f.eps, x.dtype), jnp.asarray(f.tiny, x.dtype))
     # an overflowed +inf lower bound becomes the largest float (the exact value is above it)
-    return jnp.where(jnp.isinf(x), jnp.where(x > 0, jnp.asarray(f.max, x.dtype), x), x - pad)
+    return jnp.where(jnp.isinf(x), jnp.where(x > 0, _finfo(x, "max"), x), x - _pad(x, n))
 
 
 def _up(x, n: int = PAD_ULPS):
     """x moved towards +inf by ``max(n eps |x|, tiny)`` (see :func:`_down`)."""
-    f = jnp.finfo(x.dtype)
-    pad = jnp.maximum(jnp.abs(x) * jnp.asarray(n * f.eps, x.dtype), jnp.asarray(f.tiny, x.dtype))
-    return jnp.where(jnp.isinf(x), jnp.where(x < 0, jnp.asarray(-f.max, x.dtype), x), x + pad)
+    return jnp.where(jnp.isinf(x), jnp.where(x < 0, -_finfo(x, "max"), x), x + _pad(x, n))
 
 
 def _outward(lo, hi, n: int = PAD_ULPS) -> Interval:

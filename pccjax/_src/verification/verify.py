@@ -35,6 +35,7 @@ from pccjax._src.feasibility.scenario import Scenario
 from pccjax._src.model.robot import Robot
 from pccjax._src.verification.enclose import COMPILER_OPTIONS, enclose
 from pccjax._src.verification.interval import Interval
+from pccjax._src.common.options import options_or_default
 
 
 class VerifyOptions(NamedTuple):
@@ -88,10 +89,7 @@ class Verification(NamedTuple):
 
 def check_verify_options(options, name: str = "options") -> VerifyOptions:
     """``options`` (a :class:`VerifyOptions`, or None for the defaults) validated."""
-    if options is None:
-        return VerifyOptions()
-    if not isinstance(options, VerifyOptions):
-        raise ValueError(f"{name}: expected a pccjax.VerifyOptions, got {type(options).__name__}")
+    options = options_or_default(options, VerifyOptions, name)
     for field in ("n_boxes", "batch_size", "n_target_samples"):
         positive_int(f"{name}.{field}", getattr(options, field))
     if options.variant not in VARIANTS:
@@ -189,7 +187,7 @@ def verify_box(robot: Robot, scenario: Scenario, box, *, options: VerifyOptions 
         (blo, bhi), (lo, hi) = (lo[:take], hi[:take]), (lo[take:], hi[take:])
         box_lo, centre_target, centre_hi = _batch(robot, scenario, blo, bhi, o.batch_size, o.variant)
         n_boxes += take
-        reached |= np.any(centre_target >= 0, axis=0) if n_t else reached
+        reached |= np.any(centre_target >= 0, axis=0)
         violated = np.any(centre_hi < 0, axis=1)
         if violated.any():
             i = int(np.argmax(violated))
