@@ -72,6 +72,20 @@ def _is_point(a: Interval):
     return jnp.all(a.lo == a.hi)
 
 
+def _unless_points(out: Interval, args) -> Interval:
+    """``out`` where every interval of ``args`` is a point (the operation was applied to
+    their values exactly), else the whole range of ``out``'s dtype (sound, useless)."""
+    ok = jnp.all(jnp.stack([_is_point(a) for a in args])) if args else True
+    dtype = out.lo.dtype
+    if jnp.issubdtype(dtype, jnp.floating):
+        lowest, highest = -jnp.inf, jnp.inf
+    elif dtype == jnp.bool_:
+        lowest, highest = False, True
+    else:
+        lowest, highest = jnp.iinfo(dtype).min, jnp.iinfo(dtype).max
+    return Interval(jnp.where(ok, out.lo, lowest), jnp.where(ok, out.hi, highest))
+
+
 # --------------------------------------------------------------------------- S, C, A
 
 
@@ -101,7 +115,8 @@ def sca_derivative_interval(u: Interval, k: int, d: int) -> Interval:
     j = js[-1] + 1  # first omitted term, |c_j| u^(j - d) at the largest u
     c = Fraction(math.factorial(j), math.factorial(j - d) * math.factorial(2 * j + k))
     c_up = float(c) * (1 + 4 * np.finfo(np.float64).eps)  # an upper bound of |c_j|
-    rem = I.mul(Interval(jnp.asarray(c_up, dtype), jnp.asarray(c_up, dtype)), Interval(_up_pow(hi, j - d), _up_pow(hi, j - d))).hi
+    power = _up_pow(hi, j - d)
+    rem = I.mul(Interval(jnp.asarray(c_up, dtype), jnp.asarray(c_up, dtype)), Interval(power, power)).hi
     out = I.add(acc, Interval(-rem, rem))
     ok = hi <= U_SERIES_MAX
     return Interval(jnp.where(ok, out.lo, -jnp.inf), jnp.where(ok, out.hi, jnp.inf))
@@ -208,7 +223,7 @@ def _logical(name, args):
 
 
 _STRUCTURAL = {"slice", "squeeze", "broadcast_in_dim", "reshape", "concatenate", "stack", "transpose", "expand_dims", "rev",
-               "pad", "copy", "copy_p", "dynamic_slice", "gather", "select_and_gather_add"}
+               "pad", "copy", "copy_p", "dynamic_slice", "gather"}
 _IDENTITY = {"optimization_barrier", "stop_gradient"}
 
 
@@ -235,10 +250,11 @@ def _apply(eqn, args: list[Interval]) -> list[Interval]:
         if name in ("concatenate", "stack"):
             return [Interval(eqn.primitive.bind(*[a.lo for a in args], **params),
                              eqn.primitive.bind(*[a.hi for a in args], **params))]
-        if name in ("dynamic_slice", "gather"):
+        if name in ("dynamic_slice", "gather"):  # exact for point indices, else the whole range
             idx = args[1:]
-            return [Interval(eqn.primitive.bind(args[0].lo, *[i.lo for i in idx], **params),
-                             eqn.primitive.bind(args[0].hi, *[i.lo for i in idx], **params))]
+            out = Interval(eqn.primitive.bind(args[0].lo, *[i.lo for i in idx], **params),
+                           eqn.primitive.bind(args[0].hi, *[i.lo for i in idx], **params))
+            return [_unless_points(out, idx)]
         if name == "pad":
             a, pv = args
             return [Interval(eqn.primitive.bind(a.lo, pv.lo, **params), eqn.primitive.bind(a.hi, pv.hi, **params))]
@@ -282,11 +298,7 @@ def _apply(eqn, args: list[Interval]) -> list[Interval]:
         if name in ("add", "sub", "mul", "max", "min", "neg", "and", "or", "not", "xor", "shift_right_logical",
                     "shift_left", "rem", "div", "abs"):
             out = eqn.primitive.bind(*[a.lo for a in args], **params)
-            ok = jnp.all(jnp.stack([_is_point(a) for a in args]))
-            # a non-point integer interval cannot be propagated exactly here: poison it
-            bad_lo = jnp.iinfo(out.dtype).min if jnp.issubdtype(out.dtype, jnp.integer) else out
-            bad_hi = jnp.iinfo(out.dtype).max if jnp.issubdtype(out.dtype, jnp.integer) else out
-            return [Interval(jnp.where(ok, out, bad_lo), jnp.where(ok, out, bad_hi))]
+            return [_unless_points(Interval(out, out), args)]
     raise NotImplementedError(f"enclose: no interval rule for the primitive {name!r}")
 
 
