@@ -71,8 +71,9 @@ class Verification(NamedTuple):
       targets_reached: (n_t,) bool, target boxes proven reached by some configuration.
       n_boxes: sub-boxes evaluated; n_proven: of those, proven.
       min_lower: the smallest lower bound of a margin over the sub-boxes of the last
-        round (how far from a proof the undecided ones are).
-      seconds: wall time, compiling included.
+        round (how far from a proof the undecided ones are), in the unit of that
+        margin: N m (actuation) or m (clearance).
+      seconds: wall time [s], compiling included.
     """
 
     status: Status
@@ -152,7 +153,7 @@ def verify_box(robot: Robot, scenario: Scenario, box, *, options: VerifyOptions 
     Args:
       robot, scenario: the robot and the scenario (clearance mode, singular force).
       box: a :class:`pccjax.Box`, a ``(lower, upper)`` pair or a result with a
-        ``box``; (3n,) each, paper chart.
+        ``box``; (3n,) each, paper chart [rad, rad, m per segment].
       options: a :class:`VerifyOptions` (default ``VerifyOptions()``).
       progress: a progress line per round on stderr (``None``: after 2 s).
 
