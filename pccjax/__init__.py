@@ -102,13 +102,27 @@ from pccjax._src.planning.ik import plan_waypoints
 from pccjax._src.planning.trajectories import quintic_trajectory as quintic_trajectory
 from pccjax._src.planning.trajectories import waypoint_trajectory as waypoint_trajectory
 
+from pccjax._src.model.tendon_routes import Tendons as Tendons
+from pccjax._src.model.tendon_routes import make_tendons as make_tendons
+from pccjax._src.model.robot_file import load_robot as load_robot
+from pccjax._src.model.robot_file import save_robot as save_robot
+from pccjax._src.model.kinematics import body_points as body_points
+from pccjax._src.actuation.tendons import tendon_forces as tendon_forces
+from pccjax._src.actuation.tendons import tendon_jacobian as tendon_jacobian
+from pccjax._src.actuation.tendons import tendon_lengths as tendon_lengths
+from pccjax._src.control.equilibrium import Equilibrium as Equilibrium
+from pccjax._src.control.equilibrium import EquilibriumOptions as EquilibriumOptions
+from pccjax._src.control.equilibrium import actuator_forces as actuator_forces
+from pccjax._src.control.equilibrium import actuator_vector as actuator_vector
+from pccjax._src.control.equilibrium import static_equilibrium as static_equilibrium
+
 from pccjax._src.verification.verify import Verification as Verification
 from pccjax._src.verification.verify import VerifyOptions as VerifyOptions
 from pccjax._src.verification.verify import verify_box as verify_box
 
 from pccjax import identification as identification  # noqa: E402
 
-__version__ = "0.2.0"
+__version__ = "0.3.0"
 
 __all__ = [
     "Box",
@@ -119,6 +133,8 @@ __all__ = [
     "CertifyOptions",
     "ConstantForces",
     "ControlInfo",
+    "Equilibrium",
+    "EquilibriumOptions",
     "FindBoxOptions",
     "Gains",
     "GrowOptions",
@@ -139,11 +155,14 @@ __all__ = [
     "Scenario",
     "State",
     "Status",
+    "Tendons",
     "Trajectory",
     "Verification",
     "VerifyOptions",
     "WaypointPath",
     "actuation_matrix",
+    "actuator_forces",
+    "actuator_vector",
     "admissible_margin",
     "aligned_points",
     "allocate",
@@ -154,6 +173,7 @@ __all__ = [
     "applied_forces",
     "backbone",
     "batched",
+    "body_points",
     "box_points",
     "box_signed_distance",
     "certify_box",
@@ -182,9 +202,11 @@ __all__ = [
     "ik_status_message",
     "is_feasible",
     "linear_trajectory",
+    "load_robot",
     "load_scenario",
     "make_robot",
     "make_scenario",
+    "make_tendons",
     "mass_matrix",
     "min_margin",
     "paper_robot",
@@ -195,14 +217,19 @@ __all__ = [
     "reference_from_paper",
     "required_force",
     "rk4_step",
+    "save_robot",
     "segment_margin",
     "segment_transform",
     "simulate",
     "singular_inside",
     "state_from_paper",
+    "static_equilibrium",
     "steady_state_wrench",
     "stiffness_matrix",
     "targets_reached",
+    "tendon_forces",
+    "tendon_jacobian",
+    "tendon_lengths",
     "tip_position",
     "tip_workspace",
     "to_curvature",

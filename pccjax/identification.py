@@ -77,7 +77,10 @@ selection, log-space value maps), ``rollout`` (multiple shooting, forward-mode
 Jacobians, :class:`ForcePlayback`), ``equation_error`` (the two regression
 formulations, :func:`equation_error_lstsq`), ``loss`` (:func:`make_loss`, the
 compiled-evaluation cache), ``solvers`` (Levenberg-Marquardt), ``fit``
-(:func:`fit_parameters`, :class:`FitStatus`, :class:`FitResult`).
+(:func:`fit_parameters`, :class:`FitStatus`, :class:`FitResult`), ``static_fit``
+(:func:`fit_static`: factors on a robot's modulus, stiffnesses and density fitted to
+static equilibria with markers, :class:`StaticData`, through the implicit derivatives
+of :func:`pccjax.static_equilibrium`).
 """
 
 from pccjax._src.identification.data import MotionData as MotionData
@@ -99,6 +102,11 @@ from pccjax._src.identification.params import METHODS as METHODS
 from pccjax._src.identification.params import robot_from_log_parameters as robot_from_log_parameters
 from pccjax._src.identification.rollout import ForcePlayback as ForcePlayback
 from pccjax._src.identification.solvers import LEVENBERG_MARQUARDT as LEVENBERG_MARQUARDT
+from pccjax._src.identification.static_fit import STATIC_PARAMETERS as STATIC_PARAMETERS
+from pccjax._src.identification.static_fit import StaticData as StaticData
+from pccjax._src.identification.static_fit import StaticFit as StaticFit
+from pccjax._src.identification.static_fit import StaticFitOptions as StaticFitOptions
+from pccjax._src.identification.static_fit import fit_static as fit_static
 
 __all__ = [
     "DEFAULT_PARAMETERS",
@@ -113,9 +121,14 @@ __all__ = [
     "Loss",
     "METHODS",
     "MotionData",
+    "STATIC_PARAMETERS",
+    "StaticData",
+    "StaticFit",
+    "StaticFitOptions",
     "check_motion_data",
     "equation_error_lstsq",
     "fit_parameters",
+    "fit_static",
     "make_loss",
     "motion_data_from_trajectory",
     "robot_from_log_parameters",

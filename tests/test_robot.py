@@ -15,6 +15,7 @@ import jax.numpy as jnp  # noqa: E402
 import pccjax  # noqa: E402
 
 TWO_PI = 2 * math.pi
+TENDON_LEAVES = ("angle", "distance", "tension_bound")
 DATA_FIELDS = (
     "rest_length",
     "mass",
@@ -28,6 +29,7 @@ DATA_FIELDS = (
     "gravity",
     "lower",
     "upper",
+    "base_rotation",
 )
 ROBOT = pccjax.paper_robot()
 Q = jnp.array([0.3, 0.8, -0.1, 2.0, 0.0, -0.2, 4.5, 1.7, -0.3])
@@ -194,7 +196,7 @@ def test_replace_validates_like_the_constructor():
 
 def test_robot_is_a_pytree():
     leaves, treedef = jax.tree.flatten(ROBOT)
-    assert len(leaves) == len(DATA_FIELDS)
+    assert len(leaves) == len(DATA_FIELDS) + len(TENDON_LEAVES)  # the (empty) tendons' leaves last
     assert all(isinstance(x, jax.Array) for x in leaves)
     for leaf, name in zip(leaves, DATA_FIELDS):
         np.testing.assert_array_equal(leaf, getattr(ROBOT, name))
@@ -207,7 +209,7 @@ def test_robot_is_a_pytree():
     np.testing.assert_array_equal(neg.mass, -np.asarray(ROBOT.mass))
     # keys name the fields
     paths = [jax.tree_util.keystr(p) for p, _ in jax.tree_util.tree_flatten_with_path(ROBOT)[0]]
-    assert paths == [f".{name}" for name in DATA_FIELDS]
+    assert paths == [f".{name}" for name in DATA_FIELDS] + [f".tendons.{name}" for name in TENDON_LEAVES]
     # static metadata is part of the tree structure
     assert jax.tree.structure(ROBOT) != jax.tree.structure(ROBOT.replace(quad_order=7))
     assert jax.tree.structure(ROBOT) != jax.tree.structure(ROBOT.replace(actuation="pressure"))
@@ -284,8 +286,11 @@ def test_grad_wrt_robot_is_a_robot():
     np.testing.assert_allclose(g.rest_length, fd, rtol=0, atol=1e-8)
     assert np.abs(g.rest_length).min() > 1e-3
     for name in DATA_FIELDS:
-        if name != "rest_length":
+        if name not in ("rest_length", "base_rotation"):
             np.testing.assert_array_equal(getattr(g, name), 0.0, err_msg=name)
+    # sum(R p) over the mount R (the identity here): d/dR_ab = p_b, the tip in the mount's frame
+    p = np.asarray(pccjax.tip_position(ROBOT, Q))
+    np.testing.assert_allclose(g.base_rotation, np.broadcast_to(p, (3, 3)), rtol=1e-14, atol=1e-15)
     # at q = 0 the tip height is sum(L0): the gradient of tip_z is exactly one per segment
     gz = jax.jit(jax.grad(lambda r: pccjax.tip_position(r, jnp.zeros(9))[2]))(ROBOT)
     np.testing.assert_allclose(gz.rest_length, 1.0, rtol=1e-15)

@@ -59,6 +59,7 @@ BLOCKS = {
     "findings-force": readme_results.block_findings_force,
     "findings-dense": readme_results.block_findings_dense,
     "findings-tracking": readme_results.block_findings_tracking,
+    "findings-tentacle": readme_results.block_findings_tentacle,
     "performance": readme_bench.block_performance,
 }
 

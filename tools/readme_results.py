@@ -254,6 +254,23 @@ def _finding_tracking(m8: dict | None, m9: dict | None, m10: dict | None) -> str
     return "Tracking: " + "; ".join(parts) + "." if parts else "Tracking: not generated."
 
 
+def _finding_tentacle(m: dict) -> list[str]:
+    w = "tentacle_fit"
+    after, before = get_path(m, "rms_after_cm", w), get_path(m, "rms_before_cm", w)
+    sx = get_path(m, "soromox_rms_cm/after", w)
+    f = get_path(m, "fitted", w)
+    cm = lambda xs: ", ".join(fmt_g(x) for x in xs)  # noqa: E731
+    below = get_path(m, "below_target", w)
+    return [
+        f"A PCC model of the tendon-driven tentacle ({get_path(m, 'segments', w)} segments, "
+        f"{len(get_path(m, 'records', w))} records; the fit's wall time is in its metrics.json) fits Young's modulus {fmt_g(f['E_Pa'])} Pa (+- {fmt_g(100 * f['E_rel_std'])} %) and density "
+        f"{fmt_g(f['density_kg_m3'])} kg/m^3 (+- {fmt_g(100 * f['density_rel_std'])} %), nothing else.",
+        f"Marker RMS errors p1..p4: {cm(before)} cm with the nominal material, {cm(after)} cm fitted; SoRoMoX's "
+        f"Cosserat fit: {cm(sx)} cm. Below SoRoMoX's for {sum(get_path(m, 'below_soromox', w))} of 4 markers; "
+        f"at most {fmt_g(get_path(m, 'target_cm', w))} cm (the target) for {sum(below)} of 4.",
+    ]
+
+
 def _bullets(lines) -> str:
     return "".join(f"- {line}\n" for line in lines)
 
@@ -280,6 +297,7 @@ block_findings_certification = _findings("certification", ("fig7_obstacles",), _
 block_findings_mass = _findings("mass", ("fig6_workspace", "force_budget"), _finding_x10)
 block_findings_force = _findings("force", ("force_budget",), _finding_force_budget)
 block_findings_dense = _findings("dense", ("fig7_obstacles", "fig9_box"), _finding_dense)
+block_findings_tentacle = _findings("tentacle", ("tentacle_fit",), _finding_tentacle)
 block_findings_tracking = _findings("tracking", ("fig8_square", "fig9_box", "fig10_timeseries"), _finding_tracking)
 
 

@@ -93,7 +93,8 @@ def _cmd_model(args) -> int:
     return 0
 
 
-EXPERIMENTS = ("fig6_workspace", "force_budget", "fig7_obstacles", "fig8_square", "fig9_box", "fig10_timeseries")
+EXPERIMENTS = ("fig6_workspace", "force_budget", "fig7_obstacles", "fig8_square", "fig9_box", "fig10_timeseries",
+               "tentacle_fit")
 
 
 def experiments_dir() -> Path:
@@ -204,6 +205,12 @@ def results_table(out: Path, names, summary, dtype, size) -> str:
             rows.append(f"| {name} | quintic | {m['status']} | RMS tip error {_fmt(m.get('rms_tip_error_m'))} m, "
                         f"max {_fmt(m.get('max_tip_error_m'))} m, max f {_fmt(m.get('max_chamber_force_N'))} N"
                         f"{extra} |")
+        elif name == "tentacle_fit":
+            rows.append(f"| {name} | {m['segments']} segments, {len(m['records'])} records | {m['status']} | "
+                        f"marker RMS {', '.join(_fmt(x) for x in m['rms_after_cm'])} cm (nominal "
+                        f"{', '.join(_fmt(x) for x in m['rms_before_cm'])}; SoRoMoX "
+                        f"{', '.join(_fmt(x) for x in m['soromox_rms_cm']['after'])}), E {_fmt(m['fitted']['E_Pa'])} Pa, "
+                        f"density {_fmt(m['fitted']['density_kg_m3'])} kg/m^3 |")
         elif name == "fig10_timeseries":
             for task, t in m["tasks"].items():
                 for profile in ("linear", "quintic"):
@@ -233,6 +240,14 @@ def _cmd_reproduce(args) -> int:
     dtype = _setup(args)
     experiments_dir()  # a missing folder fails here, before any output
     summary = {}
+    previous = Path(args.out) / "summary.json"
+    if args.only and previous.exists():  # a subset rerun keeps the other experiments' entries
+        try:
+            old = json.loads(previous.read_text())
+        except (OSError, ValueError):
+            old = {}
+        if old.get("dtype") == dtype and old.get("size") == args.size:
+            summary = {k: v for k, v in old.get("experiments", {}).items() if k in EXPERIMENTS}
     for name in names:
         t = time.perf_counter()
         print(f"[{name}] running ({args.size}, {dtype}) ...", file=sys.stderr, flush=True)
@@ -240,8 +255,9 @@ def _cmd_reproduce(args) -> int:
         summary[name] = {"status": metrics.get("status", "ok"), "wall_time_s": time.perf_counter() - t}
         print(f"[{name}] {summary[name]['status']} in {summary[name]['wall_time_s']:.1f} s", file=sys.stderr)
     write_json_atomic(Path(args.out) / "summary.json", {"dtype": dtype, "size": args.size, "experiments": summary})
-    walls = ", ".join(f"{n} {summary[n]['wall_time_s']:.0f} s" for n in names)
-    _write_text_atomic(Path(args.out) / "summary.md", results_table(Path(args.out), names, summary, dtype, args.size)
+    done = [n for n in EXPERIMENTS if n in summary]
+    walls = ", ".join(f"{n} {summary[n]['wall_time_s']:.0f} s" for n in done)
+    _write_text_atomic(Path(args.out) / "summary.md", results_table(Path(args.out), done, summary, dtype, args.size)
                        + f"\nWall time of each experiment (compiling included): {walls}.\n")
     print(f"wrote {Path(args.out)}/<experiment>/metrics.json and figures; summary in {Path(args.out) / 'summary.json'}")
     return 0

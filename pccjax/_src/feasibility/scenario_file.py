@@ -4,75 +4,20 @@ from __future__ import annotations
 
 import math
 import os
-import tomllib
-from typing import Any, Sequence
 
 import numpy as np
 
+from pccjax._src.common.toml_reader import TomlReader, read_toml
 from pccjax._src.model.robot import Robot, paper_robot
+from pccjax._src.model.robot_file import robot_extras
 from pccjax._src.feasibility.scenario import CLEARANCE_MODES, Scenario, make_scenario
 
 
 _TOP_KEYS = {"name", "description", "robot", "check", "limits", "obstacles", "spheres", "targets",
              "target_configurations"}
-_ROBOT_KEYS = {"preset", "mass_scale", "length_scale", "radius", "force_bound"}
+_ROBOT_KEYS = {"preset", "mass_scale", "length_scale", "radius", "force_bound", "base_rotation", "tendons"}
 _CHECK_KEYS = {"clearance", "body_points", "singular_force"}
 _PRESETS = {"paper": paper_robot}
-
-
-class _Reader:
-    """Typed access to a parsed TOML document, with errors naming file and key."""
-
-    def __init__(self, path: str):
-        self.path = path
-
-    def fail(self, key: str, reason: str):
-        raise ValueError(f"{self.path}: {key}: {reason}")
-
-    def table(self, key: str, value: Any, allowed: set[str]) -> dict:
-        if not isinstance(value, dict):
-            self.fail(key, f"expected a table, got {type(value).__name__}")
-        unknown = sorted(set(value) - allowed)
-        if unknown:
-            self.fail(key, f"unknown key(s) {unknown}; allowed: {sorted(allowed)}")
-        return value
-
-    def array_of_tables(self, key: str, value: Any) -> list:
-        if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
-            self.fail(key, f"expected an array of tables ([[{key}]])")
-        return value
-
-    def number(self, key: str, value: Any, *, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            self.fail(key, f"expected a number, got {value!r}")
-        x = float(value)
-        if math.isnan(x):
-            self.fail(key, "is NaN")
-        if positive and not (math.isfinite(x) and x > 0):
-            self.fail(key, f"must be a finite number > 0, got {x}")
-        return x
-
-    def vector(self, key: str, value: Any, lengths: Sequence[int]) -> np.ndarray:
-        if not isinstance(value, list):
-            self.fail(key, f"expected an array of numbers, got {type(value).__name__}")
-        xs = [self.number(f"{key}[{i}]", v) for i, v in enumerate(value)]
-        if len(xs) not in lengths:
-            self.fail(key, f"expected {' or '.join(map(str, lengths))} numbers, got {len(xs)}")
-        return np.asarray(xs, dtype=np.float64)
-
-    def box(self, key: str, entry: dict) -> np.ndarray:
-        self.table(key, entry, {"min", "max"})
-        for k in ("min", "max"):
-            if k not in entry:
-                self.fail(key, f"missing key {k!r}")
-        lo = self.vector(f"{key}.min", entry["min"], (3,))
-        hi = self.vector(f"{key}.max", entry["max"], (3,))
-        for j in range(3):
-            if not (math.isfinite(lo[j]) and math.isfinite(hi[j])):
-                self.fail(key, "corners must be finite")
-            if lo[j] > hi[j]:
-                self.fail(f"{key}.min", f"min[{j}] = {lo[j]} > max[{j}] = {hi[j]}")
-        return np.stack([lo, hi])
 
 
 def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
@@ -85,6 +30,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
         preset = "paper"             # with optional mass_scale, length_scale
         radius = 0.2                 # body tube radius [m], scalar or per segment (default 0)
         force_bound = 30.0           # chamber force bound [N], scalar or per segment (default inf)
+        base_rotation = [0, 0, 0]    # the mount, axis-angle [rad] or 3 x 3 (pccjax.load_robot)
+        [[robot.tendons]]            # optional tendons: anchor, angle, distance, tension_bound
         [check]                      # how feasibility is judged
         clearance = "body"           # "points" (default, the paper's h_c) or "body"
         body_points = 16             # backbone points per segment in "body" mode (>= 2)
@@ -116,8 +63,8 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
         a target configuration outside the limits.
     """
     path = os.fspath(path)
-    r = _Reader(path)
-    doc = _read_toml(path)
+    r = TomlReader(path)
+    doc = read_toml(path)
     r.table("(top level)", doc, _TOP_KEYS)
     robot = _toml_robot(r, doc)
     n = robot.n_segments
@@ -145,20 +92,9 @@ def load_scenario(path: str | os.PathLike) -> tuple[Robot, Scenario]:
     return robot, scenario
 
 
-def _read_toml(path: str) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ValueError(f"{path}: file not found") from None
-    except OSError as e:
-        raise ValueError(f"{path}: cannot read: {e}") from None
-    except tomllib.TOMLDecodeError as e:
-        raise ValueError(f"{path}: malformed TOML: {e}") from None
-
-
-def _toml_robot(r: "_Reader", doc: dict) -> Robot:
-    """The ``[robot]`` table: a preset with optional scales, body radius and force bound."""
+def _toml_robot(r: "TomlReader", doc: dict) -> Robot:
+    """The ``[robot]`` table: a preset with optional scales, body radius, force bound, mount
+    rotation and tendons (``[[robot.tendons]]``)."""
     robot_t = r.table("robot", doc.get("robot", {}), _ROBOT_KEYS)
     preset = robot_t.get("preset", "paper")
     if preset not in _PRESETS:
@@ -173,13 +109,14 @@ def _toml_robot(r: "_Reader", doc: dict) -> Robot:
             if k == "force_bound" and not (x > 0).all():
                 r.fail(f"robot.{k}", f"must be > 0 [N] (inf for unbounded), got {v}")
             kwargs[k] = x
+    kwargs.update(robot_extras(r, robot_t, 3))
     try:
         return _PRESETS[preset](**kwargs)
     except ValueError as e:
         r.fail("robot", str(e))
 
 
-def _toml_check(r: "_Reader", doc: dict) -> dict:
+def _toml_check(r: "TomlReader", doc: dict) -> dict:
     """The ``[check]`` table: clearance mode, body points and singular force."""
     t = r.table("check", doc.get("check", {}), _CHECK_KEYS)
     out = {}
@@ -197,7 +134,7 @@ def _toml_check(r: "_Reader", doc: dict) -> dict:
     return out
 
 
-def _toml_spheres(r: "_Reader", doc: dict) -> list:
+def _toml_spheres(r: "TomlReader", doc: dict) -> list:
     """The ``[[spheres]]`` tables: [(center (3,), radius)]."""
     spheres = []
     for i, e in enumerate(r.array_of_tables("spheres", doc.get("spheres", []))):
@@ -216,7 +153,7 @@ def _toml_spheres(r: "_Reader", doc: dict) -> list:
     return spheres
 
 
-def _toml_configurations(r: "_Reader", doc: dict, n: int) -> list:
+def _toml_configurations(r: "TomlReader", doc: dict, n: int) -> list:
     """The ``[[target_configurations]]`` tables: [(3n,)]."""
     configs = []
     for i, e in enumerate(r.array_of_tables("target_configurations", doc.get("target_configurations", []))):

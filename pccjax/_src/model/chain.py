@@ -99,13 +99,14 @@ def _rev_cumsum_exclusive(x):
     return jnp.stack(parts[::-1])
 
 
-def frames(rho, t):
+def frames(rho, t, base):
     """The chain of frames: local end rotations ``rho`` (n, 3, 3) and offsets ``t``
     (n, 3) composed into the frames S_0 .. S_n of the base frame, as rotations
-    (n+1, 3, 3) and origins (n+1, 3) (entry 0 is the base: identity, origin)."""
+    (n+1, 3, 3) and origins (n+1, 3) (entry 0 is the mount: the rotation ``base``
+    (3, 3), ``Robot.base_rotation``, at the origin)."""
     n = rho.shape[0]
     dtype = rho.dtype
-    Rs, os = [jnp.eye(3, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
+    Rs, os = [jnp.asarray(base, dtype=dtype)], [jnp.zeros(3, dtype=dtype)]
     for j in range(n):
         os.append(os[j] + _mv(Rs[j], t[j]))
         Rs.append(_mm(Rs[j], rho[j]))
@@ -137,7 +138,7 @@ def segments(robot: Robot, q, chart: str, s, *, materialize: bool = True):
         rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen = lax.optimization_barrier(
             (rho, t_end, dt_end, t_nodes, dt_nodes, omega_local, cen, dcen)
         )
-    Rs, os = frames(rho, t_end)
+    Rs, os = frames(rho, t_end, robot.base_rotation)
     Rw, ow, o_end = Rs[:-1], os[:-1], os[1:]
     omega = _mm(Rw, omega_local)
     v0 = _mm(Rw, dt_end) - cross_cols(omega, o_end)

@@ -15,6 +15,7 @@ import functools
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from pccjax._src.model.chain import frames
 from pccjax._src.model.charts import CHARTS, as_curvature, check_chart, check_config, from_curvature, to_curvature
@@ -63,7 +64,7 @@ def _local_frames(robot: Robot, k):
 def base_frames(robot: Robot, k):
     """Frames S_0..S_n of the curvature coordinates k (n, 3): rotations (n+1, 3, 3)
     and origins (n+1, 3), base frame (:func:`pccjax._src.model.chain.frames`)."""
-    return frames(*_local_frames(robot, k))
+    return frames(*_local_frames(robot, k), robot.base_rotation)
 
 
 def points_on_segments(robot: Robot, k, s):
@@ -83,7 +84,8 @@ def forward_kinematics(robot: Robot, q, *, chart: str = "paper"):
       q: (3n,) configuration in ``chart``.
 
     Returns:
-      (n+1, 4, 4) homogeneous transforms; entry 0 is the identity (base).
+      (n+1, 4, 4) homogeneous transforms; entry 0 is the mount (``robot.base_rotation``
+      at the origin; the identity by default).
     """
     k = as_curvature(robot, q, chart)
     return _homogeneous(*base_frames(robot, k))
@@ -135,3 +137,47 @@ def backbone(robot: Robot, q, num: int = 20, *, chart: str = "paper"):
     k = as_curvature(robot, q, chart)
     s = jnp.linspace(0.0, 1.0, num, dtype=k.dtype)
     return points_on_segments(robot, k, s).reshape(-1, 3)
+
+
+def body_points(robot: Robot, q, s, offsets=None, *, chart: str = "paper"):
+    """Points carried by the body: at arc lengths ``s`` from the base, offset in the body
+    frame there (markers on rigid arms, a sensor, a tendon's guide).
+
+    Args:
+      q: (3n,) configuration in ``chart``.
+      s: (m,) arc lengths along the rest backbone from the base, across segments,
+        in ``[0, sum(rest_length)]`` [m] (a material point: a stretched segment carries
+        it at the same arc fraction).
+      offsets: (m, 3) offsets in the body frame at each point [m] (x, y in the
+        cross-section, z along the tangent); ``None``: on the backbone.
+
+    Returns:
+      (m, 3) positions in the base frame [m].
+    """
+    k = as_curvature(robot, q, chart)
+    s = jnp.asarray(s, dtype=k.dtype)
+    if s.ndim != 1:
+        raise ValueError(f"s: expected shape (m,), got {s.shape}")
+    offsets = jnp.zeros(s.shape + (3,), k.dtype) if offsets is None else jnp.asarray(offsets, k.dtype)
+    if offsets.shape != s.shape + (3,):
+        raise ValueError(f"offsets: expected shape {s.shape + (3,)}, got {offsets.shape}")
+    concrete = not any(isinstance(x, jax.core.Tracer) for x in (s, offsets, robot.rest_length))
+    if concrete:
+        total = float(np.sum(np.asarray(robot.rest_length)))
+        sv = np.asarray(s)
+        if not np.isfinite(sv).all() or (sv < 0).any() or (sv > total * (1 + 1e-12)).any():
+            raise ValueError(f"s: arc lengths must be finite and in [0, {total:.6g}] m (the rest length), got {sv.tolist()}")
+        if not np.isfinite(np.asarray(offsets)).all():
+            raise ValueError("offsets: contains NaN or inf")
+    return _body_points(robot, k, s, offsets)
+
+
+@jax.jit
+def _body_points(robot: Robot, k, s, offsets):
+    Rs, os = base_frames(robot, k)
+    ends = jnp.cumsum(robot.rest_length)
+    i = jnp.clip(jnp.searchsorted(ends, s, side="left"), 0, robot.n_segments - 1)
+    x = jnp.clip((s - (ends[i] - robot.rest_length[i])) / robot.rest_length[i], 0.0, 1.0)
+    R, t = jax.vmap(segment_rt)(k[i], robot.rest_length[i], x)
+    Rw = jnp.einsum("mab,mbc->mac", Rs[i], R)
+    return os[i] + jnp.einsum("mab,mb->ma", Rs[i], t) + jnp.einsum("mab,mb->ma", Rw, offsets)

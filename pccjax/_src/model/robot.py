@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from pccjax._src.common.box import Box, tiled_limits
+from pccjax._src.model.tendon_routes import Tendons, make_tendons, no_tendons
 
 ACTUATIONS = ("vacuum", "pressure")
 
@@ -30,7 +31,8 @@ _PER_SEGMENT = (
     "force_bound",
     "radius",
 )
-_DATA_FIELDS = _PER_SEGMENT + ("gravity", "lower", "upper")
+_ARRAY_FIELDS = _PER_SEGMENT + ("gravity", "lower", "upper")
+_DATA_FIELDS = _ARRAY_FIELDS + ("base_rotation", "tendons")
 _STATIC_FIELDS = ("actuation", "quad_order")
 
 
@@ -63,6 +65,11 @@ class Robot:
         0 is the paper's centreline (only used by the ``"body"`` clearance mode of a
         :class:`pccjax.Scenario`).
       gravity: (3,) gravity acceleration in the base frame [m / s^2].
+      base_rotation: (3, 3) rotation of the robot's mount: the straight pose runs along
+        ``base_rotation @ (0, 0, 1)`` and every position, frame and obstacle is in the
+        base frame it defines (``None``: the identity, the paper's upright robot).
+      tendons: the robot's :class:`pccjax.Tendons` (``None``: none). A tendon is a
+        unilateral actuator beside the chambers (:func:`pccjax.tendon_forces`).
       lower, upper: (3n,) configuration limits I_q, ordered
         ``[phi_1, theta_1, dL_1, phi_2, ...]`` [rad, rad, m]; :attr:`limits` gives
         them as a :class:`pccjax.Box`.
@@ -91,6 +98,8 @@ class Robot:
     upper: jax.Array
     actuation: str = "vacuum"
     quad_order: int = 8
+    base_rotation: Any = None
+    tendons: Any = None
 
     def __post_init__(self):
         if self.actuation not in ACTUATIONS:
@@ -99,8 +108,12 @@ class Robot:
             )
         if not isinstance(self.quad_order, (int, np.integer)) or self.quad_order < 1:
             raise ValueError(f"quad_order: must be a positive int, got {self.quad_order!r}")
-        values = {name: getattr(self, name) for name in _DATA_FIELDS}
+        if self.base_rotation is None:
+            object.__setattr__(self, "base_rotation", np.eye(3))
+        values = {name: getattr(self, name) for name in _ARRAY_FIELDS + ("base_rotation",)}
         if not all(is_concrete_data(v) for v in values.values()):
+            if self.tendons is None:
+                object.__setattr__(self, "tendons", no_tendons(int(np.shape(self.rest_length)[0])))
             return  # traced or abstract values: trust the caller
         arrays = {}
         for name, v in values.items():
@@ -112,7 +125,7 @@ class Robot:
                 f"rest_length: must have shape (n,) with n >= 1, got {arrays['rest_length'].shape}"
             )
         expected = {name: (n,) for name in _PER_SEGMENT}
-        expected.update(gravity=(3,), lower=(3 * n,), upper=(3 * n,))
+        expected.update(gravity=(3,), lower=(3 * n,), upper=(3 * n,), base_rotation=(3, 3))
         for name, a in arrays.items():
             if a.shape != expected[name]:
                 raise ValueError(f"{name}: expected shape {expected[name]}, got {a.shape}")
@@ -121,9 +134,18 @@ class Robot:
         for name in _PER_SEGMENT:
             if name != "force_bound" and not np.isfinite(arrays[name]).all():
                 raise ValueError(f"{name}: must be finite")
-        for name in ("gravity",):
+        for name in ("gravity", "base_rotation"):
             if not np.isfinite(arrays[name]).all():
                 raise ValueError(f"{name}: must be finite")
+        check_rotation("base_rotation", arrays["base_rotation"])
+        tendons = self.tendons
+        if tendons is None:
+            tendons = no_tendons(n)
+        elif not isinstance(tendons, Tendons):
+            raise ValueError(f"tendons: expected a Tendons (see make_tendons), got {type(tendons).__name__}")
+        elif tendons.distance.shape[1] != n:
+            raise ValueError(f"tendons: routed over {tendons.distance.shape[1]} segments, the robot has {n}")
+        object.__setattr__(self, "tendons", tendons)
         for name in ("rest_length", "delta", "force_bound"):
             if (arrays[name] <= 0).any():
                 raise ValueError(f"{name}: must be > 0, got {arrays[name]}")
@@ -199,6 +221,8 @@ def make_robot(
     upper: Any = (2 * math.pi, 2 * math.pi, 0.0),
     actuation: str = "vacuum",
     quad_order: int = 8,
+    base_rotation: Any = None,
+    tendons: Any = None,
 ) -> Robot:
     """Builds a :class:`Robot`, broadcasting scalars to every segment.
 
@@ -209,6 +233,10 @@ def make_robot(
         ``[phi, theta, dL]`` tiled to every segment, or (3n,) [rad, rad, m].
       actuation: ``"vacuum"`` or ``"pressure"``.
       quad_order: Gauss-Legendre nodes per segment for the kinetic energy.
+      base_rotation: the mount's rotation: (3, 3), or (3,) an axis-angle vector [rad]
+        (its direction the axis, its norm the angle); ``None``: the identity.
+      tendons: a :class:`pccjax.Tendons` or a sequence of routes for
+        :func:`pccjax.make_tendons`; ``None``: no tendons.
     """
     if not isinstance(n_segments, (int, np.integer)) or n_segments < 1:
         raise ValueError(f"n_segments: must be a positive int, got {n_segments!r}")
@@ -236,7 +264,38 @@ def make_robot(
         upper=tiled_limits("upper", upper, None, n_segments),
         actuation=actuation,
         quad_order=quad_order,
+        base_rotation=None if base_rotation is None else rotation_from("base_rotation", base_rotation),
+        tendons=make_tendons(n_segments, tendons),
     )
+
+
+def check_rotation(name: str, R: np.ndarray) -> None:
+    """Raises ``ValueError`` naming ``name`` unless R (3, 3) is a rotation (orthonormal to
+    1e-9, determinant +1)."""
+    if R.shape != (3, 3):
+        raise ValueError(f"{name}: expected shape (3, 3), got {R.shape}")
+    err = float(np.max(np.abs(R.T @ R - np.eye(3))))
+    if not err <= 1e-9 or np.linalg.det(R) < 0:
+        raise ValueError(f"{name}: must be a rotation matrix (R^T R = I to 1e-9, det R = +1); "
+                         f"got |R^T R - I| = {err:.2g}, det R = {np.linalg.det(R):.6g}")
+
+
+def rotation_from(name: str, value) -> np.ndarray:
+    """A rotation matrix (3, 3) from a matrix or an axis-angle vector (3,) [rad] (Rodrigues)."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (3,):
+        if not np.isfinite(a).all():
+            raise ValueError(f"{name}: must be finite, got {a.tolist()}")
+        angle = float(np.linalg.norm(a))
+        if angle == 0.0:
+            return np.eye(3)
+        x, y, z = a / angle
+        W = np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+        return np.eye(3) + math.sin(angle) * W + (1.0 - math.cos(angle)) * (W @ W)
+    if a.shape != (3, 3):
+        raise ValueError(f"{name}: expected a (3, 3) rotation matrix or a (3,) axis-angle vector, got shape {a.shape}")
+    check_rotation(name, a)
+    return a
 
 
 def paper_robot(mass_scale: float = 1.0, length_scale: float = 1.0, **overrides) -> Robot:
