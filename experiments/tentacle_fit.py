@@ -114,8 +114,8 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         f"PCC model of the SoRoMoX tentacle fitted by experiments/tentacle_fit.py ({size}):\n"
         f"E = {E:.6g} Pa, density = {rho:.6g} kg/m^3 (fitted); geometry, tendons and mount from the data's README."))
     back = pccjax.load_robot(toml)
-    check = [np.asarray(pccjax.body_points(back, pccjax.static_equilibrium(back, jnp.asarray(f)).q,
-                                           jnp.asarray(MARKER_S), jnp.asarray(MARKER_OFFSETS))) for f in forces]
+    qs = [pccjax.static_equilibrium(back, jnp.asarray(f)).q for f in forces]  # (the figure draws them too)
+    check = [np.asarray(pccjax.body_points(back, q, jnp.asarray(MARKER_S), jnp.asarray(MARKER_OFFSETS))) for q in qs]
     reload_err = float(np.max(np.abs(np.stack(check) - fit.predicted)))
     after_cm = (100 * fit.rms_after).tolist()
     metrics = {
@@ -133,28 +133,23 @@ def run(out: Path, *, seed: int = 0, size: str = "full") -> dict:
         "fit_seconds": sw.seconds, "reload_max_difference_m": reload_err,
         "fitted_robot": toml.name,
     }
-    _figure(plotting, pccjax, fit, names, markers, out)
+    _figure(plotting, back, tensions, qs, markers, fit.predicted, out)
     metrics["figures"] = ["tentacle_fit.png"]
     _common.write_metrics(out, metrics)
     return metrics
 
 
-def _figure(plotting, pccjax, fit, names, markers, out):
-    import jax.numpy as jnp
-
+def _figure(plotting, robot, tensions, qs, markers, predicted, out):
+    """One panel per tendon: its records' fitted backbones, measured and fitted markers."""
     plt = plotting.pyplot()
     fig = plt.figure(figsize=(11, 5.5))
-    forces = [np.asarray(pccjax.actuator_vector(fit.robot, tensions=t)) for t in read_records()[1]]
-    for j, tendon in enumerate((0, 1)):
-        ax = fig.add_subplot(1, 2, j + 1, projection="3d")
+    for tendon in (0, 1):
+        ax = fig.add_subplot(1, 2, tendon + 1, projection="3d")
         pts = []
-        for i, name in enumerate(names):
-            if forces[i][-2 + tendon] == 0:
-                continue
-            q = pccjax.static_equilibrium(fit.robot, jnp.asarray(forces[i])).q
-            bb = plotting.draw_robot(ax, fit.robot, q, color="0.3", lw=1.2, check_points=False)
+        for i in np.flatnonzero(tensions[:, tendon] > 0):
+            bb = plotting.draw_robot(ax, robot, qs[i], color="0.3", lw=1.2, check_points=False)
             ax.scatter(*markers[i].T, color="tab:red", s=14, marker="o")
-            ax.scatter(*fit.predicted[i].T, color="tab:blue", s=14, marker="x")
+            ax.scatter(*predicted[i].T, color="tab:blue", s=14, marker="x")
             pts += [bb, markers[i]]
         plotting.set_equal_3d(ax, np.concatenate(pts))
         ax.view_init(elev=15, azim=(-30, 30)[tendon])  # across the bending plane (at +-60 deg from x)

@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from pccjax._src.model.charts import as_curvature, check_chart, check_config
+from pccjax._src.model.charts import as_curvature, check_config
 from pccjax._src.model.robot import Robot
 from pccjax._src.model.segment import dk_dq
 from pccjax._src.model.trig import sincos
@@ -91,12 +91,11 @@ def tendon_lengths(robot: Robot, q, *, chart: str = "paper"):
 
 
 def _jacobian(robot: Robot, q, chart: str):
-    q = check_config(robot, q, chart)
     n = robot.n_segments
-    k = as_curvature(robot, q, chart)
+    k = as_curvature(robot, q, chart)  # (checks the chart and the shape)
     grad = _segment_terms(robot, k)[1]  # (m, n, 3) along (kx, ky, dL)
     if chart == "paper":
-        E = jax.vmap(dk_dq)(q.reshape(n, 3))  # (n, 3, 3) dk/dq
+        E = jax.vmap(dk_dq)(jnp.asarray(q).reshape(n, 3))  # (n, 3, 3) dk/dq
         grad = jnp.einsum("mnk,nkq->mnq", grad, E)
     return grad.reshape(grad.shape[0], 3 * n)
 
@@ -111,7 +110,6 @@ def tendon_jacobian(robot: Robot, q, *, chart: str = "paper"):
     Returns:
       (m, 3n) [m per unit of each coordinate].
     """
-    check_chart(chart)
     return _jacobian(robot, q, chart)
 
 
@@ -126,7 +124,6 @@ def tendon_forces(robot: Robot, q, tensions, *, chart: str = "paper"):
       (3n,) generalized forces in ``chart`` [N m for angles and curvatures, N for lengths],
       in the convention of eq. 1 (``K q + G(q) = tau`` at rest).
     """
-    check_chart(chart)
     check_config(robot, q, chart)
     return _tendon_forces_jit(robot, q, check_tensions(robot, tensions), chart=chart)
 

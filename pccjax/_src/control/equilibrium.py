@@ -22,7 +22,7 @@ from jax import lax
 
 from pccjax._src.actuation.chambers import actuation_matrix
 from pccjax._src.actuation.tendons import check_tensions, tendon_jacobian
-from pccjax._src.common.batching import compiler_options
+from pccjax._src.common.batching import host_jit
 from pccjax._src.common.options import options_or_default
 from pccjax._src.common.status import Status
 from pccjax._src.model.charts import from_curvature, to_curvature
@@ -144,19 +144,17 @@ def _residual(robot: Robot, u, k):
 
 
 def _newton(robot: Robot, u, k0, options: EquilibriumOptions):
-    """Newton's method with backtracking on ``|F|^2``: ``(k, steps, converged)``."""
+    """Newton's method with backtracking on ``|F|^2``: ``(k, steps, converged, F(k),
+    scale)``."""
     alphas = 2.0 ** -jnp.arange(LINE_SEARCH, dtype=k0.dtype)
-
-    def F(k):
-        r, scale = _residual(robot, u, k)
-        return r, scale
+    F = functools.partial(_residual, robot, u)
 
     def cond(c):
         return (c[3] < options.max_steps) & ~c[4]
 
     def body(c):
         k, r, _, i, _ = c
-        J, _ = jax.jacfwd(lambda x: (F(x)[0], None), has_aux=True)(k)
+        J = jax.jacfwd(lambda x: F(x)[0])(k)
         p = -jnp.linalg.solve(J, r)
         trial = k[None, :] + alphas[:, None] * p[None, :]
         rs, scales = jax.vmap(F)(trial)
@@ -171,8 +169,8 @@ def _newton(robot: Robot, u, k0, options: EquilibriumOptions):
 
     r0, scale0 = F(k0)
     conv0 = jnp.max(jnp.abs(r0)) <= options.tol * scale0
-    k, _, _, steps, conv = lax.while_loop(cond, body, (k0, r0, scale0, jnp.zeros((), jnp.int32), conv0))
-    return k, steps, conv
+    k, r, scale, steps, conv = lax.while_loop(cond, body, (k0, r0, scale0, jnp.zeros((), jnp.int32), conv0))
+    return k, steps, conv, r, scale
 
 
 def _solve(robot: Robot, u, k0, options: EquilibriumOptions):
@@ -180,21 +178,19 @@ def _solve(robot: Robot, u, k0, options: EquilibriumOptions):
     robot0, u0, k0 = lax.stop_gradient((robot, u, k0))  # the iterations carry no derivatives
 
     def load(k, frac):
-        k, steps, _ = _newton(robot0, frac * u0, k, options)
-        return k, steps
+        k, *last = _newton(robot0, frac * u0, k, options)
+        return k, last
 
     fracs = jnp.arange(1, N + 1, dtype=k0.dtype) / N
-    k_star, steps = lax.scan(load, k0, fracs)
-    steps = steps[-1]
+    k_star, last = lax.scan(load, k0, fracs)
+    steps, conv, r, scale = (x[-1] for x in last)  # the last load step: the full forces
 
     def tangent_solve(g, y):
         return jnp.linalg.solve(jax.jacfwd(g)(y), y)
 
     # Newton ran above (no gradient); custom_root only adds the implicit derivatives at k*
     k = lax.custom_root(lambda x: _residual(robot, u, x)[0], k_star, lambda f, x0: x0, tangent_solve)
-    r, scale = _residual(robot0, u0, k_star)
     res = jnp.max(jnp.abs(r))
-    conv = jnp.isfinite(res) & (res <= options.tol * scale)
     Jk = jax.jacfwd(lambda x: _residual(robot0, u0, x)[0])(k_star)
     min_stiff = jnp.linalg.eigvalsh(0.5 * (Jk + Jk.T))[0]
     code = jnp.where(conv, Status.CONVERGED.code, Status.NOT_CONVERGED.code)
@@ -228,18 +224,8 @@ def static_equilibrium(robot: Robot, forces, q0=None, *, options: EquilibriumOpt
         if not isinstance(q0, jax.core.Tracer) and not np.isfinite(np.asarray(q0)).all():
             raise ValueError("q0: contains NaN or inf")
         k0 = to_curvature(q0)
-    traced = any(isinstance(x, jax.core.Tracer) for x in jax.tree.leaves((robot, u, k0)))
-    return _compiled_solve(traced)(robot, u.astype(robot.dtype), k0, options)
+    return _solve_jit(robot, u.astype(robot.dtype), k0, options)
 
 
-@functools.cache
-def _jitted_solve(options_key):
-    return jax.jit(_solve, static_argnames=("options",), compiler_options=None if options_key is None else dict(options_key))
-
-
-def _compiled_solve(traced: bool):
-    """The solver jitted with the library's CPU compiler options where every device is a
-    CPU (compiles in 5 s instead of 8 s here and runs faster); XLA's defaults inside
-    another trace (a nested jit takes no compiler options: the outer one decides)."""
-    options = None if traced else compiler_options()
-    return _jitted_solve(None if options is None else tuple(sorted(options.items())))
+# the library's CPU compiler options from the host: compiles in 5 s instead of 8 s here
+_solve_jit = host_jit(_solve, static_argnames=("options",))

@@ -109,7 +109,7 @@ def _toml_robot(r: "TomlReader", doc: dict) -> Robot:
             if k == "force_bound" and not (x > 0).all():
                 r.fail(f"robot.{k}", f"must be > 0 [N] (inf for unbounded), got {v}")
             kwargs[k] = x
-    kwargs.update(robot_extras(r, robot_t, 3))
+    kwargs.update(robot_extras(r, robot_t))
     try:
         return _PRESETS[preset](**kwargs)
     except ValueError as e:

@@ -213,19 +213,27 @@ def fit_static(robot: Robot, data: StaticData, params=("modulus", "density"), pe
     params, sizes = _selection(robot, params, per_segment)
     t0 = time.perf_counter()
     evaluate = _residual_fn(robot, data, params, sizes, options.equilibrium)
+    evaluated = {}  # theta bytes -> (r, J, pts, status): the start and the end are evaluated by the solver
+
+    def at(theta):
+        theta = np.asarray(theta, np.float64)
+        key = theta.tobytes()
+        if key not in evaluated:
+            evaluated[key] = tuple(np.asarray(x) for x in evaluate(jnp.asarray(theta, robot.dtype)))
+        return evaluated[key]
 
     def problem(theta):
-        r, J, _, status = evaluate(jnp.asarray(theta, robot.dtype))
-        r, J = np.asarray(r, np.float64), np.asarray(J, np.float64)
+        r, J, _, _ = at(theta)
+        r, J = r.astype(np.float64), J.astype(np.float64)
         return 0.5 * float(r @ r), r, J
 
     P = sum(sizes)
     theta0 = np.zeros(P)
-    r0 = np.asarray(evaluate(jnp.asarray(theta0, robot.dtype))[0]).reshape(data.markers.shape)
-    thetas, _, converged, _, _, _, evals, message, _ = levenberg_marquardt(
+    thetas, _, converged, _, _, _, _, message, _ = levenberg_marquardt(
         problem, theta0, options.steps, options.gtol, options.xtol, P)
     theta = thetas[-1]
-    r, J, pts, status = (np.asarray(x) for x in evaluate(jnp.asarray(theta, robot.dtype)))
+    r0 = at(theta0)[0].reshape(data.markers.shape)
+    r, J, pts, status = at(theta)
     all_converged = bool(np.all(status == Status.CONVERGED.code))
     N = r.size
     s2 = float(r @ r) / max(N - P, 1)
@@ -248,5 +256,5 @@ def fit_static(robot: Robot, data: StaticData, params=("modulus", "density"), pe
     if not all_converged:
         message += "; some equilibria did not converge"
     return StaticFit(fitted, factors, rel_std, pts, rms(r0), rms(r.reshape(data.markers.shape)),
-                     Status.CONVERGED if ok else Status.NOT_CONVERGED, message, int(evals) + 2,
+                     Status.CONVERGED if ok else Status.NOT_CONVERGED, message, len(evaluated),
                      time.perf_counter() - t0)

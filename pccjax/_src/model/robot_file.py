@@ -43,7 +43,7 @@ EXTRA_KEYS = ("base_rotation", "tendons")
 ROBOT_KEYS = ("n_segments",) + PER_SEGMENT_KEYS + ("gravity", "lower", "upper", "actuation", "quad_order") + EXTRA_KEYS
 
 
-def robot_extras(r: TomlReader, table: dict, n: int) -> dict:
+def robot_extras(r: TomlReader, table: dict) -> dict:
     """The ``base_rotation`` and ``[[robot.tendons]]`` of a ``[robot]`` table, validated, as
     keyword arguments of :func:`pccjax.make_robot`."""
     out = {}
@@ -102,7 +102,7 @@ def load_robot(path: str | os.PathLike) -> Robot:
         kwargs["actuation"] = table["actuation"]
     if "quad_order" in table:
         kwargs["quad_order"] = table["quad_order"]
-    kwargs.update(robot_extras(r, table, n))
+    kwargs.update(robot_extras(r, table))
     try:
         return make_robot(n, **kwargs)
     except ValueError as e:
