@@ -34,7 +34,11 @@ on the same work, one device, so not bench_sim's two-device ratio); ``fit_equati
 (one segment, 2000 [1000]-sample noisy closed-loop record, Levenberg-Marquardt, momentum
 form, 10 [5] steps, as experiments/identify.py); ``fit_rollout`` (its first 2001 [501]
 samples, windows of 100, free initial states, 3 [2] steps); ``constrained_ik`` (16
-targets in fig7_b's target box, 16 starts, the limits as the box).
+targets in fig7_b's target box, 16 starts, the limits as the box); ``static_equilibrium``
+(the tentacle of experiments/tentacle_fit.py, 6 [3] segments on its first link, its first
+record's tensions, from the host) and ``fit_static`` (that experiment's fit of the modulus
+and the density to its 8 records, at most 60 steps); trees without them (the baseline)
+report the child's error.
 
 Sides run in turns per entry point (baseline, current, ... ``--repeats`` times; the
 shortest times kept). Targets (ratios to the baseline of the same run; compile ratios
@@ -66,12 +70,14 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(HERE)
 MARK = "BENCH_COMPILE_JSON "
 ENTRIES = ("grow_box", "certify_box", "check_inclusion", "alg1_anchored", "simulate", "grad_autodiff",
-           "grad_adjoint", "fit_equation_error", "fit_rollout", "constrained_ik")
+           "grad_adjoint", "fit_equation_error", "fit_rollout", "constrained_ik", "static_equilibrium", "fit_static")
 SIZES = {
     "full": dict(grow_budget=100_000, certify_samples=10**6, inclusion_samples=10**6, alg1=(1000, 1000),
-                 sim_steps=2000, grad_steps=200, robots=100, record=2000, ee_steps=10, ro_samples=2001, ro_steps=3, ik=16),
+                 sim_steps=2000, grad_steps=200, robots=100, record=2000, ee_steps=10, ro_samples=2001, ro_steps=3, ik=16,
+                 tentacle=6),
     "quick": dict(grow_budget=60_000, certify_samples=2**16, inclusion_samples=2**15, alg1=(100, 100),
-                  sim_steps=500, grad_steps=200, robots=10, record=1000, ee_steps=5, ro_samples=501, ro_steps=2, ik=16),
+                  sim_steps=500, grad_steps=200, robots=10, record=1000, ee_steps=5, ro_samples=501, ro_steps=2, ik=16,
+                  tentacle=3),
 }
 # fig7_b's box of results/fig7_obstacles/metrics.json (555da55): certify_box and
 # check_inclusion use it when no grow_box of the same side ran before them
@@ -283,6 +289,19 @@ def build(name: str, size: str, tree: str, box):
         kw = fit_kw(method="rollout", optimizer="levenberg_marquardt", steps=S["ro_steps"], window=100,
                     free_initial_states=True, q_scale=1e-3)
         return lambda: fit_parameters(nominal, rec, **kw), None
+    if name in ("static_equilibrium", "fit_static"):
+        sys.path.insert(0, os.path.join(tree, "experiments"))
+        import tentacle_fit as tf  # the tree's experiment: its robot and records
+
+        from pccjax import identification as pi
+
+        robot = tf.tentacle_robot(S["tentacle"])
+        _, tensions, markers = tf.read_records()
+        forces = np.stack([np.asarray(p.actuator_vector(robot, tensions=t)) for t in tensions])
+        if name == "static_equilibrium":
+            return lambda: p.static_equilibrium(robot, jnp.asarray(forces[0])), None
+        data = pi.StaticData(forces, np.asarray(tf.MARKER_S), np.asarray(tf.MARKER_OFFSETS), markers)
+        return lambda: pi.fit_static(robot, data, ("modulus", "density"), options=pi.StaticFitOptions(steps=60)), None
     raise ValueError(f"unknown entry point {name!r}")
 
 

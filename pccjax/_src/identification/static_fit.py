@@ -11,9 +11,10 @@ Young's modulus, and one on the masses a fitted density.
 
 from __future__ import annotations
 
+import functools
 import math
 import time
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -157,30 +158,26 @@ def scaled_robot(robot: Robot, params, sizes, theta) -> Robot:
     return robot.replace(**changes)
 
 
-def _residual_fn(robot: Robot, data: StaticData, params, sizes, options: EquilibriumOptions) -> Callable:
-    forces = jnp.asarray(data.forces, robot.dtype)
-    s, off = jnp.asarray(data.s, robot.dtype), jnp.asarray(data.offsets, robot.dtype)
-    markers = jnp.asarray(data.markers, robot.dtype)
-
-    def predict(theta):
-        r = scaled_robot(robot, params, sizes, theta)
-
-        def one(u):
-            e = static_equilibrium(r, u, options=options)
-            return body_points(r, e.q, s, off), e.status
-
-        return jax.vmap(one)(forces)
+@functools.partial(jax.jit, static_argnames=("params", "sizes", "options"))
+def _evaluate(robot: Robot, data: StaticData, theta, *, params, sizes, options: EquilibriumOptions):
+    """``(r, J, pts, status)`` at the log-factors ``theta``: the residual (R M 3,), its
+    Jacobian (R M 3, P), the markers (R, M, 3) and the equilibria's status codes (R,).
+    Jitted once per robot structure, data shapes and selection (a second fit of the same
+    shapes does not recompile)."""
 
     def residual(theta):
-        pts, _ = predict(theta)
-        return (pts - markers).reshape(-1)
+        r_ = scaled_robot(robot, params, sizes, theta)
 
-    @jax.jit
-    def evaluate(theta):
-        pts, status = predict(theta)
-        return (pts - markers).reshape(-1), jax.jacfwd(residual)(theta), pts, status
+        def one(u):
+            e = static_equilibrium(r_, u, options=options)
+            return body_points(r_, e.q, data.s, data.offsets), e.status
 
-    return evaluate
+        pts, status = jax.vmap(one)(data.forces)
+        r = (pts - data.markers).reshape(-1)
+        return r, (r, pts, status)
+
+    J, (r, pts, status) = jax.jacfwd(residual, has_aux=True)(theta)  # one pass: values and Jacobian
+    return r, J, pts, status
 
 
 def fit_static(robot: Robot, data: StaticData, params=("modulus", "density"), per_segment=(), *,
@@ -212,7 +209,8 @@ def fit_static(robot: Robot, data: StaticData, params=("modulus", "density"), pe
     data = check_static_data(robot, data)
     params, sizes = _selection(robot, params, per_segment)
     t0 = time.perf_counter()
-    evaluate = _residual_fn(robot, data, params, sizes, options.equilibrium)
+    arrays = StaticData(*(jnp.asarray(x, robot.dtype) for x in data))
+    evaluate = functools.partial(_evaluate, robot, arrays, params=params, sizes=sizes, options=options.equilibrium)
     evaluated = {}  # theta bytes -> (r, J, pts, status): the start and the end are evaluated by the solver
 
     def at(theta):
