@@ -227,5 +227,5 @@ def static_equilibrium(robot: Robot, forces, q0=None, *, options: EquilibriumOpt
     return _solve_jit(robot, u.astype(robot.dtype), k0, options)
 
 
-# the library's CPU compiler options from the host: compiles in 5 s instead of 8 s here
+# compiled with the library's CPU compiler options when called from the host (host_jit)
 _solve_jit = host_jit(_solve, static_argnames=("options",))
