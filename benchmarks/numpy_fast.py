@@ -132,6 +132,8 @@ def feasible_model(robot, scenario) -> FeasibleModel:
     """:class:`FeasibleModel` from a ``pccjax.Robot`` and ``pccjax.Scenario``."""
     if getattr(scenario, "clearance", "points") != "points":
         raise ValueError("numpy_fast: only the check-point clearance mode")
+    if robot.tendons.count:
+        raise ValueError("numpy_fast: chambers only (no tendons)")
     f = lambda x: np.asarray(x, dtype=np.float64)
     fb = f(robot.force_bound)
     force = np.where(np.isfinite(fb), fb, float(f(scenario.singular_force)))
@@ -270,10 +272,13 @@ def margins(q, mdl: FeasibleModel, chunk: int = CHUNK) -> dict:
     """The :class:`pccjax.Margins` fields of configurations q (B, 3n) (paper chart) as a
     dict of arrays: actuation (B, n), clearance (B, n_obs + n_sph, 2n), target (B, n_t),
     limits (B, 3n), max_force (B, n) (``inf`` where no force bound produces the wrench:
-    outside the cone of unbounded chambers, or sin(theta) exactly 0)."""
+    outside the cone of unbounded chambers, or sin(theta) exactly 0), tensions (B, 0)
+    (this baseline models chambers only)."""
     q = np.atleast_2d(np.asarray(q, dtype=np.float64))
     parts = [_margins_chunk(q[s], mdl) for s in _chunks(q.shape[0], chunk)]
-    return {k: np.concatenate([pt[k] for pt in parts]) for k in parts[0]}
+    out = {k: np.concatenate([pt[k] for pt in parts]) for k in parts[0]}
+    out["tensions"] = np.zeros((q.shape[0], 0))
+    return out
 
 
 def _verdict(m):

@@ -52,6 +52,7 @@ from pccjax._src.control.controller import pd_compensation as pd_compensation
 from pccjax._src.control.controller import reference_from_paper as reference_from_paper
 from pccjax._src.control.controller import state_from_paper as state_from_paper
 from pccjax._src.control.simulation import Trajectory
+from pccjax._src.actuation.tendon_allocation import allocate_actuators as allocate_actuators
 from pccjax._src.control.stepping import applied_forces as applied_forces
 from pccjax._src.control.stepping import closed_loop_step as closed_loop_step
 from pccjax._src.control.stepping import plant_derivative as plant_derivative
@@ -170,6 +171,7 @@ __all__ = [
     "allocate_segment",
     "alpha",
     "alpha_inv",
+    "allocate_actuators",
     "applied_forces",
     "backbone",
     "batched",

@@ -88,6 +88,9 @@ def _assert_margins_close(got: Margins, want: dict, tol=1e-9):
     """Every field equal to tol; where the reference is NaN (an exact singularity, not
     computable by direct division) the actuation margin must be negative."""
     for name in Margins._fields:
+        if name == "tensions":  # the numpy reference's robots have no tendons
+            assert np.shape(got.tensions)[-1] == 0
+            continue
         g, w = np.asarray(getattr(got, name)), want[name]
         assert g.shape == w.shape, name
         known = ~np.isnan(w)
@@ -122,7 +125,7 @@ def _energy_actuation(q, variant):
         chart = "curvature" if variant == "curvature" else "paper"
         # the potential is gravity + elastic: its gradient is G + K y, the held torque
         tau = jax.grad(lambda z: p.energy(ROBOT, z, jnp.zeros_like(z), chart=chart)[1])(y)
-        return actuation_margin(ROBOT, x, y, tau, variant, SCENARIO.singular_force)
+        return actuation_margin(ROBOT, x, y, tau, variant, SCENARIO.singular_force)[:2]  # no tendons
 
     return jax.vmap(one)(q)
 
@@ -272,6 +275,9 @@ def _assert_margins_match(got: Margins, want: dict, act_tol=1e-13, tol=1e-13):
     """Every leaf of one configuration equal to the reference dict (batch of one),
     relative; max_force: the same inf entries."""
     for name in Margins._fields:
+        if name == "tensions":  # the numpy reference's robots have no tendons
+            assert np.shape(got.tensions)[-1] == 0
+            continue
         g, w = np.asarray(getattr(got, name)), want[name][0]
         t = act_tol if name == "actuation" else tol
         if name == "max_force":

@@ -176,3 +176,14 @@ def batched(
         return jax.tree.map(lambda x: x[:size], out) if pad else out
 
     return jax.jit(run)
+
+
+def zeros_along(t, anchor):
+    """Zeros shaped like the pytree ``t`` that formally depend on the array ``anchor``
+    (a ``select`` that XLA folds away): under ``vmap`` they are batched when ``anchor``
+    is, and under ``jvp`` they carry a tangent, so a ``lax.scan`` whose carry they
+    initialise is batched (differentiated) in one pass instead of tracing its body
+    again in the fixpoint of the scan's batching (JVP) rule. The values are zeros."""
+    a = jnp.ravel(anchor)[0]
+    ones = lambda x: jnp.ones(jnp.shape(x), bool)
+    return jax.tree.map(lambda x: jax.lax.select(ones(x), jnp.zeros_like(x), jnp.broadcast_to(a.astype(x.dtype), jnp.shape(x))), t)

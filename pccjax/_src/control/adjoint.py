@@ -41,6 +41,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import lax
 
+from pccjax._src.common.batching import zeros_along
 from pccjax._src.model import chain as _chain
 from pccjax._src.control.controller import pd_torque, to_forces
 from pccjax._src.model.dynamics import chain_accelerations, node_weights
@@ -63,8 +64,10 @@ class Problem(NamedTuple):
       gains: ``params -> Gains`` for the fused PD step (PDController, exact model),
         else None.
       steps: the number of steps.
-      wrench: ``(robot, f) -> (n, 3)`` local wrenches ``M_i f_i``.
-      applied: ``(robot, k, wrench) -> (3n,)`` generalized forces ``alpha_k(k) wrench``.
+      wrench: ``(robot, f) -> (n, 3)`` local wrenches ``M_i f_i`` (with tendons the pair
+        of those and the tensions: any pytree held over the step).
+      applied: ``(robot, k, wrench) -> (3n,)`` generalized forces ``alpha_k(k) wrench``
+        (minus ``J_l(k)^T T`` with tendons).
       tableau: ``(a, b)``, the RK4 coefficients: stage s is evaluated at
         ``x + a[s] dt K_{s-1}``, the step adds ``dt sum_s b[s] K_s``.
     """
@@ -95,17 +98,6 @@ def _add(a, b):
 
 def _zeros(t):
     return jax.tree.map(jnp.zeros_like, t)
-
-
-def zeros_along(t, anchor):
-    """Zeros shaped like the pytree ``t`` that formally depend on the array ``anchor``
-    (a ``select`` that XLA folds away): under ``vmap`` they are batched when ``anchor``
-    is, and under ``jvp`` they carry a tangent, so a ``lax.scan`` whose carry they
-    initialise is batched (differentiated) in one pass instead of tracing its body
-    again in the fixpoint of the scan's batching (JVP) rule. The values are zeros."""
-    a = jnp.ravel(anchor)[0]
-    ones = lambda x: jnp.ones(jnp.shape(x), bool)
-    return jax.tree.map(lambda x: lax.select(ones(x), jnp.zeros_like(x), jnp.broadcast_to(a.astype(x.dtype), jnp.shape(x))), t)
 
 
 class _Split(NamedTuple):
@@ -227,7 +219,7 @@ def _step_backward(prob: Problem, split: _Split, pf, pn, x, i, sample, f, stages
         # dt: x_{i+1} = x + dt sum b K, X_{s+1} = x + a_{s+1} dt K_s
         g_dt = bs * (jnp.vdot(lk, v_s) + jnp.vdot(lv, a_s)) + an * (jnp.vdot(cXk, v_s) + jnp.vdot(cXv, a_s))
         d_pf = _add(d_pf, split.parts(_dt_cotangent(params, g_dt))[0])
-        g_w = g_w + d_w
+        g_w = _add(g_w, d_w)
         c_pf, c_k, c_kd, c_r, c_t, c_sg, c_dsg = lax.cond(is_first, controller, no_controller, (g_w, segs, dsegs))
         r_rob, r_k, r_v = chain_vjp((_add(d_sg, c_sg), _add(d_dsg, c_dsg)))
         d_pf = _add(_add(d_pf, c_pf), split.parts(_robot_cotangent(params, r_rob))[0])

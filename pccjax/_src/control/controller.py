@@ -35,6 +35,7 @@ import jax.numpy as jnp
 from pccjax._src.model import chain as _chain
 from pccjax._src.actuation.chambers import SINGULAR_MARGIN, alpha_inv_curvature, default_singular_tol, singular_curvature
 from pccjax._src.actuation.allocation import admissible_margin, allocate
+from pccjax._src.actuation.tendon_allocation import allocate_tendon_robot
 from pccjax._src.model.dynamics import (
     damping_diag,
     node_weights,
@@ -99,6 +100,12 @@ class ControlInfo(NamedTuple):
       feasible: (n,) bool, ``margin >= 0``. Where False the segment is saturated:
         ``f`` is the admissible force closest in wrench (zero at a singular alpha),
         and ``g(k) f != tau``.
+
+    With tendons (docs/tendons.md §7) ``f`` is the actuator vector (4n + m,) of the one
+    QP over all actuators, ``tau_xyz`` the wrench ``alpha_k^-1 (tau + J_l^T T)`` left to
+    the chambers at the tensions ``T`` used, ``margin`` its admissible margin, and
+    ``feasible`` whether the robot as a whole produces ``tau`` (the same for every
+    segment but singular ones).
     """
 
     tau: jax.Array
@@ -307,10 +314,16 @@ def to_forces(robot: Robot, k, tau):
     and it is reported saturated (``feasible`` False, ``margin`` =
     :data:`pccjax.SINGULAR_MARGIN`), with ``alpha_k^-1`` evaluated at a stand-in
     configuration so that no inf or NaN enters values or gradients.
+
+    With tendons, :func:`pccjax._src.actuation.tendon_allocation.allocate_tendon_robot`
+    (one QP over the chambers and tendons; ``f`` is then (4n + m,)).
     """
     n = robot.n_segments
     ks = k.reshape(n, 3)
     singular = singular_curvature(ks, default_singular_tol(ks.dtype))
+    if robot.tendons.count:  # one QP over all actuators (docs/tendons.md §7)
+        u, wrench, margin, feasible = allocate_tendon_robot(robot, k, tau, "curvature", singular)
+        return u, ControlInfo(tau=tau, tau_xyz=wrench, margin=margin, feasible=feasible)
     stand_in = ks.at[:, :2].set(0.0)  # straight, same length
     ainv = jax.vmap(alpha_inv_curvature)(jnp.where(singular[:, None], stand_in, ks), robot.rest_length)
     tau_xyz = jnp.einsum("iab,ib->ia", ainv, tau.reshape(n, 3))
@@ -403,7 +416,7 @@ class ConstantForces(NamedTuple):
     ``ConstantForces(jnp.zeros(4 * n))`` is the passive robot.
 
     Attributes:
-      f: (4n,) chamber forces [N].
+      f: (4n,) chamber forces [N] (with m tendons (4n + m,), tensions last).
     """
 
     f: jax.Array

@@ -199,7 +199,8 @@ def simulate(
     Args:
       robot: the simulated robot (pytree; differentiable).
       controller: callable ``(robot, t, state, reference) -> (f (4n,), info)``,
-        e.g. :class:`pccjax.PDController` or :class:`pccjax.ConstantForces`. Its
+        e.g. :class:`pccjax.PDController` or :class:`pccjax.ConstantForces`; with m
+        tendons ``f`` is the actuator vector (4n + m,), tensions last. Its
         array leaves (if it is a pytree) are traced; anything else (a plain
         function, Python scalars) is static: a new one recompiles.
       x0: :class:`State` ``(k0, kd0)`` (or a pair), (3n,) each, curvature chart.
@@ -306,7 +307,7 @@ def _simulate_impl(robot, ctrl_dyn, ref_dyn, k0, kd0, dt, t0, *, ctrl_static, re
         gains = (lambda params: _merge(params[1], ctrl_static).gains) if is_fused(_merge(ctrl_dyn, ctrl_static)) else None
         problem = _adjoint.Problem(
             forward=rollout, step=step, reference=reference_at, control=control, gains=gains, steps=steps,
-            wrench=lambda robot, f: local_wrench(robot, f).reshape(robot.n_segments, 3), applied=applied_from_wrench,
+            wrench=local_wrench, applied=applied_from_wrench,
             tableau=(RK4_A, RK4_B),
         )
         states, f, refs, info = _adjoint.rollout(problem, params, state0, samples)

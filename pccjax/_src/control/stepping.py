@@ -5,9 +5,10 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from pccjax._src.control import adjoint as _adjoint
+from pccjax._src.common.batching import zeros_along
 from pccjax._src.model import chain as _chain
 from pccjax._src.actuation.chambers import alpha_curvature
+from pccjax._src.actuation.tendons import tendon_jacobian
 from pccjax._src.control.controller import (
     PDController,
     Reference,
@@ -33,28 +34,40 @@ def applied_forces(robot: Robot, k, f):
 
     Args:
       k: (3n,) curvature-chart configuration.
-      f: (4n,) chamber forces [N].
+      f: (4n,) chamber forces [N]; with m tendons the actuator vector (4n + m,)
+        (chamber forces, then tensions), and ``tau = g(k) f - J_l(k)^T T``.
 
     Returns:
       (3n,).
     """
-    n = robot.n_segments
-    return applied_from_wrench(robot, k, local_wrench(robot, f).reshape(n, 3))
+    return applied_from_wrench(robot, k, local_wrench(robot, f))
 
 
 def local_wrench(robot: Robot, f):
-    """``M_i f_i`` per segment, (n, 3): ``(D (f3 - f4), D (f2 - f1), sum f)``."""
-    fs = f.reshape(robot.n_segments, 4)
+    """What the actuators hold over a step: ``M_i f_i`` per segment, (n, 3):
+    ``(D (f3 - f4), D (f2 - f1), sum f)``; with tendons the pair ``(M_i f_i, T)`` of the
+    chambers' wrenches and the tensions (m,) (``f`` is then the actuator vector (4n + m,))."""
+    n = robot.n_segments
+    fs = f[: 4 * n].reshape(n, 4)
     D = robot.delta
-    return jnp.stack(
+    wrench = jnp.stack(
         [D * (fs[:, 2] - fs[:, 3]), D * (fs[:, 1] - fs[:, 0]), jnp.sum(fs, axis=1)], axis=-1
     )
+    return (wrench, f[4 * n:]) if robot.tendons.count else wrench
 
 
 def applied_from_wrench(robot: Robot, k, wrench):
+    """Generalized forces (3n,) at ``k`` of :func:`local_wrench`'s result:
+    ``alpha_k(k_i) (M_i f_i)`` per segment, minus ``J_l(k)^T T`` with tendons."""
     n = robot.n_segments
+    tensions = None
+    if isinstance(wrench, tuple):
+        wrench, tensions = wrench
     a = jax.vmap(alpha_curvature)(k.reshape(n, 3), robot.rest_length)
-    return jnp.einsum("iab,ib->ia", a, wrench).reshape(3 * n)
+    tau = jnp.einsum("iab,ib->ia", a, wrench).reshape(3 * n)
+    if tensions is not None:
+        tau = tau - tendon_jacobian(robot, k, chart="curvature").T @ tensions
+    return tau
 
 
 @jax.jit  # eagerly, each op (and the scan's body, per call) would compile on its own
@@ -63,14 +76,13 @@ def plant_derivative(robot: Robot, state: State, f) -> State:
 
     Args:
       state: :class:`State` ``(k, kd)``, (3n,) each.
-      f: (4n,) chamber forces [N].
+      f: (4n,) chamber forces [N] (with tendons (4n + m,), tensions last).
 
     Returns:
       :class:`State` ``(kd, kdd)``.
     """
     k, kd = state
-    n = robot.n_segments
-    return derivative(robot, k, kd, local_wrench(robot, f).reshape(n, 3))
+    return derivative(robot, k, kd, local_wrench(robot, f))
 
 
 def derivative(robot, k, kd, wrench):
@@ -101,8 +113,7 @@ def rk4(robot: Robot, state: State, f, dt, stages: bool = False):
     :class:`State` of (3, 3n) arrays (stage 1 is ``state`` itself), for the reverse
     pass of :mod:`pccjax._src.control.adjoint`."""
     k, kd = state
-    n = robot.n_segments
-    wrench = local_wrench(robot, f).reshape(n, 3)
+    wrench = local_wrench(robot, f)
     dtype = jnp.result_type(k, kd)
     coef = (jnp.asarray(RK4_A, dtype), jnp.asarray(RK4_B, dtype))
 
@@ -113,7 +124,7 @@ def rk4(robot: Robot, state: State, f, dt, stages: bool = False):
         dk, dv = derivative(robot, ks, vs, wrench)
         return (acc_k + b * dk, acc_v + b * dv, dk, dv), ((ks, vs) if stages else None)
 
-    z = _adjoint.zeros_along(k, k)
+    z = zeros_along(k, k)
     (acc_k, acc_v, _, _), seen = jax.lax.scan(stage, (z, z, z, z), coef)
     nxt = State(k + dt * acc_k, kd + dt * acc_v)
     return (nxt, State(seen[0][1:], seen[1][1:])) if stages else nxt
@@ -142,7 +153,6 @@ def pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference,
     :mod:`pccjax._src.control.adjoint`.
     """
     k, kd = state
-    n = robot.n_segments
     dtype = jnp.result_type(k, kd)
     s, mw = node_weights(robot, dtype)
     chain = lambda x, v: jax.jvp(lambda y: _chain.segments(robot, y, "curvature", s), (x,), (v,))
@@ -150,7 +160,7 @@ def pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference,
     compensation = _chain.inertial_gravity_force(robot, segs, dsegs, mw, reference.kd, reference.kdd)
     tau = pd_torque(robot, gains, k, kd, reference.k, reference.kd, compensation, "curvature")
     f, info = to_forces(robot, k, tau)
-    wrench = local_wrench(robot, f).reshape(n, 3)
+    wrench = local_wrench(robot, f)
 
     def stage(carry, xs):
         acc_k, acc_v, ks, vs, segs, dsegs = carry
@@ -160,7 +170,7 @@ def pd_closed_loop_step(robot: Robot, gains, state: State, reference: Reference,
         seen = (k_next, v_next) if stages else None
         return (acc_k + b * vs, acc_v + b * dv, k_next, v_next, *chain(k_next, v_next)), seen
 
-    z = _adjoint.zeros_along(k, k)
+    z = zeros_along(k, k)
     xs = (jnp.asarray(RK4_A[1:] + (0.0,), dtype), jnp.asarray(RK4_B, dtype))
     (acc_k, acc_v, *_), seen = jax.lax.scan(stage, (z, z, k, kd, segs, dsegs), xs)
     nxt = State(k + dt * acc_k, kd + dt * acc_v)

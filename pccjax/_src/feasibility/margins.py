@@ -45,6 +45,8 @@ import jax.numpy as jnp
 
 from pccjax._src.model import chain as _chain
 from pccjax._src.actuation.allocation import force_needed, margin_at_bound
+from pccjax._src.actuation.tendon_allocation import max_margin_tensions
+from pccjax._src.actuation.tendons import tendon_jacobian
 from pccjax._src.model.charts import to_curvature
 from pccjax._src.model.dynamics import stiffness_diag
 from pccjax._src.model.robot import Robot
@@ -72,6 +74,10 @@ class Margins(NamedTuple):
       max_force: (n,) the chamber force [N] each segment's steady state needs
         (:func:`pccjax.required_force`); ``inf`` where no force bound produces its
         wrench (outside the cone of unbounded chambers) or ``sin(theta)`` is exactly 0.
+      tensions: (m,) the tendon tensions [N] at which ``actuation`` and ``max_force``
+        are evaluated: those that maximize the smallest actuation margin (within the
+        tension bounds, ``singular_force`` where unbounded; docs/tendons.md §7); (0,)
+        without tendons.
     """
 
     actuation: jax.Array
@@ -79,6 +85,7 @@ class Margins(NamedTuple):
     target: jax.Array
     limits: jax.Array
     max_force: jax.Array
+    tensions: jax.Array
 
 
 def check_scenario(robot: Robot, scenario: Scenario):
@@ -174,18 +181,45 @@ def banded_actuation(robot: Robot, w_num, S, singular_force: float, wrench):
 
 
 def actuation_margin(robot: Robot, q, x, tau, variant: str, singular_force: float):
-    """Actuation margins (n,) and required forces (n,) of ``alpha^-1 tau`` per segment
-    (eq. 7, ``alpha^-1 = N / S``), x and tau (3n,) in the variant's chart."""
+    """Actuation margins (n,), required forces (n,) and tendon tensions (m,) of
+    ``alpha^-1 tau`` per segment (eq. 7, ``alpha^-1 = N / S``), x and tau (3n,) in the
+    variant's chart; with tendons at the tensions of :func:`with_tendons`."""
     n = robot.n_segments
     chart = "curvature" if variant == "curvature" else "paper"
     N, S = jax.vmap(lambda xi, length: alpha_inv_numerator(xi, length, chart))(x.reshape(n, 3), robot.rest_length)
     taus = tau.reshape(n, 3)
+    tensions = jnp.zeros((0,), tau.dtype)
+    if robot.tendons.count:
+        taus, tensions = with_tendons(robot, x, chart, taus, N, S, singular_force)
     w_num = N[:, :, 0] * taus[:, 0, None] + N[:, :, 1] * taus[:, 1, None] + N[:, :, 2] * taus[:, 2, None]
 
     def wrench(band):
         return w_num / jnp.where(band, 1.0, S)[:, None]
 
-    return banded_actuation(robot, w_num, S, singular_force, wrench)
+    return banded_actuation(robot, w_num, S, singular_force, wrench) + (tensions,)
+
+
+def with_tendons(robot: Robot, x, chart: str, taus, N, S, singular_force):
+    """The chambers' demand ``tau_i + (J_l^T T*)_i`` (n, 3) at the tensions ``T*`` (m,)
+    that maximize the smallest chamber margin (docs/tendons.md §7), and ``T*``.
+
+    The LP is posed on ``|S| w = sign(S) N (tau + J_l^T T)`` at the bounds ``F |S|``
+    (``|S|`` times each segment's margin: no division, finite at theta = pi), whose
+    maximum has the sign of the maximum of the margins themselves; unbounded tendons
+    take ``singular_force``. ``T*`` is a constant for derivatives (the envelope theorem:
+    the derivative of the max-min margin is that of the margins at ``T*``).
+    """
+    n, m = robot.n_segments, robot.tendons.count
+    Jr = tendon_jacobian(robot, x, chart=chart).T.reshape(n, 3, m)
+    sign = jnp.where(S < 0, -1.0, 1.0)
+    v0 = sign[:, None] * jnp.einsum("iab,ib->ia", N, taus)
+    B = sign[:, None, None] * jnp.einsum("iab,ibm->iam", N, Jr)
+    F = effective_bound(robot, singular_force) * jnp.abs(S)
+    tb = jnp.asarray(robot.tendons.tension_bound, taus.dtype)
+    t_max = jnp.where(jnp.isfinite(tb), tb, jnp.asarray(singular_force, taus.dtype))
+    T, _, _ = max_margin_tensions(robot.actuation, robot.delta, F, v0, B, t_max, jnp.ones((n,), bool))
+    T = jax.lax.stop_gradient(T)
+    return taus + jnp.einsum("iam,m->ia", Jr, T), T
 
 
 def body_clearance(robot: Robot, scenario: Scenario, k, bases):
@@ -243,12 +277,12 @@ def margins(robot: Robot, scenario: Scenario, q, variant: str) -> Margins:
     mid = jnp.full((1,), 0.5, dtype=q.dtype)
     segs = _chain.segments(robot, x, chart, mid, materialize=False)
     tau = _chain.gravity(robot, segs) + stiffness_diag(robot, variant) * x
-    actuation, force = actuation_margin(robot, q, x, tau, variant, scenario.singular_force)
+    actuation, force, tensions = actuation_margin(robot, q, x, tau, variant, scenario.singular_force)
     pts = jnp.stack([segs.nodes[:, 0], segs.o_end], axis=1).reshape(2 * n, 3)  # [mid_1, end_1, ...]
-    return assemble(robot, scenario, q, k, actuation, force, pts, (segs.R, segs.o))
+    return assemble(robot, scenario, q, k, actuation, force, pts, (segs.R, segs.o), tensions)
 
 
-def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, bases) -> Margins:
+def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, bases, tensions) -> Margins:
     """:class:`Margins` of configuration ``q`` (3n,) (``k`` (n, 3) its curvature
     coordinates) from the actuation margins and required forces (n,), the check
     points (2n, 3) ``[mid_1, end_1, mid_2, ...]`` and the segments' base frames
@@ -263,6 +297,7 @@ def assemble(robot: Robot, scenario: Scenario, q, k, actuation, max_force, pts, 
         target=-jax.vmap(lambda b: box_signed_distance(pts[-1], b))(scenario.targets),
         limits=jnp.minimum(q - scenario.lower, scenario.upper - q),
         max_force=max_force,
+        tensions=tensions,
     )
 
 

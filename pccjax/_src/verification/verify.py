@@ -163,6 +163,9 @@ def verify_box(robot: Robot, scenario: Scenario, box, *, options: VerifyOptions 
     t0 = time.perf_counter()
     o = check_verify_options(options)
     check_scenario(robot, scenario)
+    if robot.tendons.count:
+        raise ValueError("verify_box: robots with tendons are not supported yet (their actuation margin is an LP "
+                         "over the tensions, which has no interval enclosure here; docs/tendons.md §7)")
     lb, ub = (np.asarray(b, np.float64) for b in as_box(box, robot))
     m = lb.size
     n_t = scenario.n_targets
