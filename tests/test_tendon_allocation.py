@@ -129,7 +129,8 @@ def test_facets_are_the_admissible_margin(actuation):
     np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
 
 
-@pytest.mark.parametrize("actuation,force_bound", [("vacuum", 30.0), ("vacuum", np.inf), ("pressure", 30.0)])
+@pytest.mark.parametrize("actuation,force_bound", [("vacuum", 30.0), pytest.param("vacuum", np.inf, marks=pytest.mark.slow),
+                                                   ("pressure", 30.0)])
 def test_allocation_is_the_least_norm_actuator_vector(actuation, force_bound):
     """Producible demands (tau = A u0, u0 strictly inside the bounds) and perturbed ones:
     the verdict is linprog's, the vector SLSQP's, within the bounds, and reproduces tau."""

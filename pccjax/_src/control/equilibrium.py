@@ -39,7 +39,8 @@ class EquilibriumOptions(NamedTuple):
     Attributes:
       max_steps: Newton steps per load step (static).
       load_steps: the forces are raised from 0 in this many equal steps (static).
-      tol: convergence when ``|F|_inf <= tol * scale``, ``scale`` the largest of
+      tol: convergence when ``|F|_inf <= tol * scale`` (``tol`` at least ``256 eps`` of
+        the dtype, so float32 converges), ``scale`` the largest of
         ``|K k|, |G|, |tau|`` (relative to the forces at play).
     """
 
@@ -148,6 +149,8 @@ def _newton(robot: Robot, u, k0, options: EquilibriumOptions):
     scale)``."""
     alphas = 2.0 ** -jnp.arange(LINE_SEARCH, dtype=k0.dtype)
     F = functools.partial(_residual, robot, u)
+    # no tighter than the dtype resolves (the default 1e-12 is below float32's eps)
+    tol = max(options.tol, 256 * float(jnp.finfo(k0.dtype).eps))
 
     def cond(c):
         return (c[3] < options.max_steps) & ~c[4]
@@ -164,11 +167,11 @@ def _newton(robot: Robot, u, k0, options: EquilibriumOptions):
         finite = jnp.isfinite(merit[j])
         k_new = jnp.where(finite, trial[j], k)
         r_new = jnp.where(finite, rs[j], r)
-        conv = finite & (jnp.max(jnp.abs(r_new)) <= options.tol * scales[j])
+        conv = finite & (jnp.max(jnp.abs(r_new)) <= tol * scales[j])
         return k_new, r_new, scales[j], i + 1, conv
 
     r0, scale0 = F(k0)
-    conv0 = jnp.max(jnp.abs(r0)) <= options.tol * scale0
+    conv0 = jnp.max(jnp.abs(r0)) <= tol * scale0
     k, r, scale, steps, conv = lax.while_loop(cond, body, (k0, r0, scale0, jnp.zeros((), jnp.int32), conv0))
     return k, steps, conv, r, scale
 
