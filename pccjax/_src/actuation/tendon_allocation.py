@@ -40,7 +40,7 @@ import numpy as np
 from pccjax._src.actuation.active_set import KAPPA, clip_to, machine_eps
 from pccjax._src.actuation.allocation import allocate, force_bounds, margin_at_bound
 from pccjax._src.actuation.chambers import (
-    SINGULAR_MARGIN, alpha_inv_curvature, alpha_inv_paper, default_singular_tol, singular_curvature,
+    SINGULAR_MARGIN, chamber_matrix, alpha_inv_curvature, alpha_inv_paper, default_singular_tol, singular_curvature,
 )
 from pccjax._src.actuation.interior_point import least_norm_box, max_min_affine
 from pccjax._src.actuation.tendons import tendon_jacobian
@@ -133,10 +133,8 @@ def segment_wrench_map(robot: Robot, q, tau, chart: str, singular):
 
 def chamber_matrices(robot: Robot, dtype):
     """(3n, 4n) block-diagonal ``M_i`` (eq. 4), rows ``(tau_x, tau_y, f_z)`` per segment."""
-    D = jnp.asarray(robot.delta, dtype)
     n = robot.n_segments
-    z, o = jnp.zeros_like(D), jnp.ones_like(D)
-    blocks = jnp.stack([jnp.stack([z, z, D, -D], -1), jnp.stack([-D, D, z, z], -1), jnp.stack([o, o, o, o], -1)], 1)
+    blocks = jax.vmap(chamber_matrix)(jnp.asarray(robot.delta, dtype))  # (n, 3, 4)
     eye = jnp.eye(n, dtype=dtype)
     return jnp.einsum("ij,iab->iajb", eye, blocks).reshape(3 * n, 4 * n)
 
